@@ -1,0 +1,128 @@
+"""`exoctl`: the operator's command line.
+
+Exit codes: 0 done; 1 refused or failed (the reason on one line); 2 bad usage or bad
+input; 3 the daemon cannot be reached.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Sequence
+
+from . import __version__
+from .config import ExoConfig, default_config_path, load_config
+from .schema import ConfigError
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
+
+
+class CliError(Exception):
+    def __init__(self, message: str, code: int = EXIT_FAILED) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _load(args: argparse.Namespace) -> ExoConfig:
+    path = Path(args.config) if args.config else default_config_path()
+    try:
+        return load_config(path)
+    except ConfigError as exc:
+        raise CliError(str(exc), EXIT_USAGE) from None
+
+
+# -- sim ----------------------------------------------------------------------------------
+def cmd_sim(args: argparse.Namespace) -> int:
+    from .plots import estimate_figures, observer_figures, tracking_figures
+    from .progress import ProgressLine
+    from .sim import SimSettings, run_scenario
+    from .tables import table1, tracking_table
+
+    cfg = _load(args)
+    model_cfg = cfg.model
+    if args.params:
+        if args.params not in model_cfg.sets:
+            raise CliError(f"--params: no parameter set {args.params!r} (have: {', '.join(sorted(model_cfg.sets))})",
+                           EXIT_USAGE)
+        model_cfg = replace(model_cfg, params=args.params)
+    sim = cfg.sim
+    try:
+        settings = SimSettings(
+            link=model_cfg.link,
+            duration_s=args.duration if args.duration is not None else sim.duration_s,
+            control_dt_s=args.control_dt if args.control_dt is not None else sim.control_dt_s,
+            plant_dt_s=min(sim.plant_dt_s, args.control_dt) if args.control_dt is not None else sim.plant_dt_s,
+            seed=args.seed if args.seed is not None else sim.seed,
+            sheso=cfg.sheso, eso=cfg.eso, admittance=cfg.admittance, asmc=cfg.asmc, smc=cfg.smc,
+            pd_kp=sim.pd_kp, pd_kv=sim.pd_kv)
+    except ValueError as exc:
+        raise CliError(str(exc), EXIT_USAGE) from None
+    bar = ProgressLine(f"{args.scenario} ({model_cfg.params})")
+    try:
+        metrics, records = run_scenario(args.scenario, settings, progress=bar, jobs=args.jobs)
+    except FloatingPointError as exc:
+        bar.done()
+        raise CliError(str(exc)) from None
+    bar.done()
+    metrics["params_set"] = model_cfg.params
+    out = Path(args.out) if args.out else Path("out") / f"sim-{args.scenario}-{model_cfg.params}"
+    figures: list[Path] = []
+    if not args.no_figures:
+        if args.scenario == "paper-observer":
+            rec = records["observer"]
+            figures += observer_figures(rec.t_s, rec.tau_ext_nm, rec.estimates_nm, out)
+        else:
+            rec = records["asmc"]
+            figures += estimate_figures(rec.t_s, rec.tau_ext_nm, rec.estimates_nm["sheso"], out)
+            figures += tracking_figures({name: {"t_s": r.t_s, "q_d": r.q_d, "q_r": r.q_r, "q": r.q}
+                                         for name, r in records.items()}, out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics["figures"] = [p.name for p in figures]
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(table1(metrics) if args.scenario == "paper-observer" else tracking_table(metrics))
+        print(f"\n{settings.duration_s:g} s simulated in {metrics['wall_s']:.2f} s of wall time; "
+              f"metrics and {len(figures)} figures in {out}/")
+    return EXIT_OK
+
+
+# -- parser -------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="exoctl", description="Operate and simulate the exoctl exoskeleton.")
+    parser.add_argument("--version", action="version", version=f"exoctl {__version__}")
+    parser.add_argument("--config", help="config file (default: $EXOCTL_CONFIG or config/exo.toml)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("sim", help="offline simulation of the paper's scenarios (Table 1, Figs. 3-9)")
+    p.add_argument("--scenario", required=True, choices=("paper-observer", "paper-tracking"))
+    p.add_argument("--duration", type=float, help="simulated seconds (default 20)")
+    p.add_argument("--seed", type=int, help="seed of eq. 32's noise (default 0)")
+    p.add_argument("--params", help="link-parameter set: exo (default) or winter")
+    p.add_argument("--control-dt", type=float, help="control period in s (default 0.001)")
+    p.add_argument("--out", help="output folder (default out/sim-SCENARIO-PARAMS)")
+    p.add_argument("--json", action="store_true", help="print metrics.json instead of the table")
+    p.add_argument("--jobs", type=int, default=None, help="processes for independent runs (default: up to 2)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=cmd_sim)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CliError as exc:
+        print(f"exoctl: {exc}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        print("exoctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""Offline closed-loop simulation (paper Section 4), no I/O but the progress callback.
+
+The plant is the leg integrated with RK4 at `plant_dt_s` (the patient's torque
+evaluated at each sub-step's midpoint and held over it); observers, admittance and
+controller run at `control_dt_s` with zero-order hold on the torque. The patient's
+torque acts on the plant only: the controller never sees it.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .admittance import Admittance, AdmittanceParams
+from .control import Asmc, AsmcParams, ComputedTorquePd, Smc, SmcParams
+from .gait import GaitGenerator
+from .metrics import error_metrics, max_abs, rmse
+from .model import LegModel, LinkParams
+from .observer import Eso, EsoGains, Sheso, ShesoGains
+from .patient import PaperEq32, PaperEq33, PatientTorque
+
+Progress = Callable[[float], None]  # fraction done, 0..1
+SCENARIOS = ("paper-observer", "paper-tracking")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    link: LinkParams
+    duration_s: float = 20.0
+    control_dt_s: float = 1e-3
+    plant_dt_s: float = 5e-4
+    seed: int = 0
+    sheso: ShesoGains = ShesoGains()
+    eso: EsoGains = EsoGains()
+    admittance: AdmittanceParams = AdmittanceParams()
+    asmc: AsmcParams = AsmcParams()
+    smc: SmcParams = SmcParams()
+    pd_kp: float = 400.0
+    pd_kv: float = 40.0
+    plant_link: LinkParams | None = None  # a mismatched plant; None: the model's own
+
+    def __post_init__(self) -> None:
+        for name in ("duration_s", "control_dt_s", "plant_dt_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and positive, got {v!r}")
+        if self.plant_dt_s > self.control_dt_s * (1 + 1e-9):
+            raise ValueError("plant_dt_s must not exceed control_dt_s")
+
+
+@dataclass
+class SimRecord:
+    """Per control period: time and joint signals, each array (N, 2) except t_s (N,)."""
+
+    t_s: np.ndarray
+    q_d: np.ndarray
+    q_r: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau_nm: np.ndarray
+    tau_ext_nm: np.ndarray
+    estimates_nm: dict[str, np.ndarray] = field(default_factory=dict)
+    k_hat_nm: np.ndarray | None = None
+    wall_s: float = 0.0
+
+
+def simulate(settings: SimSettings, patient: PatientTorque, controller: str, observers: Sequence[str],
+             admittance_on: bool, progress: Progress | None = None) -> SimRecord:
+    """One closed-loop run. observers[0] (if any) feeds admittance and controller.
+
+    controller: 'asmc' | 'smc' | 'pd' (computed torque on q_d, no estimate used).
+    """
+    t_wall = time.perf_counter()
+    model = LegModel(settings.link)
+    plant = LegModel(settings.plant_link or settings.link)
+    dt = settings.control_dt_s
+    n_steps = int(round(settings.duration_s / dt))
+    n_sub = max(1, int(round(dt / settings.plant_dt_s)))
+    h = dt / n_sub
+
+    gait = GaitGenerator()
+    gait.walk_now(0.0)
+    r0 = gait.evaluate(0.0)
+    x = (r0[0], r0[1], r0[2], r0[3])
+
+    obs_list = []
+    for name in observers:
+        obs = Sheso(model, settings.sheso) if name == "sheso" else Eso(model, settings.eso)
+        obs.reset((x[0], x[1]), (x[2], x[3]))
+        obs_list.append(obs)
+    adm = Admittance(settings.admittance, dt)
+    if controller == "asmc":
+        ctl: Asmc | Smc | ComputedTorquePd = Asmc(model, settings.asmc)
+    elif controller == "smc":
+        ctl = Smc(model, settings.smc)
+    elif controller == "pd":
+        ctl = ComputedTorquePd(model, settings.pd_kp, settings.pd_kv)
+    else:
+        raise ValueError(f"unknown controller {controller!r}")
+
+    rows: list[tuple[float, ...]] = []
+    est_rows: list[tuple[float, ...]] = []
+    k_rows: list[tuple[float, float]] = []
+    tau = (0.0, 0.0)
+    zero = (0.0, 0.0)
+    step = plant.rk4_step
+    tick = max(1, n_steps // 100)
+    k_hat = ctl.k_hat_nm if isinstance(ctl, Asmc) else None
+    for k in range(n_steps):
+        t = k * dt
+        q = (x[0], x[1])
+        dq = (x[2], x[3])
+        if k > 0:
+            for obs in obs_list:
+                obs.update(q, dq, tau, dt)
+        est = obs_list[0].tau_ext_nm if obs_list else zero
+        truth = patient(t, q, dq)
+        q_d = gait.evaluate(t)
+        ref = adm.step(q_d, est) if admittance_on else q_d
+        tau = ctl.torque(ref, q, dq, est, dt)
+        rows.append((t, q_d[0], q_d[1], ref[0], ref[1], x[0], x[1], x[2], x[3],
+                     tau[0], tau[1], truth[0], truth[1]))
+        if obs_list:
+            est_rows.append(sum((o.tau_ext_nm for o in obs_list), ()) if len(obs_list) > 1 else est)
+        if k_hat is not None:
+            k_hat = ctl.k_hat_nm  # type: ignore[union-attr]
+            k_rows.append((k_hat[0], k_hat[1]))
+        for i in range(n_sub):
+            ts = t + (i + 0.5) * h
+            e1, e2 = patient(ts, (x[0], x[1]), (x[2], x[3]))
+            x = step(x[0], x[1], x[2], x[3], tau[0] + e1, tau[1] + e2, h)
+        if k % tick == 0:
+            if progress is not None:
+                progress(k / n_steps)
+            if not all(map(math.isfinite, x)):
+                raise FloatingPointError(f"the simulated leg diverged at t = {t:.3f} s")
+    if not all(map(math.isfinite, x)):
+        raise FloatingPointError("the simulated leg diverged")
+    if progress is not None:
+        progress(1.0)
+
+    a = np.asarray(rows)
+    record = SimRecord(t_s=a[:, 0], q_d=a[:, 1:3], q_r=a[:, 3:5], q=a[:, 5:7], dq=a[:, 7:9],
+                       tau_nm=a[:, 9:11], tau_ext_nm=a[:, 11:13])
+    if obs_list:
+        e = np.asarray(est_rows)
+        for i, name in enumerate(observers):
+            record.estimates_nm[name] = e[:, 2 * i:2 * i + 2]
+    if k_rows:
+        record.k_hat_nm = np.asarray(k_rows)
+    record.wall_s = time.perf_counter() - t_wall
+    return record
+
+
+def paper_observer(settings: SimSettings, progress: Progress | None = None) -> tuple[dict, dict[str, SimRecord]]:
+    """Eq. 32 on the hip, computed-torque PD on q_d, ESO and SHESO side by side."""
+    patient = PaperEq32(seed=settings.seed, sample_s=1e-3)
+    rec = simulate(settings, patient, "pd", ("eso", "sheso"), admittance_on=False, progress=progress)
+    observers = {}
+    for name in ("eso", "sheso"):
+        err = rec.tau_ext_nm[:, 0] - rec.estimates_nm[name][:, 0]
+        observers[name] = error_metrics(err, settings.control_dt_s)
+    metrics = {"scenario": "paper-observer", "duration_s": settings.duration_s,
+               "control_dt_s": settings.control_dt_s, "joint": "hip", "observers": observers,
+               "params": settings.link.source, "seed": settings.seed,
+               "plant_dt_s": settings.plant_dt_s, "wall_s": rec.wall_s}
+    return metrics, {"observer": rec}
+
+
+def _tracking_run(settings: SimSettings, controller: str, start_s: float,
+                  progress: Progress | None = None) -> SimRecord:
+    return simulate(settings, PaperEq33(start_s=start_s), controller, ("sheso",), admittance_on=True,
+                    progress=progress)
+
+
+def _tracking_worker(settings: SimSettings, controller: str, start_s: float, slot: int, shared, conn) -> None:
+    def report(f: float) -> None:
+        shared[slot] = f
+    try:
+        conn.send(("ok", _tracking_run(settings, controller, start_s, report)))
+    except BaseException as exc:  # the parent re-raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def _run_controllers(settings: SimSettings, names: Sequence[str], start_s: float,
+                     progress: Progress | None, jobs: int) -> dict[str, SimRecord]:
+    """The runs of each controller, in parallel processes when jobs > 1 (fork, Linux)."""
+    if jobs > 1 and len(names) > 1 and "fork" in mp.get_all_start_methods():
+        ctx = mp.get_context("fork")
+        shared = ctx.Array("d", len(names), lock=False)
+        procs = []
+        for i, name in enumerate(names):
+            parent, child = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_tracking_worker, args=(settings, name, start_s, i, shared, child),
+                               daemon=True)
+            proc.start()
+            child.close()
+            procs.append((name, proc, parent))
+        records = {}
+        try:
+            for name, proc, conn in procs:
+                while not conn.poll(0.05):
+                    if progress is not None:
+                        progress(sum(shared) / len(names))
+                    if not proc.is_alive() and not conn.poll(0):
+                        raise RuntimeError(f"the {name} simulation process died (exit {proc.exitcode})")
+                status, payload = conn.recv()
+                if status != "ok":
+                    raise RuntimeError(f"the {name} simulation failed: {payload}")
+                records[name] = payload
+        finally:
+            for _, proc, conn in procs:
+                conn.close()
+                proc.join(timeout=5)
+                if proc.is_alive():
+                    proc.kill()
+        if progress is not None:
+            progress(1.0)
+        return records
+    records = {}
+    for i, name in enumerate(names):
+        sub = None if progress is None else (lambda f, i=i: progress((i + f) / len(names)))
+        records[name] = _tracking_run(settings, name, start_s, sub)
+    return records
+
+
+def paper_tracking(settings: SimSettings, progress: Progress | None = None,
+                   start_s: float = 5.0, jobs: int | None = None) -> tuple[dict, dict[str, SimRecord]]:
+    """Eq. 33 from 5 s, admittance on the SHESO estimate; ASMC and SMC in their own runs
+    (in two processes where there are two CPUs: the runs are independent)."""
+    t_wall = time.perf_counter()
+    if jobs is None:
+        jobs = min(2, os.cpu_count() or 1)
+    records = _run_controllers(settings, ("asmc", "smc"), start_s, progress, jobs)
+    controllers = {}
+    for name, rec in records.items():
+        err = rec.q_r - rec.q
+        entry = {"tracking_rmse_rad": [rmse(err[:, j]) for j in (0, 1)],
+                 "tracking_max_rad": [max_abs(err[:, j]) for j in (0, 1)]}
+        if name == "asmc":
+            after = rec.t_s >= start_s
+            est_err = rec.tau_ext_nm[after] - rec.estimates_nm["sheso"][after]
+            entry["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in (0, 1)]
+            entry["k_hat_final_nm"] = [float(v) for v in rec.k_hat_nm[-1]] if rec.k_hat_nm is not None else None
+        controllers[name] = entry
+    metrics = {"scenario": "paper-tracking", "duration_s": settings.duration_s,
+               "control_dt_s": settings.control_dt_s, "controllers": controllers,
+               "params": settings.link.source, "plant_dt_s": settings.plant_dt_s,
+               "jobs": jobs, "wall_s": time.perf_counter() - t_wall}
+    return metrics, records
+
+
+def run_scenario(name: str, settings: SimSettings, progress: Progress | None = None,
+                 jobs: int | None = None) -> tuple[dict, dict[str, SimRecord]]:
+    if name == "paper-observer":
+        return paper_observer(settings, progress)
+    if name == "paper-tracking":
+        return paper_tracking(settings, progress, jobs=jobs)
+    raise ValueError(f"unknown scenario {name!r} (one of: {', '.join(SCENARIOS)})")
