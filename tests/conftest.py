@@ -32,3 +32,26 @@ def has_vcan0() -> bool:
 socketcan = pytest.mark.skipif(not has_vcan0(), reason="no SocketCAN vcan0 on this kernel "
                                "(tools/dev.py test runs these inside ../shared/tools/vcan-vm)")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(params=[pytest.param("udp", id="udp"),
+                        pytest.param("socketcan", id="socketcan", marks=pytest.mark.socketcan)])
+def bus(request):
+    """The bus of one test: host-local udp_multicast on its own port, or vcan0."""
+    from busutil import BusUnderTest
+
+    if request.param == "socketcan" and not has_vcan0():
+        pytest.skip("no SocketCAN vcan0 on this kernel (tools/dev.py test runs these inside vcan-vm)")
+    return BusUnderTest.make(request.param)
+
+
+@pytest.fixture
+def procs():
+    """Processes a test starts; all stopped (then killed) at its end."""
+    started = []
+    yield started
+    for p in started:
+        try:
+            p.stop(5)
+        except Exception:
+            p.kill()

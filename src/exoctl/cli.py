@@ -90,6 +90,19 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- dbc ----------------------------------------------------------------------------------
+def cmd_dbc(args: argparse.Namespace) -> int:
+    from .dbc import generate_dbc
+
+    cfg = _load(args)
+    text = generate_dbc(cfg.motors, cfg.motor_limits)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
 # -- parser -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoctl", description="Operate and simulate the exoctl exoskeleton.")
@@ -108,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=None, help="processes for independent runs (default: up to 2)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
+    p.add_argument("--out", help="file to write (default: standard output)")
+    p.set_defaults(func=cmd_dbc)
     return parser
 
 

@@ -1,0 +1,1 @@
+"""exo-motorsim: emulated CubeMars AK-series MIT-mode drivers and the leg they move."""

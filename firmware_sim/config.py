@@ -1,0 +1,160 @@
+"""`config/motorsim.toml`: the emulated drivers, the leg they move, the patient, faults."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+from exoctl.config import JOINTS, BusConfig, MotorConfig, load_motor_models, read_toml
+from exoctl.model import NAMED_PARAMS, LinkParams
+from exoctl.patient import SCENARIOS
+from exoctl.protocol import MotorLimits
+from exoctl.schema import ConfigError, build, spec
+
+Pair = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    timeout_ms: float = spec(25.0, gt=0.0, hi=10000.0, doc="no command this long → zero torque")
+    reply_bytes: int = spec(8, choices=(6, 8), doc="6: MIT reference firmware; 8: + temperature, error")
+    ambient_c: float = spec(30.0, lo=-20.0, hi=80.0)
+    thermal_time_constant_s: float = spec(120.0, gt=0.0, hi=1e5)
+    thermal_c_per_nm2: float = spec(0.05, lo=0.0, hi=100.0, doc="steady temperature rise per N·m²")
+    over_temperature_c: float = spec(90.0, gt=0.0, hi=200.0)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    params: str = spec("exo", doc="a built-in link set (exo, winter) unless `link` is given")
+    link: LinkParams | None = spec(None, doc="inline link parameters (override `params`)")
+    mass_factor: float = spec(1.0, gt=0.0, hi=10.0, doc="mismatch against the daemon's model")
+    length_factor: float = spec(1.0, gt=0.0, hi=10.0)
+    viscous_nms_per_rad: Pair = spec((0.0, 0.0), lo=0.0, hi=100.0)
+    coulomb_nm: Pair = spec((0.0, 0.0), lo=0.0, hi=100.0)
+    stiction_nm: Pair = spec((0.0, 0.0), lo=0.0, hi=100.0, doc="breakaway torque (≥ coulomb)")
+    stick_velocity_radps: float = spec(1e-3, gt=0.0, hi=1.0)
+    q0_rad: Pair = spec((0.0, 0.0), lo=-3.2, hi=3.2, doc="initial pose (default: hanging)")
+    dq0_radps: Pair = spec((0.0, 0.0), lo=-50.0, hi=50.0)
+    support_until_motor_mode: bool = spec(False, doc="the leg rests on a support at q0 until the host "
+                                                     "enters motor mode (a raised start pose stays put)")
+    plant_dt_s: float = spec(1e-4, gt=0.0, hi=1e-4, doc="RK4 step, at most 0.1 ms")
+
+    def __post_init__(self) -> None:
+        if self.link is None and self.params not in NAMED_PARAMS:
+            raise ConfigError(f"plant.params: no built-in set {self.params!r} (have: {', '.join(NAMED_PARAMS)})")
+
+    def link_params(self) -> LinkParams:
+        base = self.link or NAMED_PARAMS[self.params]
+        if self.mass_factor == 1.0 and self.length_factor == 1.0:
+            return base
+        return base.scaled(self.mass_factor, self.length_factor)
+
+
+@dataclass(frozen=True)
+class PatientConfig:
+    scenario: str = spec("none", doc=f"one of {', '.join(SCENARIOS)}")
+    seed: int = spec(0, lo=0, hi=2**32 - 1)
+    options: dict[str, Any] = spec(factory=dict, doc="the scenario's own keywords")
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS[:-1] and not self.scenario.startswith("csv:"):
+            raise ConfigError(f"patient.scenario: {self.scenario!r} is not one of {', '.join(SCENARIOS)}")
+
+
+@dataclass(frozen=True)
+class ErrorFault:
+    motor: int = spec(lo=1, hi=127)
+    code: int = spec(lo=1, hi=255)
+    at_s: float = spec(0.0, lo=0.0)
+    until_s: float = spec(math.inf, lo=0.0)
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    seed: int = spec(1, lo=0, hi=2**32 - 1)
+    drop_fraction: float = spec(0.0, lo=0.0, hi=1.0, doc="replies dropped at random")
+    delay_ms: float = spec(0.0, lo=0.0, hi=1000.0, doc="replies sent this late")
+    silent: tuple[tuple[float, float], ...] = spec((), lo=0.0, doc="[[start_s, end_s], ...]: deaf and mute")
+    errors: tuple[ErrorFault, ...] = spec(())
+    error_disables: bool = spec(True, doc="a driver reporting an error applies no torque")
+    die_at_s: float = spec(math.inf, gt=0.0, doc="the process dies (no clean stop) at this session time")
+    signal_silence_s: float = spec(1.0, gt=0.0, hi=3600.0, doc="SIGUSR1: go silent this long")
+    signal_error_code: int = spec(2, lo=1, hi=255, doc="SIGUSR2: toggle this error code on all motors")
+
+
+@dataclass(frozen=True)
+class TruthConfig:
+    file: str = spec("", doc="MCAP of the true τ_ext, q, q̇ (--truth overrides)")
+    rate_hz: float = spec(1000.0, gt=0.0, hi=10000.0)
+    zenoh: bool = spec(False, doc="also publish exo/<robot>/sim/truth")
+    zenoh_config: str = spec("zenoh.json5")
+    robot: str = spec("leg1")
+
+
+@dataclass(frozen=True)
+class MotorsimConfig:
+    motor_models: str = spec("motor_models.toml")
+    bus: BusConfig = spec(factory=BusConfig)
+    motors: tuple[MotorConfig, ...] = spec((MotorConfig("hip", 1), MotorConfig("knee", 2)))
+    driver: DriverConfig = spec(factory=DriverConfig)
+    plant: PlantConfig = spec(factory=PlantConfig)
+    patient: PatientConfig = spec(factory=PatientConfig)
+    faults: FaultConfig = spec(factory=FaultConfig)
+    truth: TruthConfig = spec(factory=TruthConfig)
+    path: str = spec("", doc="(set on load)")
+    motor_limits: dict[str, MotorLimits] = spec(factory=dict, doc="(set on load)")
+
+    def __post_init__(self) -> None:
+        joints = sorted(m.joint for m in self.motors)
+        if joints != sorted(JOINTS):
+            raise ConfigError(f"motors: need exactly one motor per joint ({', '.join(JOINTS)}), got {joints}")
+        if len({m.id for m in self.motors}) != len(self.motors):
+            raise ConfigError("motors: ids must differ")
+        for j in range(2):
+            if self.plant.stiction_nm[j] and self.plant.stiction_nm[j] < self.plant.coulomb_nm[j]:
+                raise ConfigError(f"plant.stiction_nm[{j}]: must be at least coulomb_nm[{j}]")
+
+
+def apply_overrides(table: dict[str, Any], overrides: list[str]) -> None:
+    """`section.key=JSON` items (a bare word is a string) set into the TOML table."""
+    import json
+
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = value
+        node = table
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {key}: {part} is not a table")
+        node[parts[-1]] = parsed
+
+
+def load_motorsim_config(path: str, overrides: list[str] | None = None) -> MotorsimConfig:
+    """Read and validate the emulator's config, with command-line overrides applied."""
+    from pathlib import Path
+
+    table = read_toml(path)
+    apply_overrides(table, overrides or [])
+    for key in ("path", "motor_limits"):
+        if key in table:
+            raise ConfigError(f"{path}: {key}: unknown key")
+    try:
+        cfg = build(MotorsimConfig, table)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    models_path = Path(cfg.motor_models)
+    if not models_path.is_absolute():
+        models_path = Path(path).parent / models_path
+    models = load_motor_models(models_path)
+    for m in cfg.motors:
+        if m.model not in models:
+            raise ConfigError(f"{path}: motors ({m.joint}).model: {m.model!r} is not in {cfg.motor_models}")
+    return replace(cfg, path=str(path), motor_limits={m.joint: models[m.model] for m in cfg.motors})

@@ -1,0 +1,240 @@
+"""`exo-motorsim`: emulated motor drivers on the CAN bus, moving an emulated leg.
+
+    exo-motorsim --config config/motorsim.toml [--truth FILE.mcap] [--duration S] [--stats FILE.json]
+
+It behaves on the bus like the real drivers (MIT mode, one reply per frame, the
+drivers' watchdog), so that exoctld cannot tell it from hardware, and it integrates
+the leg's dynamics under the drivers' and the patient's torques in real time.
+SIGTERM / SIGINT: a clean stop (files closed, exit 0). SIGUSR1: go silent for a
+while; SIGUSR2: toggle a driver error code (see [faults]).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from exoctl.bus import BusError, CanLink, open_bus, resolve
+from exoctl.patient import make_patient
+from exoctl.protocol import HOST_ID
+from exoctl.schema import ConfigError
+
+from .config import MotorsimConfig, load_motorsim_config
+from .driver import EmulatedDriver
+from .faults import Faults
+from .plant import Friction, Plant
+from .truth import TRUTH_TOPIC, open_truth_log, truth_record
+
+log = logging.getLogger("exo-motorsim")
+IDLE_S = 5e-4
+
+
+class Emulator:
+    def __init__(self, cfg: MotorsimConfig, link: CanLink, truth_path: str | None = None) -> None:
+        self.cfg = cfg
+        self.link = link
+        p = cfg.plant
+        self.plant = Plant(p.link_params(),
+                           Friction(p.viscous_nms_per_rad, p.coulomb_nm, p.stiction_nm, p.stick_velocity_radps),
+                           p.plant_dt_s, p.q0_rad, p.dq0_radps)
+        self.drivers = {m.id: EmulatedDriver(m, cfg.motor_limits[m.joint], cfg.driver, cfg.faults.error_disables)
+                        for m in cfg.motors}
+        self.hip = next(d for d in self.drivers.values() if d.joint == "hip")
+        self.knee = next(d for d in self.drivers.values() if d.joint == "knee")
+        self.patient = make_patient(cfg.patient.scenario, cfg.patient.seed, cfg.patient.options)
+        self.faults = Faults(cfg.faults)
+        self.session_t0_s: float | None = None
+        self.pending: collections.deque[tuple[float, bytes]] = collections.deque()
+        self.counts = {"frames": 0, "ignored_unknown_id": 0, "ignored_bad_dlc": 0, "ignored_other": 0,
+                       "foreign_replies": 0, "replies_sent": 0}
+        self.stop_requested = False
+        self.t0 = time.monotonic()
+        self.wall_t0_ns = time.time_ns()
+        self._truth_period = 1.0 / cfg.truth.rate_hz
+        self._next_truth_s = 0.0
+        self.truth = None
+        if truth_path:
+            self.truth = open_truth_log(truth_path, {"config": cfg.path, "patient": cfg.patient.scenario,
+                                                     "link": self.plant.model.params.source})
+        self.publishers: list[Any] = []  # extra truth sinks (Zenoh), fed at rate_hz
+
+    # -- clock --------------------------------------------------------------------------------
+    def now_s(self) -> float:
+        return time.monotonic() - self.t0
+
+    def session_s(self, t_s: float) -> float | None:
+        return None if self.session_t0_s is None else t_s - self.session_t0_s
+
+    def _motor_torque(self, q1: float, q2: float, dq1: float, dq2: float) -> tuple[float, float]:
+        return self.hip.joint_torque_nm(q1, dq1), self.knee.joint_torque_nm(q2, dq2)
+
+    def _on_step(self, plant: Plant) -> None:
+        if plant.t_s + 1e-9 < self._next_truth_s or self.session_t0_s is None:
+            return
+        self._next_truth_s += self._truth_period
+        if self._next_truth_s < plant.t_s:
+            self._next_truth_s = plant.t_s + self._truth_period
+        rec = truth_record(plant.t_s - self.session_t0_s, plant.x, plant.tau_ext_nm, plant.tau_motor_nm, plant.stuck)
+        t_ns = self.wall_t0_ns + int(plant.t_s * 1e9)
+        if self.truth is not None:
+            self.truth.log(TRUTH_TOPIC, rec, t_ns)
+        for pub in self.publishers:
+            pub(rec, t_ns)
+
+    def advance(self, t_s: float) -> None:
+        """Integrate the leg to t_s, stopping at each driver's watchdog deadline."""
+        while True:
+            deadlines = [d.last_command_s + d.cfg.timeout_ms * 1e-3 for d in self.drivers.values()
+                         if d.enabled and not d.timed_out and d.last_command_s is not None]
+            stop = min([t_s] + [x + 1e-9 for x in deadlines if x + 1e-9 > self.plant.t_s])
+            t_prev = self.plant.t_s
+            if self.session_t0_s is None and self.cfg.plant.support_until_motor_mode:
+                self.plant.t_s = stop  # on its support: time passes, the leg stays
+            else:
+                self.plant.advance(stop, self._motor_torque, self.patient, self.session_t0_s, self._on_step)
+            session = self.session_s(stop)
+            q1, q2, dq1, dq2 = self.plant.x
+            for d, q, dq in ((self.hip, q1, dq1), (self.knee, q2, dq2)):
+                d.forced_error = self.faults.error_code(d.id, session)
+                d.tick(stop, stop - t_prev, q, dq)
+            if stop >= t_s:
+                return
+
+    # -- frames -------------------------------------------------------------------------------
+    def handle(self, msg, t_s: float) -> None:
+        self.counts["frames"] += 1
+        if msg.is_extended_id or getattr(msg, "is_fd", False):
+            self.counts["ignored_other"] += 1
+            return
+        if msg.arbitration_id == HOST_ID:
+            self.counts["foreign_replies"] += 1
+            return
+        driver = self.drivers.get(msg.arbitration_id)
+        if driver is None:
+            self.counts["ignored_unknown_id"] += 1
+            return
+        data = bytes(msg.data)
+        if len(data) != 8:
+            self.counts["ignored_bad_dlc"] += 1
+            return
+        if self.faults.silent(self.session_s(t_s), t_s):
+            self.faults.counts["frames_ignored_silent"] += 1
+            return
+        q1, q2, dq1, dq2 = self.plant.x
+        q, dq = (q1, dq1) if driver is self.hip else (q2, dq2)
+        was_enabled = driver.enabled
+        reply = driver.handle(data, t_s, q, dq)
+        if driver.enabled and not was_enabled and self.session_t0_s is None:
+            self.session_t0_s = t_s
+            self._next_truth_s = t_s
+            log.info("session starts: motor mode entered on motor %d", driver.id)
+        if self.faults.drop_reply():
+            return
+        self.pending.append((t_s + self.faults.reply_delay_s(), reply))
+
+    def send_due(self, t_s: float) -> None:
+        while self.pending and self.pending[0][0] <= t_s:
+            _, frame = self.pending.popleft()
+            if self.link.send(HOST_ID, frame):
+                self.counts["replies_sent"] += 1
+
+    def run(self, duration_s: float | None = None) -> int:
+        while not self.stop_requested:
+            t_s = self.now_s()
+            if duration_s is not None and t_s >= duration_s:
+                break
+            timeout = IDLE_S
+            if self.pending:
+                timeout = max(0.0, min(timeout, self.pending[0][0] - t_s))
+            msg = self.link.recv(timeout)
+            t_s = self.now_s()
+            self.advance(t_s)
+            if self.faults.should_die(self.session_s(t_s)):
+                log.warning("fault injection: dying now (no clean stop)")
+                sys.stderr.flush()
+                os._exit(3)
+            if msg is not None:
+                self.handle(msg, t_s)
+            self.send_due(self.now_s())
+        return 0
+
+    def stats(self) -> dict[str, Any]:
+        return {"counts": self.counts, "faults": self.faults.counts, "bus": self.link.stats(),
+                "drivers": {d.joint: {**d.counters, "enabled": d.enabled, "temperature_c": d.temperature_c}
+                            for d in self.drivers.values()},
+                "plant": {"t_s": self.plant.t_s, "q_rad": list(self.plant.x[:2]), "dq_radps": list(self.plant.x[2:])},
+                "truth": self.truth.stats() if self.truth else None}
+
+    def close(self) -> None:
+        if self.truth is not None:
+            self.truth.close()
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="exo-motorsim", description="Emulated MIT-mode motor drivers and leg.")
+    ap.add_argument("--config", default="config/motorsim.toml")
+    ap.add_argument("--truth", help="write the ground truth to this MCAP file")
+    ap.add_argument("--duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--stats", help="write counters as JSON here on exit")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=JSON",
+                    help="override one config value, e.g. plant.q0_rad=[0.4,0.2] (repeatable)")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="exo-motorsim: %(message)s", stream=sys.stderr)
+    try:
+        cfg = load_motorsim_config(args.config, args.set)
+        settings = resolve(cfg.bus)
+        link = open_bus(settings, tag="motorsim")
+    except (ConfigError, BusError) as exc:
+        print(f"exo-motorsim: {exc}", file=sys.stderr)
+        return 2
+    truth_path = args.truth or (cfg.truth.file or None)
+    emulator = Emulator(cfg, link, truth_path)
+    if cfg.truth.zenoh:
+        from .zenoh_truth import attach_zenoh_truth
+
+        try:
+            attach_zenoh_truth(emulator, cfg)
+        except Exception as exc:
+            print(f"exo-motorsim: zenoh: {exc}", file=sys.stderr)
+            emulator.close()
+            link.close()
+            return 2
+
+    def on_stop(signum: int, frame: Any) -> None:
+        emulator.stop_requested = True
+
+    signal.signal(signal.SIGTERM, on_stop)
+    signal.signal(signal.SIGINT, on_stop)
+    signal.signal(signal.SIGUSR1, lambda s, f: emulator.faults.request_silence())
+    signal.signal(signal.SIGUSR2, lambda s, f: emulator.faults.toggle_error())
+    motors = ", ".join(f"{d.joint}={d.id} ({d.motor.model})" for d in emulator.drivers.values())
+    log.info("ready on %s (%s); motors %s; patient %s; plant %s", settings.describe(), settings.reason, motors,
+             cfg.patient.scenario, emulator.plant.model.params.source or cfg.plant.params)
+    try:
+        rc = emulator.run(args.duration)
+    finally:
+        emulator.close()
+        link.close()
+        for closer in getattr(emulator, "closers", []):
+            closer()
+        if args.stats:
+            Path(args.stats).write_text(json.dumps(emulator.stats(), indent=2) + "\n")
+    log.info("stopped: %s", json.dumps(emulator.counts))
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Bus selection: config, python-can's environment on top, the host-local safety rules."""
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+
+from busutil import BusUnderTest, free_udp_port
+from conftest import exe
+from exoctl.bus import BusError, BusSettings, open_bus, resolve, socketcan_present
+from exoctl.config import BusConfig
+from exoctl.schema import ConfigError, build
+
+
+def test_auto_falls_back_to_host_local_udp_multicast_with_ttl_zero() -> None:
+    if socketcan_present("vcan0"):
+        pytest.skip("this kernel has vcan0: auto picks socketcan")
+    s = resolve(BusConfig(), environ={})
+    assert s.interface == "udp_multicast" and s.channel == "239.74.163.2"
+    assert s.kwargs["hop_limit"] == 0 and s.kwargs["port"] == 43113
+    assert "auto" in s.reason
+
+
+def test_auto_picks_socketcan_where_the_interface_exists() -> None:
+    s = resolve(BusConfig(channel="lo"), environ={})  # any existing interface name will do for the choice
+    assert (s.interface, s.channel) == ("socketcan", "lo")
+
+
+def test_environment_overrides_the_config() -> None:
+    s = resolve(BusConfig(interface="socketcan", channel="can0"),
+                environ={"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"port": 45123}'})
+    assert s.interface == "udp_multicast" and s.kwargs["port"] == 45123 and s.kwargs["hop_limit"] == 0
+    s = resolve(BusConfig(interface="socketcan"), environ={"CAN_CHANNEL": "vcan1"})
+    assert (s.interface, s.channel) == ("socketcan", "vcan1")
+
+
+@pytest.mark.parametrize("env, needle", [
+    ({"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"hop_limit": 1}'}, "hop_limit must be 0"),
+    ({"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"}, "IPv4 multicast"),
+    ({"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "192.168.1.10"}, "IPv4 multicast"),
+    ({"CAN_CONFIG": "{port: 1}"}, "CAN_CONFIG is not valid JSON"),
+    ({"CAN_CONFIG": "[1, 2]"}, "JSON object"),
+    ({"CAN_INTERFACE": "pcan"}, "not supported"),
+])
+def test_unsafe_or_malformed_bus_settings_are_refused(env, needle) -> None:
+    with pytest.raises(BusError, match=needle):
+        resolve(BusConfig(), environ=env)
+
+
+def test_config_refuses_a_hop_limit_other_than_zero() -> None:
+    with pytest.raises(ConfigError, match=r"bus.hop_limit: must be one of 0"):
+        build(BusConfig, {"hop_limit": 1}, "bus")
+
+
+def test_missing_socketcan_interface_is_one_line_naming_the_fix() -> None:
+    with pytest.raises(BusError) as exc:
+        open_bus(BusSettings("socketcan", "vcan9", {"fd": False}), "t")
+    msg = str(exc.value)
+    assert "\n" not in msg and "vcan9" in msg
+    assert "ip link add dev vcan9 type vcan" in msg or "no SocketCAN" in msg
+
+
+def test_motorsim_on_a_missing_bus_exits_2_with_one_line(tmp_path) -> None:
+    r = subprocess.run([exe("exo-motorsim"), "--duration", "1"], capture_output=True, text=True, timeout=30,
+                       env={**BusUnderTest.make("udp").child_env(), "CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan9"})
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "vcan9" in lines[0]
+
+
+def test_own_echoes_are_dropped_on_udp_multicast() -> None:
+    port = free_udp_port()
+    s = BusSettings("udp_multicast", "239.74.163.2", {"port": port, "hop_limit": 0, "fd": False})
+    a, b = open_bus(s, "a"), open_bus(s, "b")
+    try:
+        assert a.send(1, b"\x01\x02\x03\x04\x05\x06\x07\x08")
+        got = b.recv(1.0)
+        assert got is not None and bytes(got.data) == b"\x01\x02\x03\x04\x05\x06\x07\x08"
+        assert a.recv(0.2) is None  # its own frame came back and was dropped
+        assert a.stats()["echoes_dropped"] == 1 and b.stats()["echoes_dropped"] == 0
+    finally:
+        a.close()
+        b.close()
+
+
+def test_udp_multicast_never_leaves_the_host() -> None:
+    """TTL 0 on the socket python-can opened (the kernel then loops back only)."""
+    import socket
+
+    port = free_udp_port()
+    link = open_bus(BusSettings("udp_multicast", "239.74.163.2", {"port": port, "hop_limit": 0, "fd": False}), "t")
+    try:
+        sock = link.bus._multicast._socket
+        assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 0
+    finally:
+        link.close()
