@@ -116,14 +116,21 @@ def test_watchdog_zeroes_torque_within_timeout_and_one_frame(bus, procs, client)
         time.sleep(0.002)
     assert r.torque_nm == pytest.approx(3.0, abs=T_LSB)
     t_last = time.monotonic()
-    zero_at = None
-    while time.monotonic() - t_last < 0.1:
+    pings = []  # (sent s after the last command, torque in the reply)
+    while time.monotonic() - t_last < 0.08:
+        sent = time.monotonic() - t_last
         r = client.exchange(1, ENTER_MOTOR_MODE, 0.05)  # a ping: no command
-        if r is not None and abs(r.torque_nm) <= T_LSB and zero_at is None:
-            zero_at = time.monotonic() - t_last
+        if r is not None:
+            pings.append((sent, r.torque_nm))
         time.sleep(0.001)
-    assert zero_at is not None
-    assert 0.020 <= zero_at <= 0.025 + 0.010, zero_at  # timeout 25 ms, + a frame and scheduling
+    first_zero = next(i for i, (_, tau) in enumerate(pings) if abs(tau) <= T_LSB)
+    assert first_zero > 0
+    # still on until the timeout (the ping before the first zero was answered with torque) ...
+    assert pings[first_zero - 1][0] >= 0.015
+    assert all(abs(tau - 3.0) <= T_LSB for _, tau in pings[:first_zero])
+    # ... and off within the timeout plus a frame (send times: the latency only delays replies)
+    assert pings[first_zero][0] <= 0.025 + 0.015, pings[first_zero]
+    assert all(abs(tau) <= T_LSB for _, tau in pings[first_zero:])
     r = client.torque(1, 2.0)  # the next command applies torque again
     r = client.torque(1, 2.0)
     assert r.torque_nm == pytest.approx(2.0, abs=T_LSB)
