@@ -5,7 +5,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from exoctl.config import JOINTS, BusConfig, MotorConfig, load_motor_models, read_toml
+from exoctl.config import JOINTS, BusConfig, MotorConfig, load_motor_models, merge_tables, read_toml
 from exoctl.model import NAMED_PARAMS, LinkParams
 from exoctl.patient import SCENARIOS
 from exoctl.protocol import MotorLimits
@@ -22,6 +22,14 @@ class DriverConfig:
     thermal_time_constant_s: float = spec(120.0, gt=0.0, hi=1e5)
     thermal_c_per_nm2: float = spec(0.05, lo=0.0, hi=100.0, doc="steady temperature rise per N·m²")
     over_temperature_c: float = spec(90.0, gt=0.0, hi=200.0)
+    drop_late_replies_ms: float = spec(0.0, lo=0.0, hi=10000.0,
+                                       doc="0: off. Else a reply this much later than its frame's arrival "
+                                           "(this process was paused) is not sent: a real driver would have "
+                                           "answered at once, and a reply from the past misleads the host")
+    skip_own_pauses_ms: float = spec(0.0, lo=0.0, hi=10000.0,
+                                     doc="0: off. Else a pause of this process longer than this, with "
+                                         "no frame arriving in it, is taken out of the plant's time (the "
+                                         "whole host paused: see config/shared-host-motorsim.toml)")
 
 
 @dataclass(frozen=True)
@@ -137,11 +145,16 @@ def apply_overrides(table: dict[str, Any], overrides: list[str]) -> None:
         node[parts[-1]] = parsed
 
 
-def load_motorsim_config(path: str, overrides: list[str] | None = None) -> MotorsimConfig:
-    """Read and validate the emulator's config, with command-line overrides applied."""
+def load_motorsim_config(path: str | list[str], overrides: list[str] | None = None) -> MotorsimConfig:
+    """Read and validate the emulator's config (files layered in order), then apply
+    command-line overrides."""
     from pathlib import Path
 
-    table = read_toml(path)
+    paths = [path] if isinstance(path, str) else list(path)
+    table: dict[str, Any] = {}
+    for p in paths:
+        table = merge_tables(table, read_toml(p))
+    path = paths[0]
     apply_overrides(table, overrides or [])
     for key in ("path", "motor_limits"):
         if key in table:

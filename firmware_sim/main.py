@@ -11,6 +11,7 @@ while; SIGUSR2: toggle a driver error code (see [faults]).
 from __future__ import annotations
 
 import argparse
+import gc
 import collections
 import json
 import logging
@@ -33,7 +34,7 @@ from .plant import Friction, Plant
 from .truth import TRUTH_TOPIC, open_truth_log, truth_record
 
 log = logging.getLogger("exo-motorsim")
-IDLE_S = 5e-4
+IDLE_S = 1e-3
 
 
 class Emulator:
@@ -53,10 +54,14 @@ class Emulator:
         self.session_t0_s: float | None = None
         self.pending: collections.deque[tuple[float, bytes]] = collections.deque()
         self.counts = {"frames": 0, "ignored_unknown_id": 0, "ignored_bad_dlc": 0, "ignored_other": 0,
-                       "foreign_replies": 0, "replies_sent": 0}
+                       "foreign_replies": 0, "replies_sent": 0, "max_loop_gap_ms": 0.0, "loop_gaps_over_5ms": 0,
+                       "pauses_skipped": 0, "paused_s_skipped": 0.0, "late_replies_dropped": 0}
         self.stop_requested = False
         self.t0 = time.monotonic()
+        self._t0_initial = self.t0
         self.wall_t0_ns = time.time_ns()
+        self._wall_minus_mono = time.time() - time.monotonic()
+        self._offset_checked = time.monotonic()
         self._truth_period = 1.0 / cfg.truth.rate_hz
         self._next_truth_s = 0.0
         self.truth = None
@@ -68,6 +73,17 @@ class Emulator:
     # -- clock --------------------------------------------------------------------------------
     def now_s(self) -> float:
         return time.monotonic() - self.t0
+
+    def arrival_s(self, msg) -> float:
+        """A frame's kernel receive time (python-can stamps it, CLOCK_REALTIME) on our clock."""
+        mono = time.monotonic()
+        if mono - self._offset_checked > 1.0:
+            self._wall_minus_mono = time.time() - mono
+            self._offset_checked = mono
+        stamp = getattr(msg, "timestamp", 0.0) or 0.0
+        if stamp <= 0.0:
+            return mono - self.t0
+        return stamp - self._wall_minus_mono - self.t0
 
     def session_s(self, t_s: float) -> float | None:
         return None if self.session_t0_s is None else t_s - self.session_t0_s
@@ -82,7 +98,8 @@ class Emulator:
         if self._next_truth_s < plant.t_s:
             self._next_truth_s = plant.t_s + self._truth_period
         rec = truth_record(plant.t_s - self.session_t0_s, plant.x, plant.tau_ext_nm, plant.tau_motor_nm, plant.stuck)
-        t_ns = self.wall_t0_ns + int(plant.t_s * 1e9)
+        # plant time → wall clock (skipped host pauses moved t0: they count as wall time)
+        t_ns = self.wall_t0_ns + int((plant.t_s + self.t0 - self._t0_initial) * 1e9)
         if self.truth is not None:
             self.truth.log(TRUTH_TOPIC, rec, t_ns)
         for pub in self.publishers:
@@ -137,6 +154,10 @@ class Emulator:
             log.info("session starts: motor mode entered on motor %d", driver.id)
         if self.faults.drop_reply():
             return
+        late = self.cfg.driver.drop_late_replies_ms
+        if late and (self.now_s() - t_s) * 1e3 > late:
+            self.counts["late_replies_dropped"] += 1
+            return
         self.pending.append((t_s + self.faults.reply_delay_s(), reply))
 
     def send_due(self, t_s: float) -> None:
@@ -146,24 +167,63 @@ class Emulator:
                 self.counts["replies_sent"] += 1
 
     def run(self, duration_s: float | None = None) -> int:
+        last = self.now_s()
         while not self.stop_requested:
             t_s = self.now_s()
+            gap_ms = (t_s - last) * 1e3
+            last = t_s
+            if gap_ms > self.counts["max_loop_gap_ms"]:
+                self.counts["max_loop_gap_ms"] = round(gap_ms, 3)
+            if gap_ms > 5.0:
+                self.counts["loop_gaps_over_5ms"] += 1
+            skip = self.cfg.driver.skip_own_pauses_ms
+            if skip and gap_ms > skip:
+                held = self._skip_pause(gap_ms * 1e-3, skip * 1e-3)
+                t_s = self.now_s()
+                last = t_s
+                if held is not None:
+                    self.advance(min(max(self.arrival_s(held), self.plant.t_s), t_s))
+                    self.handle(held, self.plant.t_s)
+                    self.send_due(self.now_s())
+                    continue
             if duration_s is not None and t_s >= duration_s:
                 break
             timeout = IDLE_S
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - t_s))
             msg = self.link.recv(timeout)
-            t_s = self.now_s()
-            self.advance(t_s)
-            if self.faults.should_die(self.session_s(t_s)):
+            now = self.now_s()
+            if msg is None:
+                self.advance(now)
+            else:
+                # Act at the frame's kernel arrival time: when this process was not
+                # scheduled for a while (a busy host), the frames that queued up meanwhile
+                # still move the leg when they really arrived, as a driver's would.
+                t_frame = min(max(self.arrival_s(msg), self.plant.t_s), now)
+                self.advance(t_frame)
+            session = self.session_s(self.plant.t_s)
+            if self.faults.should_die(session):
                 log.warning("fault injection: dying now (no clean stop)")
                 sys.stderr.flush()
                 os._exit(3)
             if msg is not None:
-                self.handle(msg, t_s)
+                self.handle(msg, self.plant.t_s)
             self.send_due(self.now_s())
         return 0
+
+    def _skip_pause(self, gap_s: float, threshold_s: float):
+        """This process was not scheduled for gap_s. If no frame arrived meanwhile, the
+        whole host was paused (the daemon too): take the gap out of the plant's clock,
+        so that the leg does not fall through a pause no real hardware would see.
+        Returns a frame it had to read to find out, for the caller to handle."""
+        msg = self.link.recv(0.0)
+        gap_start = self.now_s() - gap_s
+        if msg is not None and self.arrival_s(msg) < gap_start + gap_s - threshold_s:
+            return msg  # frames came in the pause: the host ran, only we did not (replayed)
+        self.t0 += gap_s - IDLE_S
+        self.counts["pauses_skipped"] += 1
+        self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - IDLE_S, 4)
+        return msg
 
     def stats(self) -> dict[str, Any]:
         return {"counts": self.counts, "faults": self.faults.counts, "bus": self.link.stats(),
@@ -179,7 +239,8 @@ class Emulator:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="exo-motorsim", description="Emulated MIT-mode motor drivers and leg.")
-    ap.add_argument("--config", default="config/motorsim.toml")
+    ap.add_argument("--config", action="append",
+                    help="config file (default config/motorsim.toml); repeat to layer overrides on top")
     ap.add_argument("--truth", help="write the ground truth to this MCAP file")
     ap.add_argument("--duration", type=float, help="stop after this many seconds")
     ap.add_argument("--stats", help="write counters as JSON here on exit")
@@ -194,7 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="exo-motorsim: %(message)s", stream=sys.stderr)
     try:
-        cfg = load_motorsim_config(args.config, args.set)
+        cfg = load_motorsim_config(args.config or ["config/motorsim.toml"], args.set)
         settings = resolve(cfg.bus)
         link = open_bus(settings, tag="motorsim")
     except (ConfigError, BusError) as exc:
@@ -220,6 +281,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGUSR1, lambda s, f: emulator.faults.request_silence())
     signal.signal(signal.SIGUSR2, lambda s, f: emulator.faults.toggle_error())
+    # Like real drivers, answer within a fraction of a millisecond: the truth writer's
+    # thread must not hold the interpreter for the default 5 ms switch interval.
+    sys.setswitchinterval(1e-4)
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(50_000, 50, 100)
     motors = ", ".join(f"{d.joint}={d.id} ({d.motor.model})" for d in emulator.drivers.values())
     log.info("ready on %s (%s); motors %s; patient %s; plant %s", settings.describe(), settings.reason, motors,
              cfg.patient.scenario, emulator.plant.model.params.source or cfg.plant.params)

@@ -77,6 +77,14 @@ class Admittance:
         self.ef = [0.0, 0.0]
         self.def_ = [0.0, 0.0]
 
+    def advance(self, tau_ext_nm: Pair) -> None:
+        """One period of the model without an output (catching up missed cycles)."""
+        for j in (0, 1):
+            f11, f12, f21, f22, g1, g2 = self._disc[j]
+            ef, def_ = self.ef[j], self.def_[j]
+            self.ef[j] = f11 * ef + f12 * def_ + g1 * tau_ext_nm[j]
+            self.def_[j] = f21 * ef + f22 * def_ + g2 * tau_ext_nm[j]
+
     def step(self, desired: JointTrajectory, tau_ext_nm: Pair) -> JointTrajectory:
         """q_r, q̇_r, q̈_r now (from the state and τ now), then advance one period.
 

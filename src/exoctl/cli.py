@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -26,9 +27,9 @@ class CliError(Exception):
 
 
 def _load(args: argparse.Namespace) -> ExoConfig:
-    path = Path(args.config) if args.config else default_config_path()
+    paths = [Path(p) for p in args.config] if args.config else [default_config_path()]
     try:
-        return load_config(path)
+        return load_config(paths)
     except ConfigError as exc:
         raise CliError(str(exc), EXIT_USAGE) from None
 
@@ -90,6 +91,32 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- demo ---------------------------------------------------------------------------------
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import format_report, run_demo
+
+    cfg = _load(args)
+    paths = [str(p) for p in (args.config or [default_config_path()])]
+    if not (math.isfinite(args.duration) and args.duration >= 8.0):
+        raise CliError("--duration must be at least 8 s (3 s blend in, 3 s blend out)", EXIT_USAGE)
+    out = Path(args.out)
+    shared = True if args.shared_host else (False if args.no_shared_host else None)
+
+    def say(msg: str) -> None:
+        print(f"demo: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        metrics = run_demo(paths, cfg, out, args.duration, args.scenario, shared, say, seed=args.seed)
+    except RuntimeError as exc:
+        raise CliError(str(exc).splitlines()[0] if str(exc) else "demo failed") from None
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(format_report(metrics))
+        print(f"\nmetrics.json, figures, logs and MCAP files in {out}/")
+    return EXIT_OK
+
+
 # -- dbc ----------------------------------------------------------------------------------
 def cmd_dbc(args: argparse.Namespace) -> int:
     from .dbc import generate_dbc
@@ -107,7 +134,8 @@ def cmd_dbc(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="exoctl", description="Operate and simulate the exoctl exoskeleton.")
     parser.add_argument("--version", action="version", version=f"exoctl {__version__}")
-    parser.add_argument("--config", help="config file (default: $EXOCTL_CONFIG or config/exo.toml)")
+    parser.add_argument("--config", action="append",
+                        help="config file (default: $EXOCTL_CONFIG or config/exo.toml); repeat to layer overrides")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="offline simulation of the paper's scenarios (Table 1, Figs. 3-9)")
@@ -121,6 +149,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=None, help="processes for independent runs (default: up to 2)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("demo", help="run exo-motorsim + exoctld on the default bus for a session, then report")
+    p.add_argument("--duration", type=float, default=20.0, help="session seconds (default 20)")
+    p.add_argument("--scenario", default="paper-eq33", help="patient torque: paper-eq33 (default), paper-eq32, "
+                                                            "step, spring, none, csv:PATH")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--json", action="store_true", help="print metrics.json")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")
+    g.add_argument("--no-shared-host", action="store_true", help="never use them (real-time host)")
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")

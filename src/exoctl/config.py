@@ -57,11 +57,16 @@ class GaitConfig:
     start_s: float = spec(3.0, lo=0.5, hi=30.0, doc="minimum-jerk blend from the pose into the gait")
     stop_s: float = spec(3.0, lo=0.5, hi=30.0, doc="minimum-jerk blend from the gait to standing")
     stand_rad: Pair = spec((0.0, 0.0), lo=-1.0, hi=1.5, doc="standing pose (hip, knee)")
+    start_mode: str = spec("active", choices=("active", "passive"), doc="walk mode of a start request")
 
 
 @dataclass(frozen=True)
 class ObserverConfig:
     kind: str = spec("sheso", choices=("sheso", "eso"))
+    torque_source: str = spec("reported", choices=("reported", "sent"),
+                              doc="the torque that acted between two replies: as the drivers report it, "
+                                  "or the one sent two cycles before (replies are packed on receipt of the "
+                                  "next command, so that is what acted in between)")
 
 
 @dataclass(frozen=True)
@@ -169,6 +174,7 @@ class ExoConfig:
     telemetry: TelemetryConfig = spec(factory=TelemetryConfig)
     # Filled by load_config, not read from the file:
     path: str = spec("", doc="(set on load)")
+    paths: tuple[str, ...] = spec((), doc="(set on load: every file read, in order)")
     motor_limits: dict[str, MotorLimits] = spec(factory=dict, doc="(set on load)")
 
     def __post_init__(self) -> None:
@@ -212,28 +218,49 @@ def load_motor_models(path: str | os.PathLike[str]) -> dict[str, MotorLimits]:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def load_config(path: str | os.PathLike[str]) -> ExoConfig:
-    """Read and validate `config/exo.toml` (and the motor-model table it names)."""
-    table = read_toml(path)
-    for key in ("path", "motor_limits"):
-        if key in table:
-            raise ConfigError(f"{path}: {key}: unknown key")
+def merge_tables(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
+    """`overlay` on top of `base`: tables merge key by key, anything else is replaced."""
+    out = dict(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_config(path: str | os.PathLike[str] | list[str | os.PathLike[str]]) -> ExoConfig:
+    """Read and validate `config/exo.toml` (and the motor-model table it names).
+
+    A list of files is read in order, each overriding the keys it sets (a site's or a
+    machine's overrides on top of the shipped file); relative file names resolve
+    against the first file's folder.
+    """
+    paths = [path] if not isinstance(path, list) else path
+    table: dict[str, Any] = {}
+    for p in paths:
+        layer = read_toml(p)
+        for key in ("path", "paths", "motor_limits"):
+            if key in layer:
+                raise ConfigError(f"{p}: {key}: unknown key")
+        table = merge_tables(table, layer)
+    where = " + ".join(str(p) for p in paths)
     try:
         cfg = build(ExoConfig, table)
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-    cfg = replace(cfg, path=str(path))
+        raise ConfigError(f"{where}: {exc}") from None
+    cfg = replace(cfg, path=str(paths[0]))
     models = load_motor_models(cfg.resolve(cfg.motor_models))
     for m in cfg.motors:
         if m.model not in models:
-            raise ConfigError(f"{path}: motors ({m.joint}).model: {m.model!r} is not in "
+            raise ConfigError(f"{where}: motors ({m.joint}).model: {m.model!r} is not in "
                               f"{cfg.motor_models} (have: {', '.join(sorted(models))})")
     limits = {m.joint: models[m.model] for m in cfg.motors}
     for j, joint in enumerate(JOINTS):
         if cfg.safety.torque_max_nm[j] > limits[joint].t_max_nm:
-            raise ConfigError(f"{path}: safety.torque_max_nm[{j}]: {cfg.safety.torque_max_nm[j]} exceeds "
+            raise ConfigError(f"{where}: safety.torque_max_nm[{j}]: {cfg.safety.torque_max_nm[j]} exceeds "
                               f"the {joint} motor's range (±{limits[joint].t_max_nm} N·m)")
-    return replace(cfg, motor_limits=limits)
+    return replace(cfg, motor_limits=limits, paths=tuple(str(p) for p in paths))
 
 
 def default_config_path() -> Path:

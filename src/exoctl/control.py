@@ -26,6 +26,14 @@ def switch(kind: str, s: float, phi: float) -> float:
     return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
 
 
+def layer(phi: float, gain_nm: float, max_gain: float) -> float:
+    """The boundary layer actually used: at least φ, and wide enough that the linear
+    region's gain (gain/width) stays under max_gain. A sampled loop with a cycle of
+    measurement delay goes unstable above ~0.3·M_eff/T (≈ 4 N·m·s/rad for the light
+    knee at 1 kHz), and the adaptive k̂ would otherwise take it there."""
+    return phi if gain_nm <= phi * max_gain else gain_nm / max_gain
+
+
 def _positive_pair(name: str, values: Pair, allow_zero: bool = False) -> None:
     for v in values:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)):
@@ -43,7 +51,8 @@ class AsmcParams:
     k0_nm: Pair = spec((0.0, 0.0), lo=0.0, lt=1e3)
     kmax_nm: Pair = spec((50.0, 50.0), gt=0.0, lt=1e3)
     switching: str = spec("sat", choices=SWITCHING)
-    phi: Pair = spec((0.2, 0.2), gt=0.0, lt=100.0, doc="boundary layer width, rad/s")
+    phi: Pair = spec((0.4, 0.4), gt=0.0, lt=100.0, doc="boundary layer width, rad/s")
+    max_gain: Pair = spec((math.inf, math.inf), gt=0.0, doc="ceiling of k̂/φ, N·m·s/rad (inf: none)")
 
     def __post_init__(self) -> None:
         _positive_pair("asmc lambda", self.lam)
@@ -52,6 +61,9 @@ class AsmcParams:
         _positive_pair("asmc k0_nm", self.k0_nm, allow_zero=True)
         _positive_pair("asmc kmax_nm", self.kmax_nm)
         _positive_pair("asmc phi", self.phi)
+        for v in self.max_gain:
+            if not (v > 0.0):
+                raise ValueError(f"asmc max_gain must be positive, got {v!r}")
         if self.switching not in SWITCHING:
             raise ValueError(f"asmc switching must be one of {', '.join(SWITCHING)}, got {self.switching!r}")
 
@@ -86,7 +98,7 @@ class Asmc:
             s = (ref[j + 2] - dq[j]) + p.lam[j] * (ref[j] - q[j])
             self.s2[j] = s
             k = self.k_hat_nm[j]
-            out[j] = eq[j] + k * switch(p.switching, s, p.phi[j]) - tau_ext_hat_nm[j]
+            out[j] = eq[j] + k * switch(p.switching, s, layer(p.phi[j], k, p.max_gain[j])) - tau_ext_hat_nm[j]
             decay = math.exp(-p.sigma[j] * dt_s)
             k = k * decay + (p.mu[j] * abs(s) / p.sigma[j]) * (1.0 - decay)
             self.k_hat_nm[j] = min(max(k, 0.0), p.kmax_nm[j])
@@ -100,7 +112,8 @@ class SmcParams:
     lam: Pair = spec((8.0, 6.0), gt=0.0, lt=1e3)
     k_nm: Pair = spec((5.0, 5.0), gt=0.0, lt=1e3)
     switching: str = spec("sat", choices=SWITCHING)
-    phi: Pair = spec((0.2, 0.2), gt=0.0, lt=100.0)
+    phi: Pair = spec((0.4, 0.4), gt=0.0, lt=100.0)
+    max_gain: Pair = spec((math.inf, math.inf), gt=0.0, doc="ceiling of K/φ, N·m·s/rad (inf: none)")
 
     def __post_init__(self) -> None:
         _positive_pair("smc lambda", self.lam)
@@ -125,7 +138,7 @@ class Smc:
         for j in (0, 1):
             s = (ref[j + 2] - dq[j]) + p.lam[j] * (ref[j] - q[j])
             self.s2[j] = s
-            out[j] = eq[j] + p.k_nm[j] * switch(p.switching, s, p.phi[j])
+            out[j] = eq[j] + p.k_nm[j] * switch(p.switching, s, layer(p.phi[j], p.k_nm[j], p.max_gain[j]))
         return out[0], out[1]
 
 

@@ -127,22 +127,45 @@ class _Observer:
     def tau_ext_nm(self) -> Pair:
         return self.x[4], self.x[5]
 
+    def reseat(self, q: Pair, dq: Pair) -> None:
+        """Put x̂1, x̂2 on the measurement and keep the torque estimate: after a gap in
+        the measurements (a loop that was not scheduled), integrating across it with
+        one held torque would read the gap's unmodelled torque as a patient's impulse."""
+        self.x = (q[0], q[1], dq[0], dq[1], self.x[4], self.x[5])
+        self._prev = self.model.observer_terms(q[0], q[1], dq[0], dq[1])
+
     def _deriv(self, terms: Terms, tau: Pair) -> Deriv:
         raise NotImplementedError
 
-    def update(self, q: Pair, dq: Pair, tau_applied_nm: Pair, dt_s: float) -> Pair:
-        """Advance one period to the measurement (q, q̇) with the torque applied over it.
+    def update(self, q: Pair, dq: Pair, tau_applied_nm: Pair, dt_s: float, max_step_s: float | None = None) -> Pair:
+        """Advance dt_s to the measurement (q, q̇) with the torque applied over it.
 
-        Model terms enter RK4 at the measured states of the period's start and end and
-        at their mean for the middle stages (the measurement's first-order hold).
+        Model terms enter RK4 at the measured states of the interval's start and end and
+        at their mean for the middle stages (the measurement's first-order hold). An
+        interval longer than max_step_s (the loop missed cycles) is cut into steps, the
+        measurement interpolated between its two ends.
         """
         terms = self.model.observer_terms
         now = terms(q[0], q[1], dq[0], dq[1])
         prev = self._prev or now
-        mid = terms(0.5 * (prev[0] + now[0]), 0.5 * (prev[1] + now[1]),
-                    0.5 * (prev[2] + now[2]), 0.5 * (prev[3] + now[3]))
-        self.x = rk4_6(self._deriv(prev, tau_applied_nm), self._deriv(mid, tau_applied_nm),
-                       self._deriv(now, tau_applied_nm), self.x, dt_s)
+        n = 1 if max_step_s is None or dt_s <= max_step_s * 1.5 else min(200, math.ceil(dt_s / max_step_s - 1e-9))
+        h = dt_s / n
+        start = prev
+        x = self.x
+        for i in range(1, n + 1):
+            if n == 1:
+                end = now
+            elif i == n:
+                end = now
+            else:
+                f = i / n
+                end = terms(*(prev[j] + f * (now[j] - prev[j]) for j in range(4)))
+            mid = terms(0.5 * (start[0] + end[0]), 0.5 * (start[1] + end[1]),
+                        0.5 * (start[2] + end[2]), 0.5 * (start[3] + end[3]))
+            x = rk4_6(self._deriv(start, tau_applied_nm), self._deriv(mid, tau_applied_nm),
+                      self._deriv(end, tau_applied_nm), x, h)
+            start = end
+        self.x = x
         self._prev = now
         return self.x[4], self.x[5]
 

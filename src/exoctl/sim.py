@@ -23,6 +23,7 @@ from .metrics import error_metrics, max_abs, rmse
 from .model import LegModel, LinkParams
 from .observer import Eso, EsoGains, Sheso, ShesoGains
 from .patient import PaperEq32, PaperEq33, PatientTorque
+from .protocol import MotorLimits, float_to_uint, uint_to_float
 
 Progress = Callable[[float], None]  # fraction done, 0..1
 SCENARIOS = ("paper-observer", "paper-tracking")
@@ -43,6 +44,8 @@ class SimSettings:
     pd_kp: float = 400.0
     pd_kv: float = 40.0
     plant_link: LinkParams | None = None  # a mismatched plant; None: the model's own
+    bus_delay_s: float = 0.0              # > 0: commands act this late, replies a cycle old
+    quantize: MotorLimits | None = None   # values through the MIT codec of this motor model
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "control_dt_s", "plant_dt_s"):
@@ -69,11 +72,36 @@ class SimRecord:
     wall_s: float = 0.0
 
 
+def _quantizer(lim: MotorLimits | None):
+    """Round trips through the MIT codec: what a reply or a command can carry."""
+    if lim is None:
+        return None
+
+    def q(value: float, lo: float, hi: float, bits: int) -> float:
+        return uint_to_float(float_to_uint(value, lo, hi, bits), lo, hi, bits)
+
+    def measure(x: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        return (q(x[0], lim.p_min_rad, lim.p_max_rad, 16), q(x[1], lim.p_min_rad, lim.p_max_rad, 16),
+                q(x[2], lim.v_min_radps, lim.v_max_radps, 12), q(x[3], lim.v_min_radps, lim.v_max_radps, 12))
+
+    def torque(t: tuple[float, float]) -> tuple[float, float]:
+        return q(t[0], lim.t_min_nm, lim.t_max_nm, 12), q(t[1], lim.t_min_nm, lim.t_max_nm, 12)
+
+    return measure, torque
+
+
 def simulate(settings: SimSettings, patient: PatientTorque, controller: str, observers: Sequence[str],
-             admittance_on: bool, progress: Progress | None = None) -> SimRecord:
+             admittance_on: bool, progress: Progress | None = None,
+             start_pose: tuple[float, float] | None = None) -> SimRecord:
     """One closed-loop run. observers[0] (if any) feeds admittance and controller.
 
     controller: 'asmc' | 'smc' | 'pd' (computed torque on q_d, no estimate used).
+    start_pose: None, the leg starts on the gait (the paper's runs); else it hangs at
+    rest there and the gait blends in from it (as exoctld starts).
+    With settings.bus_delay_s > 0 (or settings.quantize) the loop sees the leg as the
+    daemon does over CAN: each command acts bus_delay_s after its cycle starts, the
+    reply to it (the state then, and the torque that acted before it) is what the next
+    cycle measures, and values pass through the MIT codec.
     """
     t_wall = time.perf_counter()
     model = LegModel(settings.link)
@@ -82,11 +110,18 @@ def simulate(settings: SimSettings, patient: PatientTorque, controller: str, obs
     n_steps = int(round(settings.duration_s / dt))
     n_sub = max(1, int(round(dt / settings.plant_dt_s)))
     h = dt / n_sub
+    bus = settings.bus_delay_s > 0.0 or settings.quantize is not None
+    delay = min(settings.bus_delay_s, 0.9 * dt)
+    quant = _quantizer(settings.quantize)
 
     gait = GaitGenerator()
-    gait.walk_now(0.0)
-    r0 = gait.evaluate(0.0)
-    x = (r0[0], r0[1], r0[2], r0[3])
+    if start_pose is None:
+        gait.walk_now(0.0)
+        r0 = gait.evaluate(0.0)
+        x = (r0[0], r0[1], r0[2], r0[3])
+    else:
+        gait.start(0.0, start_pose)
+        x = (start_pose[0], start_pose[1], 0.0, 0.0)
 
     obs_list = []
     for name in observers:
@@ -106,34 +141,57 @@ def simulate(settings: SimSettings, patient: PatientTorque, controller: str, obs
     rows: list[tuple[float, ...]] = []
     est_rows: list[tuple[float, ...]] = []
     k_rows: list[tuple[float, float]] = []
-    tau = (0.0, 0.0)
+    tau = (0.0, 0.0)          # the torque acting on the leg now
+    tau_acted = (0.0, 0.0)    # what the observer is told acted over the last interval
+    measured = x              # what this cycle measures
     zero = (0.0, 0.0)
     step = plant.rk4_step
     tick = max(1, n_steps // 100)
     k_hat = ctl.k_hat_nm if isinstance(ctl, Asmc) else None
+
+    def integrate(x, t0: float, span: float, torque: tuple[float, float]):
+        n = max(1, int(math.ceil(span / h - 1e-9)))
+        hs = span / n
+        for i in range(n):
+            e1, e2 = patient(t0 + (i + 0.5) * hs, (x[0], x[1]), (x[2], x[3]))
+            x = step(x[0], x[1], x[2], x[3], torque[0] + e1, torque[1] + e2, hs)
+        return x
+
     for k in range(n_steps):
         t = k * dt
-        q = (x[0], x[1])
-        dq = (x[2], x[3])
+        mx = measured if bus else x
+        if quant is not None:
+            mx = quant[0](mx)
+        q = (mx[0], mx[1])
+        dq = (mx[2], mx[3])
         if k > 0:
             for obs in obs_list:
-                obs.update(q, dq, tau, dt)
+                obs.update(q, dq, tau_acted if bus else tau, dt)
         est = obs_list[0].tau_ext_nm if obs_list else zero
-        truth = patient(t, q, dq)
+        truth = patient(t, (x[0], x[1]), (x[2], x[3]))
         q_d = gait.evaluate(t)
         ref = adm.step(q_d, est) if admittance_on else q_d
-        tau = ctl.torque(ref, q, dq, est, dt)
+        cmd = ctl.torque(ref, q, dq, est, dt)
+        if quant is not None:
+            cmd = quant[1](cmd)
         rows.append((t, q_d[0], q_d[1], ref[0], ref[1], x[0], x[1], x[2], x[3],
-                     tau[0], tau[1], truth[0], truth[1]))
+                     cmd[0], cmd[1], truth[0], truth[1]))
         if obs_list:
             est_rows.append(sum((o.tau_ext_nm for o in obs_list), ()) if len(obs_list) > 1 else est)
         if k_hat is not None:
             k_hat = ctl.k_hat_nm  # type: ignore[union-attr]
             k_rows.append((k_hat[0], k_hat[1]))
-        for i in range(n_sub):
-            ts = t + (i + 0.5) * h
-            e1, e2 = patient(ts, (x[0], x[1]), (x[2], x[3]))
-            x = step(x[0], x[1], x[2], x[3], tau[0] + e1, tau[1] + e2, h)
+        if bus:
+            x = integrate(x, t, delay, tau) if delay > 0.0 else x
+            measured, tau_acted = x, tau  # the reply, packed as the command arrives
+            tau = cmd
+            x = integrate(x, t + delay, dt - delay, tau)
+        else:
+            tau = cmd
+            for i in range(n_sub):
+                ts = t + (i + 0.5) * h
+                e1, e2 = patient(ts, (x[0], x[1]), (x[2], x[3]))
+                x = step(x[0], x[1], x[2], x[3], tau[0] + e1, tau[1] + e2, h)
         if k % tick == 0:
             if progress is not None:
                 progress(k / n_steps)

@@ -1,0 +1,206 @@
+"""`exoctl demo`: exo-motorsim and exoctld as real processes on the default bus, a
+gait session with a patient-torque scenario, a clean stop of both, and a report
+scoring the daemon's record against the emulator's ground truth.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .config import ExoConfig
+from .protocol import AK80_9
+from .score import load_session, load_truth, score, truth_at
+
+Say = Callable[[str], None]
+
+
+def host_pauses_ms(seconds: float = 1.0) -> float:
+    """The longest time this process was not scheduled while sleeping 0.5 ms steps."""
+    worst = 0.0
+    t0 = last = time.monotonic()
+    while last - t0 < seconds:
+        time.sleep(0.0005)
+        now = time.monotonic()
+        worst = max(worst, (now - last) * 1e3)
+        last = now
+    return worst
+
+
+def _bin(name: str) -> str:
+    path = Path(sys.executable).parent / name
+    return str(path) if path.exists() else name
+
+
+def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> dict[str, Any]:
+    """The offline simulator on the demo's scenario, bus effects included (a cycle of
+    reply delay, MIT quantisation), started as the daemon starts: from rest, blended."""
+    from .patient import make_patient
+    from .sim import SimSettings, simulate
+
+    lim = cfg.motor_limits.get("hip", AK80_9)
+    settings = SimSettings(link=cfg.model.link, duration_s=duration_s, control_dt_s=cfg.loop.period_us * 1e-6,
+                           plant_dt_s=min(cfg.sim.plant_dt_s, cfg.loop.period_us * 1e-6), seed=seed,
+                           sheso=cfg.sheso, eso=cfg.eso, admittance=cfg.admittance, asmc=cfg.asmc, smc=cfg.smc,
+                           bus_delay_s=2e-4, quantize=lim)
+    rec = simulate(settings, make_patient(scenario, seed), cfg.controller.kind, (cfg.observer.kind,), True,
+                   start_pose=(0.0, 0.0))
+    err = rec.q_r - rec.q
+    est = rec.tau_ext_nm - rec.estimates_nm[cfg.observer.kind]
+    return {"tracking_rmse_rad": [float(np.sqrt(np.mean(err[:, j] ** 2))) for j in (0, 1)],
+            "estimation_rmse_nm": [float(np.sqrt(np.mean(est[:, j] ** 2))) for j in (0, 1)],
+            "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start"}
+
+
+def steady_mask(t_s: np.ndarray, lateness_us: np.ndarray, settle_s: float = 0.2, gap_s: float = 0.003) -> np.ndarray:
+    """Cycles not within settle_s after the loop was paused (a late wake or a gap)."""
+    disturbed = np.zeros(len(t_s), dtype=bool)
+    gaps = np.diff(np.r_[t_s[0], t_s]) > gap_s
+    starts = np.where(gaps | (lateness_us > gap_s * 1e6))[0]
+    for i in starts:
+        end = np.searchsorted(t_s, t_s[i] + settle_s)
+        disturbed[i:end] = True
+    return ~disturbed
+
+
+def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float, scenario: str,
+             shared_host: bool | None, say: Say, seed: int = 0) -> dict[str, Any]:
+    root = Path(cfg.path).resolve().parent
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("exoctld.mcap", "truth.mcap"):
+        (out / old).unlink(missing_ok=True)
+    worst = host_pauses_ms(1.0)
+    if shared_host is None:
+        shared_host = worst > 5.0
+    say(f"host check: longest scheduling pause in 1 s: {worst:.1f} ms"
+        + (f" → using config/shared-host*.toml (a busy, virtualised host)" if shared_host else ""))
+    sim_cfgs = [str(root / "motorsim.toml")]
+    daemon_cfgs = list(cfg_paths)
+    if shared_host:
+        sim_cfgs.append(str(root / "shared-host-motorsim.toml"))
+        daemon_cfgs.append(str(root / "shared-host.toml"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    sim_args = [_bin("exo-motorsim"), *sum((["--config", c] for c in sim_cfgs), []),
+                "--set", f"patient.scenario={scenario}", "--set", f"patient.seed={seed}",
+                "--truth", str(out / "truth.mcap"), "--stats", str(out / "motorsim-stats.json")]
+    daemon_args = [_bin("exoctld"), *sum((["--config", c] for c in daemon_cfgs), []), "--autostart",
+                   "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap"), "--no-zenoh"]
+    say("starting exo-motorsim: " + " ".join(sim_args[1:]))
+    sim_log = open(out / "motorsim.log", "w")
+    sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
+    try:
+        time.sleep(0.5)
+        if sim.poll() is not None:
+            raise RuntimeError(f"exo-motorsim exited {sim.returncode}: " + (out / "motorsim.log").read_text().strip())
+        say("starting exoctld: " + " ".join(daemon_args[1:]))
+        with open(out / "exoctld.log", "w") as dlog:
+            t0 = time.monotonic()
+            daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
+            budget = duration_s + cfg.gait.stop_s + 30.0
+            while daemon.poll() is None:
+                if time.monotonic() - t0 > budget:
+                    daemon.send_signal(signal.SIGTERM)
+                    daemon.wait(15)
+                    break
+                if sys.stderr.isatty():
+                    sys.stderr.write(f"\r  session {time.monotonic() - t0:5.1f} s / {duration_s:g} s")
+                    sys.stderr.flush()
+                time.sleep(0.2)
+            if sys.stderr.isatty():
+                sys.stderr.write("\n")
+        daemon_rc = daemon.returncode
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+            try:
+                sim.wait(15)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+        sim_log.close()
+    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {sim.returncode}")
+    if daemon_rc != 0:
+        raise RuntimeError(f"exoctld exited {daemon_rc}: " + (out / "exoctld.log").read_text().strip()[-2000:])
+    return report(out, cfg, scenario, duration_s, seed, say, extra={"host_pause_ms": worst, "shared_host": shared_host,
+                                                                     "daemon_config": daemon_cfgs,
+                                                                     "motorsim_config": sim_cfgs})
+
+
+def _final_status(path: Path) -> dict[str, Any] | None:
+    from .mcaplog import read_messages
+    from .records import TOPIC_STATUS
+
+    last = None
+    for _, _, msg in read_messages(path, {TOPIC_STATUS}):
+        last = msg
+    return last
+
+
+def report(out: Path, cfg: ExoConfig, scenario: str, duration_s: float, seed: int, say: Say,
+           extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """metrics.json and figures of a finished session in `out`."""
+    from .plots import estimate_figures, timing_figure, tracking_figures
+
+    session = load_session([out / "exoctld.mcap"])
+    truth = load_truth(out / "truth.mcap")
+    s = score(session, truth)
+    status = _final_status(out / "exoctld.mcap") or {}
+    loop = status.get("loop", {})
+    walk = session.walking
+    steady = steady_mask(session.t_s, session.lateness_us) & walk
+    err = session.q_r - session.q
+    ref = reference_run(cfg, scenario, duration_s, seed)
+    metrics: dict[str, Any] = {
+        "scenario": scenario, "duration_s": duration_s, "period_us": float(cfg.loop.period_us),
+        "cycles": s["cycles"], "overruns": int(loop.get("overruns", 0)),
+        "lateness_us": s["lateness_us"], "work_us": s["work_us"],
+        "tracking_rmse_rad": s["tracking_rmse_rad"], "estimation_rmse_nm": s.get("estimation_rmse_nm"),
+        "faults": [{"t_s": f["t_s"], "cause": f["cause"]} for f in status.get("faults", [])],
+        "tracking_max_rad": s["tracking_max_rad"],
+        "tracking_rmse_steady_rad": [float(np.sqrt(np.mean(err[steady, j] ** 2))) if steady.any() else None
+                                     for j in (0, 1)],
+        "steady_fraction": float(steady.sum() / max(1, walk.sum())),
+        "offline_reference": ref,
+        "skipped_cycles": int(loop.get("skipped", 0)),
+        **(extra or {}),
+    }
+    r = ref["tracking_rmse_rad"]
+    metrics["tracking_ratio_to_offline"] = [metrics["tracking_rmse_rad"][j] / r[j] if r[j] else None for j in (0, 1)]
+    metrics["tracking_steady_ratio_to_offline"] = [
+        (metrics["tracking_rmse_steady_rad"][j] / r[j]) if (r[j] and metrics["tracking_rmse_steady_rad"][j]) else None
+        for j in (0, 1)]
+    figs = tracking_figures({"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r, "q": session.q}},
+                            out)
+    inside = (session.stamp_ns >= truth.stamp_ns[0]) & (session.stamp_ns <= truth.stamp_ns[-1])
+    if inside.any():
+        figs += estimate_figures(session.t_s[inside], truth_at(truth, session.stamp_ns[inside]),
+                                 session.tau_hat[inside], out)
+    figs.append(timing_figure(session.work_us, session.lateness_us, out, cfg.loop.period_us))
+    metrics["figures"] = [p.name for p in figs]
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def format_report(m: dict[str, Any]) -> str:
+    def pair(v: list[float | None], fmt: str = ".4f") -> str:
+        return " / ".join("—" if x is None else format(x, fmt) for x in v)
+
+    lines = [f"Demo: {m['scenario']}, {m['duration_s']:g} s, {m['cycles']} cycles at {1e6 / m['period_us']:.0f} Hz",
+             f"  tracking RMSE q_r − q (hip / knee): {pair(m['tracking_rmse_rad'])} rad "
+             f"(offline, same scenario over CAN: {pair(m['offline_reference']['tracking_rmse_rad'])})",
+             f"    away from host pauses ({m['steady_fraction'] * 100:.0f} % of cycles): "
+             f"{pair(m['tracking_rmse_steady_rad'])} rad",
+             f"  torque estimate RMSE vs ground truth: {pair(m['estimation_rmse_nm'] or [None, None])} N·m",
+             f"  loop: lateness p50 {m['lateness_us']['p50']:.0f} / p99 {m['lateness_us']['p99']:.0f} / max "
+             f"{m['lateness_us']['max']:.0f} µs; work p50 {m['work_us']['p50']:.0f} / p99 {m['work_us']['p99']:.0f} µs; "
+             f"overruns {m['overruns']}",
+             "  faults: " + ("none" if not m["faults"] else "; ".join(f"{f['t_s']:.2f} s {f['cause']}" for f in m["faults"]))]
+    return "\n".join(lines)
