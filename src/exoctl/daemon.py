@@ -52,10 +52,13 @@ class Request:
     by: str = "local"
     result: dict[str, Any] = field(default_factory=dict)
     done: threading.Event = field(default_factory=threading.Event)
+    on_done: Callable[[dict[str, Any]], None] | None = None  # called on the loop's thread: must not block
 
     def answer(self, ok: bool, **info: Any) -> None:
         self.result = {"ok": ok, **info}
         self.done.set()
+        if self.on_done is not None:
+            self.on_done(self.result)
 
 
 class Daemon:
@@ -106,6 +109,7 @@ class Daemon:
         self._dq = (0.0, 0.0)
         self._last_status: dict[str, Any] = {}
         self.status_listeners: list[Callable[[dict[str, Any]], None]] = []
+        self.closers: list[Callable[[], None]] = []  # closed after the telemetry
 
     # -- life cycle -------------------------------------------------------------------------
     def setup(self) -> None:
@@ -127,7 +131,11 @@ class Daemon:
                                         "version": __version__, "period_us": str(self.cfg.loop.period_us),
                                         "bus": settings.describe()})
             log.info("recording to %s", mcap.path)
-        publisher = self.publisher_factory(self) if self.publisher_factory else None
+        try:
+            publisher = self.publisher_factory(self) if self.publisher_factory else None
+        except Exception as exc:  # no Zenoh: the loop still runs and records
+            log.error("zenoh: %s; going on without it (MCAP only)", exc)
+            publisher = None
         self.telemetry = Telemetry(mcap, publisher, t.decimation, t.queue_len)
         self.event("info", f"exoctld {__version__} up: {self.motors.describe()} on {settings.describe()}")
         for w in apply_realtime(self.cfg.loop.sched_fifo, self.cfg.loop.priority, self.cfg.loop.cpu_affinity,
@@ -165,6 +173,11 @@ class Daemon:
         if self.telemetry is not None:
             self.telemetry.status(self.status())  # the final word, for reports
             self.telemetry.close()
+        for close in self.closers:
+            try:
+                close()
+            except Exception as exc:
+                log.warning("closing: %s", exc)
         self._close_bus()
         lat, work = summary["lateness_us"], summary["work_us"]
         log.info("loop: %d cycles, %d overruns, %d skipped; lateness p50 %.0f / p99 %.0f / max %.0f µs; "
@@ -419,7 +432,7 @@ class Daemon:
         tel = self.telemetry
         if tel is not None:
             qd, qr = res.q_d, res.q_r
-            tel.cycle((k, t_loop_s, time.time_ns(), MODE_CODE[mode], qd[0], qd[1], qd[2], qd[3], qr[0], qr[1], qr[2], qr[3],
+            tel.cycle((self.loop.stats.cycles, t_loop_s, time.time_ns(), MODE_CODE[mode], qd[0], qd[1], qd[2], qd[3], qr[0], qr[1], qr[2], qr[3],
                        q[0], q[1], dq[0], dq[1], res.tau_nm[0], res.tau_nm[1], sent[0], sent[1],
                        res.tau_ext_nm[0], res.tau_ext_nm[1], res.k_hat_nm[0], res.k_hat_nm[1], res.s2[0], res.s2[1],
                        ages[0], ages[1], self.loop.last_lateness_us, self.loop.last_work_us,

@@ -64,8 +64,10 @@ class LiveParams:
 
 
 def _spec_of(section_obj: Any, name: str) -> tuple[Any, Spec]:
+    import typing
+
     f = next(f for f in dataclasses.fields(section_obj) if f.name == name)
-    return f.type, f.metadata.get("spec", Spec())
+    return typing.get_type_hints(type(section_obj))[name], f.metadata.get("spec", Spec())
 
 
 def apply_changes(current: LiveParams, changes: Mapping[str, Any], envelope: SafetyConfig) -> LiveParams:
