@@ -91,6 +91,50 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# -- operator commands (Zenoh) --------------------------------------------------------------
+def _client(args: argparse.Namespace):
+    from .operator import connect
+    from .zenoh_link import listen_endpoints
+
+    cfg = _load(args)
+    robot = args.robot or cfg.robot.name
+    endpoints = [args.connect] if args.connect else listen_endpoints(cfg.resolve(cfg.telemetry.zenoh_config))
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise CliError("--timeout must be a positive number of seconds", EXIT_USAGE)
+    return connect(robot, endpoints, args.timeout)
+
+
+def cmd_operator(args: argparse.Namespace) -> int:
+    from . import operator as op
+
+    if args.command == "report":
+        try:
+            return op.report(Path(args.file), Path(args.truth) if args.truth else None,
+                             Path(args.out) if args.out else Path(args.file).with_suffix("").parent /
+                             (Path(args.file).stem + "-report"), args.json)
+        except op.OperatorError as exc:
+            raise CliError(str(exc), exc.code) from None
+    client = _client(args)
+    try:
+        if args.command == "status":
+            return op.status(client, args.json)
+        if args.command == "get":
+            return op.get(client, args.key, args.json)
+        if args.command == "set":
+            return op.set_params(client, args.assignments, args.json)
+        if args.command in ("start", "stop", "estop", "reset"):
+            return op.command(client, args.command, args.json, getattr(args, "mode", None))
+        if args.command == "monitor":
+            return op.monitor(client, args.duration, args.rate, args.json)
+        if args.command == "record":
+            return op.record(client, Path(args.out), args.keys or f"exo/{client.robot}/**", args.duration, args.json)
+    except op.OperatorError as exc:
+        raise CliError(str(exc), exc.code) from None
+    finally:
+        client.close()
+    raise CliError(f"unknown command {args.command}", EXIT_USAGE)
+
+
 # -- demo ---------------------------------------------------------------------------------
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_report, run_demo
@@ -161,6 +205,38 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")
     g.add_argument("--no-shared-host", action="store_true", help="never use them (real-time host)")
     p.set_defaults(func=cmd_demo)
+
+    def common(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--robot", help="robot name (default: [robot] name of the config)")
+        p.add_argument("--connect", help="Zenoh endpoint of the daemon (default: its config's, tcp/127.0.0.1:7447)")
+        p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon (default 2)")
+        p.add_argument("--json", action="store_true", help="machine-readable output")
+        p.set_defaults(func=cmd_operator)
+        return p
+
+    common(sub.add_parser("status", help="the daemon's mode, faults, loop timing, motors, parameters"))
+    p = common(sub.add_parser("get", help="live parameters (all, or one KEY)"))
+    p.add_argument("key", nargs="?")
+    p = common(sub.add_parser("set", help="set live parameters: KEY=VALUE ... (lists as admittance.kd=80,80)"))
+    p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    p = common(sub.add_parser("start", help="start walking (blends from the current pose)"))
+    p.add_argument("--mode", choices=("active", "passive"), help="walk mode (default: the mode parameter)")
+    common(sub.add_parser("stop", help="stop walking (blends to standing, then torque off)"))
+    common(sub.add_parser("estop", help="emergency stop: torque off at once, latched"))
+    common(sub.add_parser("reset", help="clear a fault or e-stop (back to idle)"))
+    p = common(sub.add_parser("monitor", help="live view: joints, torques, estimate vs truth, loop timing"))
+    p.add_argument("--duration", type=float, help="leave after this many seconds")
+    p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
+    p = common(sub.add_parser("record", help="record exo/** from Zenoh into an MCAP file"))
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--keys", help="Zenoh key expression (default exo/<robot>/**)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
+    p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
+    p.add_argument("--truth", help="exo-motorsim's --truth MCAP (default: the file's own sim/truth channel)")
+    p.add_argument("--out", help="output folder (default FILE-report/ beside the file)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_operator)
 
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")

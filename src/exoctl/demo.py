@@ -90,10 +90,10 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
         daemon_cfgs.append(str(root / "shared-host.toml"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim_args = [_bin("exo-motorsim"), *sum((["--config", c] for c in sim_cfgs), []),
-                "--set", f"patient.scenario={scenario}", "--set", f"patient.seed={seed}",
+                "--set", f"patient.scenario={scenario}", "--set", f"patient.seed={seed}", "--set", "truth.zenoh=true",
                 "--truth", str(out / "truth.mcap"), "--stats", str(out / "motorsim-stats.json")]
     daemon_args = [_bin("exoctld"), *sum((["--config", c] for c in daemon_cfgs), []), "--autostart",
-                   "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap"), "--no-zenoh"]
+                   "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap")]
     say("starting exo-motorsim: " + " ".join(sim_args[1:]))
     sim_log = open(out / "motorsim.log", "w")
     sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)

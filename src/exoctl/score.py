@@ -49,10 +49,11 @@ def load_session(paths: Iterable[str | Path]) -> Session:
     rows: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
     for path in paths:
-        for topic, log_ns, msg in read_messages(path, {TOPIC_CYCLE, TOPIC_EVENTS}):
-            if topic == TOPIC_CYCLE:
+        for topic, log_ns, msg in read_messages(path):
+            # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
+            if topic == TOPIC_CYCLE or topic.endswith("/telemetry"):
                 rows.append(msg)
-            else:
+            elif topic == TOPIC_EVENTS or topic.endswith("/events"):
                 events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
     if not rows:
         raise ValueError("no cycle records in " + ", ".join(map(str, paths)))
@@ -79,7 +80,9 @@ class Truth:
 
 
 def load_truth(path: str | Path) -> Truth:
-    rows = [(log_ns, m) for _, log_ns, m in read_messages(path)]
+    """exo-motorsim's --truth file, or the sim/truth channel of an `exoctl record` file."""
+    rows = [(m.get("stamp_ns", log_ns), m) for topic, log_ns, m in read_messages(path)
+            if topic.endswith("/sim/truth")]
     if not rows:
         raise ValueError(f"no ground truth in {path}")
     return Truth(stamp_ns=np.array([t for t, _ in rows], dtype=np.int64),
