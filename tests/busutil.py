@@ -201,3 +201,137 @@ def bus_param(request) -> BusUnderTest:
 
 
 __all__ = ["BusUnderTest", "Proc", "Client", "start_motorsim", "BUS_KINDS", "bus_param", "CONFIG"]
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class NotifyListener:
+    """A stand-in for systemd's NOTIFY_SOCKET: collects sd_notify datagrams."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, str]] = []
+        self._stop = False
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data = self.sock.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            for line in data.decode().splitlines():
+                self.messages.append((time.monotonic(), line))
+
+    def wait_for(self, text: str, timeout_s: float) -> float:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for t, m in self.messages:
+                if m == text:
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no {text} on NOTIFY_SOCKET within {timeout_s} s: {self.messages[-5:]}")
+
+    def count(self, text: str) -> int:
+        return sum(1 for _, m in self.messages if m == text)
+
+    def close(self) -> None:
+        self._stop = True
+        self.sock.close()
+
+
+class Rig:
+    """One hardware-in-the-loop setup: its own bus, Zenoh port, files, overlays.
+
+    The shared-host overlays are used (these machines pause processes for up to
+    ~100 ms, see config/shared-host.toml), unless a test asks for the defaults.
+    """
+
+    def __init__(self, bus: BusUnderTest, tmp: Path) -> None:
+        self.bus = bus
+        self.tmp = tmp
+        self.zport = free_tcp_port()
+        self.zenoh = tmp / "zenoh.json5"
+        self.zenoh.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:%d"] }, '
+                              'scouting: { multicast: { enabled: false }, gossip: { enabled: true } } }' % self.zport)
+        self.daemon_overlay = tmp / "daemon-test.toml"
+        self.daemon_overlay.write_text(f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n')
+        self.sim_overlay = tmp / "motorsim-test.toml"
+        self.sim_overlay.write_text(f'[truth]\nzenoh_config = "{self.zenoh}"\n')
+        self.truth = tmp / "truth.mcap"
+        self.mcap = tmp / "exoctld.mcap"
+        self.stats = tmp / "motorsim-stats.json"
+        self.procs: list[Proc] = []
+        self.notify: NotifyListener | None = None
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zport}"
+
+    def overlay(self, name: str, text: str) -> Path:
+        path = self.tmp / name
+        path.write_text(text)
+        return path
+
+    def start_motorsim(self, *sets: str, shared_host: bool = True, truth: bool = True) -> Proc:
+        args = [exe("exo-motorsim"), "--config", str(ROOT / "config" / "motorsim.toml")]
+        if shared_host:
+            args += ["--config", str(ROOT / "config" / "shared-host-motorsim.toml")]
+        args += ["--config", str(self.sim_overlay), "--stats", str(self.stats)]
+        if truth:
+            args += ["--truth", str(self.truth)]
+        for s in sets:
+            args += ["--set", s]
+        proc = Proc(args, self.bus.child_env())
+        self.procs.append(proc)
+        proc.wait_for("ready on")
+        return proc
+
+    def start_daemon(self, *args: str, overlays: tuple[Path, ...] = (), shared_host: bool = True,
+                     notify: bool = True, watchdog_usec: int | None = None, wait_ready: bool = True) -> Proc:
+        cmd = [exe("exoctld"), "--config", str(CONFIG)]
+        if shared_host:
+            cmd += ["--config", str(ROOT / "config" / "shared-host.toml")]
+        cmd += ["--config", str(self.daemon_overlay)]
+        for o in overlays:
+            cmd += ["--config", str(o)]
+        cmd += ["--mcap", str(self.mcap), *args]
+        extra: dict[str, str] = {}
+        if notify:
+            self.notify = NotifyListener(self.tmp / "notify.sock")
+            extra["NOTIFY_SOCKET"] = str(self.tmp / "notify.sock")
+        if watchdog_usec:
+            extra["WATCHDOG_USEC"] = str(watchdog_usec)
+        proc = Proc(cmd, self.bus.child_env(**extra))
+        self.procs.append(proc)
+        if wait_ready and notify:
+            self.notify.wait_for("READY=1", 20.0)
+        return proc
+
+    def client(self):
+        from exoctl.zenoh_link import Client
+
+        return Client("leg1", [self.endpoint], timeout_s=3.0)
+
+    def cli(self, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+        return subprocess.run([exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint,
+                               *args[1:]], capture_output=True, text=True, timeout=timeout_s, env=self.bus.child_env())
+
+    def close(self) -> None:
+        for p in self.procs:
+            try:
+                p.stop(10)
+            except Exception:
+                p.kill()
+        if self.notify is not None:
+            self.notify.close()

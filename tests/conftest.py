@@ -55,3 +55,12 @@ def procs():
             p.stop(5)
         except Exception:
             p.kill()
+
+
+@pytest.fixture
+def rig(bus, tmp_path):
+    from busutil import Rig
+
+    r = Rig(bus, tmp_path)
+    yield r
+    r.close()

@@ -210,7 +210,9 @@ class Daemon:
         self.fault = verdict
         self.faults.append({"t_s": round(self._t_s, 6), "cause": verdict.cause, "kind": verdict.kind})
         self.pipeline.hold(self._q)
-        self._stop_phase = None
+        # torque is off now; a shutdown under way only has its ramp left to finish
+        self._stop_phase = "ramp" if self._ramp_then == "exit" else None
+        self._ramp_t0 = self._t_s
         self._set_mode(kind, verdict.cause)
         self.notifier.notify(f"STATUS={kind}: {verdict.cause}")
 
@@ -308,15 +310,19 @@ class Daemon:
         req.answer(True, changed=changed, restart_needed=needs_restart)
 
     def _begin_stop(self, t_s: float, then: str) -> None:
-        """Blend to standing if walking (bounded), then ramp the torque to zero."""
+        """Blend to standing if walking (bounded), then ramp the torque to zero.
+
+        t_s is control time (the blend's); the bound and the ramp run on loop time,
+        which never stops (control time does, on stale feedback)."""
         self._ramp_then = then
+        now = self._t_s
         if self.pipeline.walking and self.mode in ("passive", "active", "stopping"):
             self.pipeline.stop(t_s)
             self._stop_phase = "blend"
-            self._stop_deadline = t_s + self.cfg.gait.stop_s + 2.0
+            self._stop_deadline = now + self.cfg.gait.stop_s + 2.0
         else:
             self._stop_phase = "ramp"
-            self._ramp_t0 = t_s
+            self._ramp_t0 = now
 
     def _errors(self) -> list[int]:
         return [ch.feedback.error for ch in self.motors.ordered] if self.motors else [0, 0]
@@ -401,13 +407,13 @@ class Daemon:
 
         finished = False
         if self._stop_phase == "blend" and mode not in ("fault", "estop"):
-            if self.pipeline.stop_settled(t_s) or t_s >= self._stop_deadline:
+            if self.pipeline.stop_settled(t_s) or t_loop_s >= self._stop_deadline:
                 self._stop_phase = "ramp"
-                self._ramp_t0 = t_s
+                self._ramp_t0 = t_loop_s
         scale = 1.0
         if self._stop_phase == "ramp":
             ramp = self.cfg.safety.ramp_down_s
-            scale = max(0.0, 1.0 - (t_s - self._ramp_t0) / ramp) if ramp > 0 else 0.0
+            scale = max(0.0, 1.0 - (t_loop_s - self._ramp_t0) / ramp) if ramp > 0 else 0.0
             if scale == 0.0:
                 self._stop_phase = None
                 if self._ramp_then == "exit":

@@ -61,11 +61,16 @@ def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -
             "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start"}
 
 
-def steady_mask(t_s: np.ndarray, lateness_us: np.ndarray, settle_s: float = 0.2, gap_s: float = 0.003) -> np.ndarray:
-    """Cycles not within settle_s after the loop was paused (a late wake or a gap)."""
+def steady_mask(t_s: np.ndarray, lateness_us: np.ndarray, settle_s: float = 0.3, gap_s: float = 0.003,
+                stale: np.ndarray | None = None) -> np.ndarray:
+    """Cycles not within settle_s after a pause of this host: the loop's (a late wake
+    or a gap) or the drivers' (stale feedback)."""
     disturbed = np.zeros(len(t_s), dtype=bool)
     gaps = np.diff(np.r_[t_s[0], t_s]) > gap_s
-    starts = np.where(gaps | (lateness_us > gap_s * 1e6))[0]
+    events = gaps | (lateness_us > gap_s * 1e6)
+    if stale is not None:
+        events |= stale
+    starts = np.where(events)[0]
     for i in starts:
         end = np.searchsorted(t_s, t_s[i] + settle_s)
         disturbed[i:end] = True
@@ -89,8 +94,12 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
         sim_cfgs.append(str(root / "shared-host-motorsim.toml"))
         daemon_cfgs.append(str(root / "shared-host.toml"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # The patient stops pushing a second before the session ends: releasing the light
+    # exoskeleton-only leg against a pure torque source would fling it (a velocity fault).
+    options = {"end_s": max(1.0, duration_s - 1.0)} if scenario in ("paper-eq32", "paper-eq33", "step") else {}
     sim_args = [_bin("exo-motorsim"), *sum((["--config", c] for c in sim_cfgs), []),
                 "--set", f"patient.scenario={scenario}", "--set", f"patient.seed={seed}", "--set", "truth.zenoh=true",
+                "--set", f"patient.options={json.dumps(options)}",
                 "--truth", str(out / "truth.mcap"), "--stats", str(out / "motorsim-stats.json")]
     daemon_args = [_bin("exoctld"), *sum((["--config", c] for c in daemon_cfgs), []), "--autostart",
                    "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap")]
@@ -155,7 +164,7 @@ def report(out: Path, cfg: ExoConfig, scenario: str, duration_s: float, seed: in
     status = _final_status(out / "exoctld.mcap") or {}
     loop = status.get("loop", {})
     walk = session.walking
-    steady = steady_mask(session.t_s, session.lateness_us) & walk
+    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & walk
     err = session.q_r - session.q
     ref = reference_run(cfg, scenario, duration_s, seed)
     metrics: dict[str, Any] = {

@@ -33,10 +33,11 @@ class PaperEq32:
 
     BLOCK = 4096
 
-    def __init__(self, seed: int = 0, sample_s: float = 1e-3, joint: int = 0) -> None:
+    def __init__(self, seed: int = 0, sample_s: float = 1e-3, joint: int = 0, end_s: float = math.inf) -> None:
         self.seed = seed
         self.sample_s = sample_s
         self.joint = joint
+        self.end_s = end_s
         self._blocks: dict[int, np.ndarray] = {}
 
     def noise(self, index: int) -> float:
@@ -53,6 +54,8 @@ class PaperEq32:
         return float(values[offset])
 
     def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
+        if t_s >= self.end_s:
+            return 0.0, 0.0
         index = int(math.floor(t_s / self.sample_s + 1e-9))
         value = 3.0 * math.cos(2.0 * t_s) + (self.noise(index) if index >= 0 else 0.0)
         return (value, 0.0) if self.joint == 0 else (0.0, value)
@@ -60,12 +63,13 @@ class PaperEq32:
 
 @dataclass(frozen=True)
 class PaperEq33:
-    """Eq. 33 from `start_s` on: f1 = 3cos t + 2sin 2t + sin t, f2 = 3cos t + sin 2t + 2sin t."""
+    """Eq. 33 from `start_s` (until `end_s`): f1 = 3cos t + 2sin 2t + sin t, f2 = 3cos t + sin 2t + 2sin t."""
 
     start_s: float = 5.0
+    end_s: float = math.inf
 
     def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
-        if t_s < self.start_s:
+        if t_s < self.start_s or t_s >= self.end_s:
             return 0.0, 0.0
         c = 3.0 * math.cos(t_s)
         s1 = math.sin(t_s)

@@ -38,6 +38,7 @@ class Session:
     lateness_us: np.ndarray
     work_us: np.ndarray
     events: list[dict[str, Any]] = field(default_factory=list)
+    stale: np.ndarray | None = None  # cycles without fresh feedback
 
     @property
     def walking(self) -> np.ndarray:
@@ -67,7 +68,8 @@ def load_session(paths: Iterable[str | Path]) -> Session:
                    tau_sent=arr("tau_sent_nm"), tau_hat=arr("tau_ext_hat_nm"),
                    k_hat=arr("k_hat_nm") if "k_hat_nm" in rows[0] else np.zeros((len(rows), 2)),
                    lateness_us=np.array([r["timing"]["lateness_us"] for r in rows]),
-                   work_us=np.array([r["timing"]["work_us"] for r in rows]), events=events)
+                   work_us=np.array([r["timing"]["work_us"] for r in rows]), events=events,
+                   stale=np.array([bool(r.get("stale", False)) for r in rows]))
 
 
 @dataclass

@@ -1,0 +1,267 @@
+"""exoctld hardware-in-the-loop: the real daemon and the real emulator on the real bus.
+
+These machines pause whole processes for up to ~100 ms (a shared, virtualised host),
+so the rigs run with config/shared-host*.toml unless a test is about the defaults;
+tracking is compared away from those pauses (demo.steady_mask) with the offline
+simulator run on the same scenario over the same bus model.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from busutil import Client as CanClient
+from conftest import CONFIG, ROOT, exe
+from exoctl.config import load_config
+from exoctl.demo import reference_run, steady_mask
+from exoctl.mcaplog import is_complete, read_messages
+from exoctl.protocol import AK80_9, ENTER_MOTOR_MODE, lsb
+from exoctl.score import load_session, load_truth, score
+
+T_LSB = lsb(-18.0, 18.0, 12)
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """The offline simulator on the rigs' scenario (paper-eq33 from 5 s), 12 s."""
+    cfg = load_config([CONFIG, ROOT / "config" / "shared-host.toml"])
+    return reference_run(cfg, "paper-eq33", 12.0, 0)
+
+
+def wait_exit(proc, timeout_s: float) -> int:
+    proc.p.wait(timeout_s)
+    for t in proc._threads:
+        t.join(2)
+    return proc.p.returncode
+
+
+def test_walks_estimates_and_stops_safely(rig, reference) -> None:
+    # the patient stops pushing before the session ends (see demo.py: a pure torque
+    # source would fling the released light leg)
+    sim = rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"end_s": 11.0}')
+    d = rig.start_daemon("--autostart", "--duration", "12", watchdog_usec=400_000)
+    assert wait_exit(d, 40) == 0, d.stderr
+    assert rig.notify.count("STOPPING=1") == 1
+    assert rig.notify.count("WATCHDOG=1") >= 20  # every 0.2 s from the loop
+    assert sim.stop() == 0
+    stats = json.loads(rig.stats.read_text())
+    assert not stats["drivers"]["hip"]["enabled"] and not stats["drivers"]["knee"]["enabled"]  # exit motor mode
+    assert is_complete(rig.mcap)
+    session = load_session([rig.mcap])
+    s = score(session, load_truth(rig.truth))
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    assert not any("→ fault" in e for e in events), events
+    assert s["walking_cycles"] > 8_000, (s, events)
+    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & session.walking
+    assert steady.sum() > 500
+    err = session.q_r - session.q
+    rms_steady = np.sqrt(np.mean(err[steady] ** 2, axis=0))
+    for j in (0, 1):
+        assert rms_steady[j] <= 2.0 * reference["tracking_rmse_rad"][j], (rms_steady, reference)
+        assert s["tracking_max_rad"][j] < 0.35  # never near the tracking limit
+        assert s["estimation_rmse_nm"][j] < 0.4, s  # the patient's 3-6 N·m, seen through the motors
+    # The last commands were zero torque, then exit motor mode: the leg hangs free.
+    truth = load_truth(rig.truth)
+    after = truth.stamp_ns > session.stamp_ns[-1] + int(5e6)
+    assert after.sum() > 10 and np.abs(truth.tau_motor[after]).max() <= T_LSB
+
+
+def test_sigterm_while_walking_is_a_safe_stop(rig) -> None:
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart")
+    time.sleep(3.0)
+    t_term = time.monotonic()
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 20) == 0, d.stderr
+    took = time.monotonic() - t_term
+    assert took < 3.0 + 2.0 + 3.0  # stop blend (3 s) + ramp + release, on a busy host
+    assert sim.stop() == 0
+    assert is_complete(rig.mcap)
+    session = load_session([rig.mcap])
+    assert "stopping" in session.mode
+    assert np.abs(session.tau_sent[-1]).max() <= T_LSB  # ramped to zero before release
+    ramp = np.abs(session.tau_sent[-40:]).max(axis=1)
+    assert ramp[0] >= ramp[-1]
+    stats = json.loads(rig.stats.read_text())
+    assert not stats["drivers"]["hip"]["enabled"]
+
+
+def first_fault(mcap) -> tuple[int, str]:
+    for _, log_ns, m in read_messages(mcap, {"/exo/events"}):
+        if "→ fault" in m["message"]:
+            return log_ns, m["message"]
+    raise AssertionError("no fault event")
+
+
+def assert_no_torque_after(mcap, t_ns: int) -> None:
+    after = [m for _, log_ns, m in read_messages(mcap, {"/exo/cycle"}) if log_ns > t_ns]
+    assert after, "no cycles after the fault"
+    assert max(abs(v) for m in after for v in m["tau_sent_nm"]) <= T_LSB
+
+
+@pytest.mark.parametrize("how", ["killed", "silenced"])
+def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
+    timeout = rig.overlay("timeout.toml", "[safety]\nfeedback_timeout_ms = 100.0\n")
+    sim = rig.start_motorsim("patient.scenario=none", "faults.signal_silence_s=3.0")
+    d = rig.start_daemon("--autostart", overlays=(timeout,))
+    time.sleep(2.0)
+    t_lost = time.time_ns()
+    if how == "killed":
+        sim.kill()
+    else:
+        sim.signal(signal.SIGUSR1)
+    time.sleep(1.0)
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 20) == 0
+    t_fault, message = first_fault(rig.mcap)
+    assert "feedback timeout" in message
+    delay_ms = (t_fault - t_lost) / 1e6
+    # timeout + 2 cycles, plus what a busy host may add (its pauses reach ~100 ms)
+    assert 100.0 - 5.0 <= delay_ms <= 100.0 + 2.0 + 120.0, delay_ms
+    assert_no_torque_after(rig.mcap, t_fault)
+
+
+def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
+    sim = rig.start_motorsim("patient.scenario=none", shared_host=False)  # the real 25 ms watchdog
+    d = rig.start_daemon("--autostart")
+    time.sleep(3.0)  # walking, torque on
+    t_kill = time.time_ns()
+    d.kill()
+    time.sleep(0.5)
+    assert sim.stop() == 0
+    truth = load_truth(rig.truth)
+    before = truth.stamp_ns < t_kill
+    assert np.abs(truth.tau_motor[before][-100:]).max() > 0.05  # it was holding the leg up
+    late = truth.stamp_ns > t_kill + int(35e6)  # 25 ms watchdog + the frame in flight + a step
+    assert late.sum() > 100 and np.abs(truth.tau_motor[late]).max() <= T_LSB
+
+
+def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None:
+    sim = rig.start_motorsim("patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}')
+    d = rig.start_daemon("--autostart", "--duration", "10")
+    assert wait_exit(d, 40) == 0, d.stderr
+    sim.stop()
+    stats = json.loads(rig.stats.read_text())
+    assert stats["faults"]["replies_dropped"] > 1000
+    session = load_session([rig.mcap])
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    assert set(session.mode) <= {"idle", "active", "stopping"}, events  # no fault
+    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & session.walking
+    err = session.q_r - session.q
+    rms = np.sqrt(np.mean(err[steady] ** 2, axis=0))
+    for j in (0, 1):
+        assert rms[j] <= 2.0 * 2.0 * reference["tracking_rmse_rad"][j], rms  # within 2× of nominal (≤ 2× offline)
+
+
+def test_a_limit_breach_faults_with_its_cause(rig) -> None:
+    limit = rig.overlay("limit.toml", "[safety]\nposition_max_rad = [0.9, 0.35]\n")
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart", overlays=(limit,))
+    deadline = time.monotonic() + 20
+    with rig.client() as c:
+        while time.monotonic() < deadline:
+            st = c.status()
+            if st and st["mode"] == "fault":
+                break
+            time.sleep(0.2)
+        assert st["fault"]["kind"] == "position" and "knee" in st["fault"]["cause"], st["fault"]
+        r = c.command("start")
+        assert not r["ok"] and "reset first" in r["error"]  # latched
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 20) == 0
+    t_fault, message = first_fault(rig.mcap)
+    assert "position limit: knee" in message
+    assert_no_torque_after(rig.mcap, t_fault)
+
+
+def listen_frames(bus, seconds: float) -> list:
+    client = CanClient(bus)
+    frames = []
+    deadline = time.monotonic() + seconds
+    try:
+        while time.monotonic() < deadline:
+            msg = client.link.recv(0.05)
+            if msg is not None:
+                frames.append(msg)
+    finally:
+        client.close()
+    return frames
+
+
+def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
+    import threading
+
+    bad = rig.overlay("bad.toml", "[admittance]\nkd = [100.0, -5.0]\n")
+    frames: list = []
+    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, 3.0)))
+    listener.start()
+    time.sleep(0.3)
+    r = subprocess.run([exe("exoctld"), "--config", str(CONFIG), "--config", str(bad), "--autostart"],
+                       capture_output=True, text=True, timeout=30, env=rig.bus.child_env())
+    listener.join()
+    assert r.returncode == 2
+    assert "admittance.kd[1]: must be > 0" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert frames == []
+
+
+def test_no_motors_exits_1_naming_bus_and_ids_without_torque(rig) -> None:
+    import threading
+
+    short = rig.overlay("short.toml", "[safety]\nstart_timeout_s = 1.0\n")
+    frames: list = []
+    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, 3.5)))
+    listener.start()
+    time.sleep(0.3)
+    r = subprocess.run([exe("exoctld"), "--config", str(CONFIG), "--config", str(rig.daemon_overlay),
+                        "--config", str(short), "--autostart"], capture_output=True, text=True, timeout=30,
+                       env=rig.bus.child_env())
+    listener.join()
+    assert r.returncode == 1
+    assert "no reply from hip (id 1), knee (id 2)" in r.stderr and rig.bus.settings().channel in r.stderr
+    assert frames and all(bytes(f.data) == ENTER_MOTOR_MODE for f in frames)  # asked, never commanded
+
+
+def test_sighup_reloads_the_live_parameters(rig) -> None:
+    live = rig.overlay("live.toml", "[gait]\nspeed = 1.0\n")
+    rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon(overlays=(live,))
+    live.write_text("[gait]\nspeed = 1.5\n[admittance]\nkd = [80.0, 90.0]\n")
+    d.signal(signal.SIGHUP)
+    with rig.client() as c:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            p = c.params()["params"]
+            if p["gait.speed"] == 1.5:
+                break
+            time.sleep(0.2)
+        assert p["gait.speed"] == 1.5 and p["admittance.kd"] == [80.0, 90.0]
+    # a broken file on reload is refused and changes nothing
+    live.write_text("[gait]\nspeed = 9.0\n")
+    d.signal(signal.SIGHUP)
+    time.sleep(1.0)
+    with rig.client() as c:
+        assert c.params("gait.speed")["params"]["gait.speed"] == 1.5
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 20) == 0
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    assert any("reloaded" in e for e in events) and any("reload refused" in e and "gait.speed" in e for e in events)
+
+
+def test_systemd_unit_verifies(tmp_path) -> None:
+    import shutil
+
+    if shutil.which("systemd-analyze") is None:
+        pytest.skip("no systemd-analyze on this machine")
+    unit = (ROOT / "config" / "exoctld.service").read_text()
+    assert "Type=notify" in unit and "WatchdogSec=" in unit and "Restart=on-failure" in unit
+    assert "LimitRTPRIO=" in unit
+    local = tmp_path / "exoctld.service"
+    local.write_text(unit.replace("/opt/exoctl/.venv/bin/exoctld", exe("exoctld")))
+    r = subprocess.run(["systemd-analyze", "verify", str(local)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
