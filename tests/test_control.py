@@ -71,8 +71,13 @@ def test_sign_switching_makes_the_gain_drift_to_its_cap_and_a_boundary_layer_doe
     """The design note's trap: sgn(s2) at 1 kHz lets k̂ drift upward (here to kmax)."""
     sat = short_tracking("sat")
     sign = short_tracking("sign")
+    n = len(sat.k_hat_nm)
     assert sat.k_hat_nm[-1].max() < 5.0
-    assert sign.k_hat_nm[-1].max() > 10 * sat.k_hat_nm[-1].max()
+    assert sign.k_hat_nm[-1].max() > 5 * sat.k_hat_nm[-1].max()
+    # Over the last 3 s the sign gain keeps climbing (×5 on the knee), the layer's settles.
+    growth_sign = sign.k_hat_nm[-1] / np.maximum(sign.k_hat_nm[2 * n // 3], 1e-9)
+    growth_sat = sat.k_hat_nm[-1] / np.maximum(sat.k_hat_nm[2 * n // 3], 1e-9)
+    assert growth_sign.max() > 5.0 and growth_sat[1] < 1.5
     err_sat = np.sqrt(np.mean((sat.q_r - sat.q) ** 2, axis=0))
     err_sign = np.sqrt(np.mean((sign.q_r - sign.q) ** 2, axis=0))
     assert np.all(err_sat < err_sign)

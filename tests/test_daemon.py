@@ -27,11 +27,18 @@ T_LSB = lsb(-18.0, 18.0, 12)
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def reference():
-    """The offline simulator on the rigs' scenario (paper-eq33 from 5 s), 12 s."""
-    cfg = load_config([CONFIG, ROOT / "config" / "shared-host.toml"])
-    return reference_run(cfg, "paper-eq33", 12.0, 0)
+_REFERENCES: dict[int, dict] = {}
+
+
+@pytest.fixture
+def reference(rig):
+    """The offline simulator on the rigs' scenario (paper-eq33 from 5 s), 12 s, at the
+    rig's control rate and over the same bus model."""
+    cfg = load_config(rig.config_paths())
+    key = cfg.loop.period_us
+    if key not in _REFERENCES:
+        _REFERENCES[key] = reference_run(cfg, "paper-eq33", 12.0, 0)
+    return _REFERENCES[key]
 
 
 def wait_exit(proc, timeout_s: float) -> int:
@@ -42,6 +49,7 @@ def wait_exit(proc, timeout_s: float) -> int:
 
 
 def test_walks_estimates_and_stops_safely(rig, reference) -> None:
+    rig.require_steady_loop()
     # the patient stops pushing before the session ends (see demo.py: a pure torque
     # source would fling the released light leg)
     sim = rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"end_s": 11.0}')
@@ -57,7 +65,8 @@ def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     s = score(session, load_truth(rig.truth))
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert not any("→ fault" in e for e in events), events
-    assert s["walking_cycles"] > 8_000, (s, events)
+    period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
+    assert s["walking_cycles"] > 0.8 * 12.0 / period_s, (s, events)  # 12 s of walking at the loop rate
     steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & session.walking
     assert steady.sum() > 500
     err = session.q_r - session.q
@@ -139,16 +148,19 @@ def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
     before = truth.stamp_ns < t_kill
     assert np.abs(truth.tau_motor[before][-100:]).max() > 0.05  # it was holding the leg up
     late = truth.stamp_ns > t_kill + int(35e6)  # 25 ms watchdog + the frame in flight + a step
-    assert late.sum() > 100 and np.abs(truth.tau_motor[late]).max() <= T_LSB
+    assert late.sum() >= 10 and np.abs(truth.tau_motor[late]).max() <= T_LSB
 
 
 def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None:
+    rig.require_steady_loop()
     sim = rig.start_motorsim("patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}')
     d = rig.start_daemon("--autostart", "--duration", "10")
     assert wait_exit(d, 40) == 0, d.stderr
     sim.stop()
     stats = json.loads(rig.stats.read_text())
-    assert stats["faults"]["replies_dropped"] > 1000
+    dropped = stats["faults"]["replies_dropped"]
+    built = stats["drivers"]["hip"]["replies"] + stats["drivers"]["knee"]["replies"]  # dropped ones too
+    assert dropped > 500 and dropped / built == pytest.approx(0.1, abs=0.02)
     session = load_session([rig.mcap])
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert set(session.mode) <= {"idle", "active", "stopping"}, events  # no fault

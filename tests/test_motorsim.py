@@ -112,25 +112,27 @@ def test_watchdog_zeroes_torque_within_timeout_and_one_frame(bus, procs, client)
     procs.append(start_motorsim(bus, "patient.scenario=none"))
     client.enter(1)
     for _ in range(50):
-        r = client.torque(1, 3.0)
         time.sleep(0.002)
+        t_last = time.monotonic()  # the last command leaves now
+        r = client.torque(1, 3.0)
     assert r.torque_nm == pytest.approx(3.0, abs=T_LSB)
-    t_last = time.monotonic()
-    pings = []  # (sent s after the last command, torque in the reply)
+    pings = []  # (sent, answered: s after the last command, torque in the reply)
     while time.monotonic() - t_last < 0.08:
         sent = time.monotonic() - t_last
-        r = client.exchange(1, ENTER_MOTOR_MODE, 0.05)  # a ping: no command
-        if r is not None:
-            pings.append((sent, r.torque_nm))
+        client.send(1, ENTER_MOTOR_MODE)  # a ping: no command
+        for t_rx, r in client.replies(0.05):
+            if r.motor_id == 1:
+                pings.append((sent, t_rx - t_last, r.torque_nm))
+                break
         time.sleep(0.001)
-    first_zero = next(i for i, (_, tau) in enumerate(pings) if abs(tau) <= T_LSB)
-    assert first_zero > 0
-    # still on until the timeout (the ping before the first zero was answered with torque) ...
-    assert pings[first_zero - 1][0] >= 0.015
-    assert all(abs(tau - 3.0) <= T_LSB for _, tau in pings[:first_zero])
+    first_zero = next(i for i, (_, _, tau) in enumerate(pings) if abs(tau) <= T_LSB)
+    # still on until the timeout: a ping answered before 25 ms was handled before it ...
+    early = [tau for _, t_rx, tau in pings if t_rx < 0.024]
+    assert len(early) >= 3 and all(abs(tau - 3.0) <= T_LSB for tau in early), [(round(a * 1e3, 2), round(b * 1e3, 2), round(c, 2)) for a, b, c in pings]
+    assert all(abs(tau - 3.0) <= T_LSB for _, _, tau in pings[:first_zero])
     # ... and off within the timeout plus a frame (send times: the latency only delays replies)
     assert pings[first_zero][0] <= 0.025 + 0.015, pings[first_zero]
-    assert all(abs(tau) <= T_LSB for _, tau in pings[first_zero:])
+    assert all(abs(tau) <= T_LSB for _, _, tau in pings[first_zero:])
     r = client.torque(1, 2.0)  # the next command applies torque again
     r = client.torque(1, 2.0)
     assert r.torque_nm == pytest.approx(2.0, abs=T_LSB)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import logging
 import math
 import os
@@ -67,8 +68,10 @@ class Daemon:
 
     def __init__(self, cfg: ExoConfig, autostart: bool = False, duration_s: float | None = None,
                  log_dir: str | None = None, mcap_path: str | None = None,
-                 publisher_factory: Callable[["Daemon"], Publisher | None] | None = None) -> None:
+                 publisher_factory: Callable[["Daemon"], Publisher | None] | None = None,
+                 stats_path: str | None = None) -> None:
         self.cfg = cfg
+        self.stats_path = stats_path
         self.autostart = autostart
         self.duration_s = duration_s
         self.period_s = cfg.loop.period_us * 1e-6
@@ -180,6 +183,10 @@ class Daemon:
                 log.warning("closing: %s", exc)
         self._close_bus()
         lat, work = summary["lateness_us"], summary["work_us"]
+        if self.stats_path:
+            stats = {**summary, "stale_cycles": self.stale_cycles, "exit_code": self.exit_code,
+                     "telemetry": self.telemetry.stats() if self.telemetry else None}
+            Path(self.stats_path).write_text(json.dumps(stats, indent=2) + "\n")
         log.info("loop: %d cycles, %d overruns, %d skipped; lateness p50 %.0f / p99 %.0f / max %.0f µs; "
                  "work p50 %.0f / p99 %.0f / max %.0f µs", summary["cycles"], summary["overruns"],
                  summary["skipped"], lat["p50"], lat["p99"], lat["max"], work["p50"], work["p99"], work["max"])
@@ -499,6 +506,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--log-dir", help="MCAP folder (default: [telemetry] log_dir)")
     ap.add_argument("--mcap", help="record to exactly this MCAP file")
     ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (MCAP only)")
+    ap.add_argument("--no-mcap", action="store_true", help="no MCAP record")
+    ap.add_argument("--stats", help="write the loop's final timing statistics to this JSON file")
     ap.add_argument("-v", "--verbose", action="store_true")
     ap.add_argument("--version", action="version", version=f"exoctld {__version__}")
     return ap.parse_args(argv)
@@ -517,6 +526,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         print("exoctld: --duration must be a positive number of seconds", file=sys.stderr)
         return 2
+    if args.no_mcap:
+        cfg = replace(cfg, telemetry=replace(cfg.telemetry, mcap=False))
     # A background thread holding the GIL must not delay the loop's wake-up by the
     # default 5 ms switch interval.
     sys.setswitchinterval(2e-4)
@@ -527,7 +538,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         factory = daemon_publisher_factory
     daemon = Daemon(cfg, autostart=args.autostart, duration_s=args.duration, log_dir=args.log_dir,
-                    mcap_path=args.mcap, publisher_factory=factory)
+                    mcap_path=args.mcap, publisher_factory=factory, stats_path=args.stats)
 
     def on_term(signum: int, frame: Any) -> None:
         daemon.requests.put(Request("shutdown", by=signal.Signals(signum).name))

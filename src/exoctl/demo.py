@@ -61,11 +61,14 @@ def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -
             "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start"}
 
 
-def steady_mask(t_s: np.ndarray, lateness_us: np.ndarray, settle_s: float = 0.3, gap_s: float = 0.003,
+def steady_mask(t_s: np.ndarray, lateness_us: np.ndarray, settle_s: float = 0.3, gap_s: float | None = None,
                 stale: np.ndarray | None = None) -> np.ndarray:
     """Cycles not within settle_s after a pause of this host: the loop's (a late wake
-    or a gap) or the drivers' (stale feedback)."""
+    or a gap longer than gap_s, default 3 ms or 2.5 periods) or the drivers' (stale feedback)."""
     disturbed = np.zeros(len(t_s), dtype=bool)
+    if gap_s is None:
+        period_s = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
+        gap_s = max(0.003, 2.5 * period_s)
     gaps = np.diff(np.r_[t_s[0], t_s]) > gap_s
     events = gaps | (lateness_us > gap_s * 1e6)
     if stale is not None:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import getpass
 import json
-import math
 import signal
 import socket
 import sys
@@ -347,7 +346,7 @@ def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int
               "duration_s": float(session.t_s[-1] - session.t_s[0]) if len(session.t_s) > 1 else 0.0,
               "modes": sorted(set(session.mode)),
               "faults": [e["message"] for e in session.events if "→ fault" in e["message"] or "→ estop" in e["message"]],
-              "sequence_gaps": int((abs(session.seq[1:] - session.seq[:-1] - 1) > 0).sum()) if len(session.seq) > 1 else 0})
+              "sequence_gaps": sequence_gaps(session.seq)})
     out.mkdir(parents=True, exist_ok=True)
     figs = tracking_figures({"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r,
                                          "q": session.q}}, out)
@@ -376,5 +375,12 @@ def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int
     return EXIT_OK
 
 
-def finite(x: float) -> bool:
-    return math.isfinite(x)
+def sequence_gaps(seq: Any) -> int:
+    """Breaks in a cycle-number stream that steps by its decimation (its usual step)."""
+    import numpy as np
+
+    if len(seq) < 2:
+        return 0
+    steps = np.diff(np.asarray(seq, dtype=np.int64))
+    usual = int(np.median(steps))
+    return int((steps != usual).sum())

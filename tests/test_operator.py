@@ -1,0 +1,286 @@
+"""The operator's interfaces end to end: exo-motorsim, exoctld and the `exoctl` CLI as
+separate processes, Zenoh on loopback, the record on disk.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from busutil import free_tcp_port
+from conftest import CONFIG, exe
+from exoctl.config import load_config
+from exoctl.mcaplog import is_complete, read_messages
+from exoctl.protocol import lsb
+from exoctl.score import load_session
+
+T_LSB = lsb(-18.0, 18.0, 12)
+pytestmark = pytest.mark.slow
+
+
+def wait_exit(proc, timeout_s: float) -> int:
+    proc.p.wait(timeout_s)
+    for t in proc._threads:
+        t.join(2)
+    return proc.p.returncode
+
+
+def wait_mode(rig, mode: str, timeout_s: float = 20.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    st: dict = {}
+    with rig.client() as c:
+        while time.monotonic() < deadline:
+            st = c.status() or {}
+            if st.get("mode") == mode:
+                return st
+            time.sleep(0.1)
+    raise AssertionError(f"daemon not in {mode} within {timeout_s} s: {st.get('mode')}")
+
+
+class TelemetryTap:
+    """Every exo/<robot>/telemetry sample, as the test's own Zenoh peer receives it."""
+
+    def __init__(self, rig) -> None:
+        self.client = rig.client()
+        self.samples: list[bytes] = []
+        self._lock = threading.Lock()
+        self._sub = self.client.subscribe("exo/leg1/telemetry", self._on)
+
+    def _on(self, _key: str, payload: bytes) -> None:
+        with self._lock:
+            self.samples.append(payload)
+
+    def close(self) -> list[dict]:
+        time.sleep(0.3)
+        self._sub.undeclare()
+        self.client.close()
+        return [json.loads(p) for p in self.samples]
+
+
+def gait_speed(t_s: np.ndarray, q_d: np.ndarray) -> float:
+    """The cadence factor of a window of q_d: the speed and phase at which eq. 31
+    (amplitude 1) fits it best (its period, ~29 s, is longer than any window)."""
+    from exoctl.gait import PAPER_HIP, PAPER_KNEE
+
+    pick = np.linspace(0, len(t_s) - 1, 80).astype(int)
+    t, q = t_s[pick] - t_s[0], q_d[pick]
+
+    def model(series, phase):
+        out = np.full(phase.shape, series.a0)
+        for w, a, b in series.terms:
+            out += a * np.cos(w * phase) + b * np.sin(w * phase)
+        return out
+
+    speeds = np.linspace(0.7, 2.0, 131)
+    phase0 = np.linspace(0.0, 80.0, 1601)
+    best = (np.inf, 0.0)
+    for v in speeds:
+        phase = phase0[:, None] + v * t[None, :]
+        err = ((model(PAPER_HIP, phase) - q[:, 0]) ** 2 + (model(PAPER_KNEE, phase) - q[:, 1]) ** 2).sum(axis=1)
+        if err.min() < best[0]:
+            best = (float(err.min()), float(v))
+    return best[1]
+
+
+def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
+    rig.require_steady_loop()
+    # A constant patient torque once walking: the admittance offset is −τ/K_d, so a
+    # new K_d shows up in q_r − q_d; a new cadence shows up in q̇_d.
+    sim = rig.start_motorsim("patient.scenario=step", "truth.zenoh=true", 'patient.options={"torque_nm": [2.0, 1.0], "start_s": 4.0}')
+    d = rig.start_daemon("--autostart")
+    tap = TelemetryTap(rig)
+    wait_mode(rig, "active")
+    time.sleep(7.5)  # the start blend (3 s), steady walking, the patient pushing from 4 s
+    recorder = subprocess.Popen([exe("exoctl"), "--config", str(CONFIG), "record", "--connect", rig.endpoint,
+                                 "--out", str(tmp_path / "rec.mcap"), "--duration", "4"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=rig.bus.child_env())
+    time.sleep(1.5)
+    r = rig.cli("set", "admittance.kd=50,50", "gait.speed=1.2")
+    assert r.returncode == 0, r.stderr
+    assert "admittance.kd = [50.0, 50.0]" in r.stdout and "gait.speed = 1.2" in r.stdout
+    g = rig.cli("get", "admittance.kd", "--json")
+    assert g.returncode == 0 and json.loads(g.stdout) == {"admittance.kd": [50.0, 50.0]}
+    mon = rig.cli("monitor", "--duration", "1.5", "--json")
+    assert mon.returncode == 0, mon.stderr
+    frames = [json.loads(line) for line in mon.stdout.splitlines()]
+    assert len(frames) >= 5 and frames[-1]["telemetry"]["mode"] == "active" and frames[-1]["truth"] is not None
+    time.sleep(7.0)  # the speed quintic (2 s) and the admittance settle
+    rec_out, rec_err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, rec_err
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 30) == 0, d.stderr
+    sim.stop()
+    tel = tap.close()
+
+    # the stream has every cycle at the configured rate (decimation 1 by default; on a
+    # single-CPU host the rig decimates): sequence numbers step by the decimation
+    cfg = load_config(rig.config_paths())
+    dec = cfg.telemetry.decimation
+    rate_hz = 1e6 / cfg.loop.period_us / dec
+    seq = np.array([m["seq"] for m in tel])
+    assert len(seq) > 15.0 * rate_hz and np.all(np.diff(seq) == dec), np.flatnonzero(np.diff(seq) != dec)[:5]
+
+    events = [(log_ns, m["message"]) for _, log_ns, m in read_messages(rig.mcap, {"/exo/events"})]
+    t_set = next(ns for ns, msg in events if "parameters set by" in msg and "admittance.kd" in msg)
+    stamp = np.array([m["stamp_ns"] for m in tel])
+    q_d = np.array([m["q_d_rad"] for m in tel])
+    q_r = np.array([m["q_r_rad"] for m in tel])
+    tau_hat = np.array([m["tau_ext_hat_nm"] for m in tel])
+    walking = np.array([m["mode"] == "active" for m in tel])
+    s = (stamp - t_set) / 1e9
+    before = walking & (s > -4.0) & (s < 0.0)
+    after = walking & (s > 3.5) & (s < 6.5)
+    assert before.sum() > 3.0 * rate_hz and after.sum() > 2.5 * rate_hz
+    # admittance: the offset follows −τ̂/K_d with the new K_d (hip: 2 N·m → 0.02 then 0.04 rad)
+    offset_before = np.mean(q_r[before] - q_d[before], axis=0)
+    offset_after = np.mean(q_r[after] - q_d[after], axis=0)
+    for j in (0, 1):
+        assert abs(offset_before[j]) == pytest.approx(abs(np.mean(tau_hat[before, j])) / 100.0, rel=0.3)
+        assert abs(offset_after[j]) == pytest.approx(abs(np.mean(tau_hat[after, j])) / 50.0, rel=0.3)
+    assert abs(offset_after[0]) / abs(offset_before[0]) == pytest.approx(2.0, rel=0.3)
+    # cadence: the gait's period shrinks by the speed factor
+    t_tel = np.array([m["t_ctrl_s"] for m in tel])  # the gait's clock (it waits out stale feedback)
+    long_before = walking & (s > -5.0) & (s < 0.0)
+    long_after = walking & (s > 2.5) & (s < 7.5)
+    assert gait_speed(t_tel[long_before], q_d[long_before]) == pytest.approx(1.0, abs=0.03)
+    assert gait_speed(t_tel[long_after], q_d[long_after]) == pytest.approx(1.2, abs=0.03)
+    # no jump: around the change q_r moves per cycle no more than it does while walking
+    near = walking & (np.abs(s) < 0.5)
+    step_near = np.abs(np.diff(q_r[near], axis=0)).max(axis=0)
+    step_walk = np.abs(np.diff(q_r[before], axis=0)).max(axis=0)
+    assert np.all(step_near <= 1.5 * step_walk + 1e-4), (step_near, step_walk)
+
+    # the clean stop left a complete MCAP that the mcap library reads with its summary
+    from mcap.reader import make_reader
+
+    with open(rig.mcap, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    topics = {c.topic: c for c in summary.channels.values()}
+    assert {"/exo/cycle", "/exo/joint_states", "/exo/events", "/exo/params"} <= set(topics)
+    assert summary.schemas[topics["/exo/joint_states"].schema_id].name == "foxglove.JointStates"
+    assert summary.schemas[topics["/exo/events"].schema_id].name == "foxglove.Log"
+    n_cycles = summary.statistics.channel_message_counts[topics["/exo/cycle"].id]
+    assert n_cycles == sum(1 for _ in read_messages(rig.mcap, {"/exo/cycle"})) > len(tel) - 10
+    changes = [m for _, _, m in read_messages(rig.mcap, {"/exo/params"})]
+    assert changes and "exoctl" in changes[0]["by"] and changes[0]["changed"]["admittance.kd"] == [50.0, 50.0]
+
+    # `exoctl record` took the Zenoh keys into an MCAP that `exoctl report` reads
+    assert "recorded" in rec_out
+    rep = subprocess.run([exe("exoctl"), "report", str(tmp_path / "rec.mcap"), "--out", str(tmp_path / "rep"),
+                          "--json"], capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr
+    m = json.loads(rep.stdout)
+    assert m["cycles"] > 3.0 * rate_hz and m["sequence_gaps"] == 0 and m["estimation_rmse_nm"] is not None
+
+
+BAD_SETS = [
+    # (CLI words, what the refusal names)
+    (["admittance.kd=nan,100"], "finite"),
+    (["admittance.bd=inf,20"], "finite"),
+    (["admittance.kd=-5,100"], "admittance.kd"),
+    (["admittance.md=0,0.5"], "admittance.md"),
+    (["gait.speed=5"], "gait.speed"),
+    (["gait.speed=fast"], "gait.speed"),
+    (["admittance.kd=80"], "[hip, knee]"),
+    (["admittance.kd=80,80,80"], "[hip, knee]"),
+    (["foo.bar=1"], "unknown parameter"),
+    (["mode=sprint"], "mode"),
+    (["safety.torque_max_nm=30,30"], "config file's limit"),
+    (["admittance.kd=80,80", "gait.speed=9"], "gait.speed"),  # all or nothing
+]
+BAD_RAW = [
+    (b'{"set": {"admittance.kd": [80, ', "malformed JSON"),
+    (b'{"set": {"admittance.kd": [NaN, 80]}}', "finite"),
+    (b'{"set": {"admittance.kd": [1e400, 80]}}', "finite"),
+    (b'["admittance.kd", 80]', "expected"),
+    (json.dumps({"set": {"admittance.kd": [80, 80]}, "by": "x" * 9000}).encode(), "refused"),
+    (b'{"set": {"gait.amplitude": true}}', "gait.amplitude"),
+]
+
+
+def test_bad_inputs_are_refused_with_a_reason_and_change_nothing(rig) -> None:
+    rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart")
+    wait_mode(rig, "active")
+    with rig.client() as c:
+        before = c.params()["params"]
+    for words, reason in BAD_SETS:
+        r = rig.cli("set", *words)
+        assert r.returncode in (1, 2), (words, r.returncode, r.stdout, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and reason in lines[0], (words, r.stderr)
+    with rig.client() as c:
+        for payload, reason in BAD_RAW:
+            reply = c.set_raw(payload)
+            assert reply is not None and reply["ok"] is False and reason in reply["error"], (payload[:60], reply)
+        after = c.params()["params"]
+    assert after == before
+    assert d.p.poll() is None  # still walking
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})] if rig.mcap.exists() else []
+    assert not any("parameters set" in e for e in events)
+
+
+def test_estop_zeroes_torque_in_its_first_cycle_and_latches(rig) -> None:
+    rig.require_steady_loop()
+    rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart")
+    wait_mode(rig, "active")
+    time.sleep(3.5)
+    r = rig.cli("estop")
+    assert r.returncode == 0 and "mode estop" in r.stdout, r.stderr
+    st = json.loads(rig.cli("status", "--json").stdout)
+    assert st["mode"] == "estop" and "e-stop by" in st["fault"]["cause"]
+    again = rig.cli("start")
+    assert again.returncode == 1 and "reset first" in again.stderr
+    time.sleep(0.5)
+    reset = rig.cli("reset")
+    assert reset.returncode == 0 and "mode idle" in reset.stdout, reset.stderr
+    d.signal(signal.SIGTERM)
+    assert wait_exit(d, 20) == 0
+    session = load_session([rig.mcap])
+    mode = np.array(session.mode)
+    first = int(np.flatnonzero(mode == "estop")[0])
+    assert mode[first - 1] == "active" and np.abs(session.tau_sent[first - 20:first]).max() > 0.05
+    estopped = mode == "estop"
+    assert estopped.sum() > 200
+    # zero from the first e-stop cycle on (within 2 cycles of the request reaching the loop)
+    assert np.abs(session.tau_sent[estopped]).max() <= T_LSB
+    assert np.abs(session.tau_sent[first:first + 2]).max() <= T_LSB
+
+
+def test_status_without_a_daemon_says_so_and_exits_3(tmp_path) -> None:
+    t0 = time.monotonic()
+    r = subprocess.run([exe("exoctl"), "status", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}", "--timeout", "1"],
+                       capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - t0
+    assert r.returncode == 3
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no daemon" in lines[0], r.stderr
+    assert took < 1.0 + 6.0  # the timeout plus the interpreter's start on a busy host
+
+
+def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
+    rig.start_motorsim("patient.scenario=paper-eq33")
+    d = rig.start_daemon("--autostart")
+    wait_mode(rig, "active")
+    time.sleep(5.0)
+    t_kill = time.time_ns()
+    d.kill()
+    assert not is_complete(rig.mcap)
+    r = subprocess.run([exe("exoctl"), "report", str(rig.mcap), "--truth", str(rig.truth), "--out", str(tmp_path / "rep"),
+                        "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    session = load_session([rig.mcap])
+    lost_s = (t_kill - session.stamp_ns[-1]) / 1e9
+    assert lost_s <= 1.2, lost_s  # flush_s 0.5 plus the chunk being written
+    period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
+    assert m["cycles"] == len(session.t_s) > 0.8 * 5.0 / period_s
+    assert (tmp_path / "rep" / "metrics.json").exists() and max(m["estimation_rmse_nm"]) < 1.0
