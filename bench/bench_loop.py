@@ -30,7 +30,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from common import write  # noqa: E402
 
-from exoctl.demo import host_pauses_ms  # noqa: E402
+from exoctl.demo import host_pauses_ms, is_shared_host  # noqa: E402
 
 BIN = Path(sys.executable).parent
 BARE = """
@@ -123,7 +123,7 @@ def main() -> int:
     args = ap.parse_args()
     rates = [int(r) for r in args.rates.split(",")]
     worst = host_pauses_ms(1.0)
-    shared = args.shared_host or (not args.no_shared_host and worst > 5.0)
+    shared = args.shared_host or (not args.no_shared_host and is_shared_host(worst))
     from exoctl.config import load_config
 
     cfg = load_config([ROOT / "config" / "exo.toml"] + ([ROOT / "config" / "shared-host.toml"] if shared else []))

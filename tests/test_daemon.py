@@ -116,7 +116,9 @@ def assert_no_torque_after(mcap, t_ns: int) -> None:
 
 @pytest.mark.parametrize("how", ["killed", "silenced"])
 def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
-    timeout = rig.overlay("timeout.toml", "[safety]\nfeedback_timeout_ms = 100.0\n")
+    # 100 ms: above this host's usual pauses; the single-CPU guest pauses for longer
+    timeout_ms = 300.0 if rig.single_cpu else 100.0
+    timeout = rig.overlay("timeout.toml", f"[safety]\nfeedback_timeout_ms = {timeout_ms}\n")
     sim = rig.start_motorsim("patient.scenario=none", "faults.signal_silence_s=3.0")
     d = rig.start_daemon("--autostart", overlays=(timeout,))
     time.sleep(2.0)
@@ -132,7 +134,7 @@ def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
     assert "feedback timeout" in message
     delay_ms = (t_fault - t_lost) / 1e6
     # timeout + 2 cycles, plus what a busy host may add (its pauses reach ~100 ms)
-    assert 100.0 - 5.0 <= delay_ms <= 100.0 + 2.0 + 120.0, delay_ms
+    assert timeout_ms - 5.0 <= delay_ms <= timeout_ms + 2.0 + 120.0, delay_ms
     assert_no_torque_after(rig.mcap, t_fault)
 
 

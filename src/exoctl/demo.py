@@ -36,6 +36,15 @@ def host_pauses_ms(seconds: float = 1.0) -> float:
     return worst
 
 
+SHARED_HOST_PAUSE_MS = 2.0  # a real-time host wakes a 0.5 ms sleeper within well under 1 ms
+
+
+def is_shared_host(worst_pause_ms: float) -> bool:
+    """Whether this host's pauses call for config/shared-host*.toml (measured: the VMs
+    here pause 3-5 ms every second and up to ~150 ms now and then)."""
+    return worst_pause_ms > SHARED_HOST_PAUSE_MS
+
+
 def _bin(name: str) -> str:
     path = Path(sys.executable).parent / name
     return str(path) if path.exists() else name
@@ -88,7 +97,7 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
         (out / old).unlink(missing_ok=True)
     worst = host_pauses_ms(1.0)
     if shared_host is None:
-        shared_host = worst > 5.0
+        shared_host = is_shared_host(worst)
     say(f"host check: longest scheduling pause in 1 s: {worst:.1f} ms"
         + (f" → using config/shared-host*.toml (a busy, virtualised host)" if shared_host else ""))
     sim_cfgs = [str(root / "motorsim.toml")]
