@@ -67,7 +67,7 @@ def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     assert not any("→ fault" in e for e in events), events
     period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
     assert s["walking_cycles"] > 0.8 * 12.0 / period_s, (s, events)  # 12 s of walking at the loop rate
-    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & session.walking
+    steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
     assert steady.sum() > 500
     err = session.q_r - session.q
     rms_steady = np.sqrt(np.mean(err[steady] ** 2, axis=0))
@@ -166,7 +166,7 @@ def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None
     session = load_session([rig.mcap])
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert set(session.mode) <= {"idle", "active", "stopping"}, events  # no fault
-    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & session.walking
+    steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
     err = session.q_r - session.q
     rms = np.sqrt(np.mean(err[steady] ** 2, axis=0))
     for j in (0, 1):

@@ -72,15 +72,17 @@ def test_command_round_trip_within_one_lsb(model: str, data) -> None:
                   data.draw(st.floats(lim.kp_min, lim.kp_max)), data.draw(st.floats(lim.kd_min, lim.kd_max)),
                   data.draw(st.floats(lim.t_min_nm, lim.t_max_nm)))
     frame = encode_command(cmd, lim)
-    for decoded in (decode_command(frame, lim), decode_command_f32(frame, lim)):
+    for decoded, f32 in ((decode_command(frame, lim), False), (decode_command_f32(frame, lim), True)):
         for field, (lo, hi, bits) in {"p_des_rad": (lim.p_min_rad, lim.p_max_rad, 16),
                                       "v_des_radps": (lim.v_min_radps, lim.v_max_radps, 12),
                                       "kp": (lim.kp_min, lim.kp_max, 12), "kd": (lim.kd_min, lim.kd_max, 12),
                                       "t_ff_nm": (lim.t_min_nm, lim.t_max_nm, 12)}.items():
             sent, got = getattr(cmd, field), getattr(decoded, field)
             step = lsb(lo, hi, bits)
-            assert got <= sent + 1e-5 * step + 1e-6  # truncation never rounds up
-            assert sent - got <= step * (1 + 1e-5) + 1e-6
+            # the firmware's float32 decode adds its own rounding (a few ulps of the range)
+            eps = 1e-6 + (2e-6 * max(abs(lo), abs(hi)) if f32 else 0.0)
+            assert got <= sent + 1e-5 * step + eps  # truncation never rounds up
+            assert sent - got <= step * (1 + 1e-5) + eps
 
 
 @settings(max_examples=300, deadline=None)
