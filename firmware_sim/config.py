@@ -26,6 +26,11 @@ class DriverConfig:
                                        doc="0: off. Else a reply this much later than its frame's arrival "
                                            "(this process was paused) is not sent: a real driver would have "
                                            "answered at once, and a reply from the past misleads the host")
+    hold_through_host_gaps_ms: float = spec(0.0, lo=0.0, hi=10000.0,
+                                            doc="0: off. Else, while a driver is enabled, a gap in the "
+                                                "host's frames longer than this (the daemon was paused) "
+                                                "is taken out of the plant's time, up to timeout_ms (then "
+                                                "the host is gone and the watchdog acts)")
     skip_own_pauses_ms: float = spec(0.0, lo=0.0, hi=10000.0,
                                      doc="0: off. Else a pause of this process longer than this, with "
                                          "no frame arriving in it, is taken out of the plant's time (the "

@@ -55,8 +55,11 @@ class Emulator:
         self.pending: collections.deque[tuple[float, bytes]] = collections.deque()
         self.counts = {"frames": 0, "ignored_unknown_id": 0, "ignored_bad_dlc": 0, "ignored_other": 0,
                        "foreign_replies": 0, "replies_sent": 0, "max_loop_gap_ms": 0.0, "loop_gaps_over_5ms": 0,
-                       "pauses_skipped": 0, "paused_s_skipped": 0.0, "late_replies_dropped": 0}
+                       "pauses_skipped": 0, "paused_s_skipped": 0.0, "late_replies_dropped": 0,
+                       "host_gaps_held": 0, "host_gap_s_held": 0.0}
         self.stop_requested = False
+        self._last_host_frame: tuple[float, float] | None = None  # the host's last frame: (our clock, real)
+        self._holding = False
         self.t0 = time.monotonic()
         self._t0_initial = self.t0
         self.wall_t0_ns = time.time_ns()
@@ -137,6 +140,8 @@ class Emulator:
         if driver is None:
             self.counts["ignored_unknown_id"] += 1
             return
+        self._last_host_frame = (t_s, time.monotonic())
+        self._holding = False
         data = bytes(msg.data)
         if len(data) != 8:
             self.counts["ignored_bad_dlc"] += 1
@@ -194,6 +199,7 @@ class Emulator:
             msg = self.link.recv(timeout)
             now = self.now_s()
             if msg is None:
+                now = self._hold_through_host_gap(now)
                 self.advance(now)
             else:
                 # Act at the frame's kernel arrival time: when this process was not
@@ -210,6 +216,28 @@ class Emulator:
                 self.handle(msg, self.plant.t_s)
             self.send_due(self.now_s())
         return 0
+
+    def _hold_through_host_gap(self, now_s: float) -> float:
+        """The host sent nothing for a while with a driver enabled: on a shared host
+        that is the daemon paused, not silent, and the leg waits for it (the gap is
+        taken out of the plant's clock) until timeout_ms of real time says it is gone."""
+        hold_s = self.cfg.driver.hold_through_host_gaps_ms * 1e-3
+        last = self._last_host_frame
+        if not hold_s or last is None or not any(d.enabled for d in self.drivers.values()):
+            return now_s
+        last_s, last_mono = last
+        if time.monotonic() - last_mono > self.cfg.driver.timeout_ms * 1e-3:
+            return now_s
+        held_at_s = max(self.plant.t_s, last_s + hold_s)
+        excess = now_s - held_at_s
+        if excess <= 0.0:
+            return now_s
+        self.t0 += excess
+        self.counts["host_gap_s_held"] = round(self.counts["host_gap_s_held"] + excess, 4)
+        if not self._holding:
+            self.counts["host_gaps_held"] += 1
+            self._holding = True
+        return self.now_s()
 
     def _skip_pause(self, gap_s: float, threshold_s: float):
         """This process was not scheduled for gap_s. If no frame arrived meanwhile, the

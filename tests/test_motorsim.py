@@ -84,6 +84,29 @@ def test_released_leg_falls_as_the_model_says(bus, procs, client) -> None:
     assert p == pytest.approx(predicted, abs=0.35 * abs(predicted - q0[0]) + 0.01)
 
 
+def test_shared_host_hold_keeps_the_leg_still_through_a_gap_of_the_host(bus, procs, client, tmp_path) -> None:
+    """With driver.hold_through_host_gaps_ms (shared hosts only), the leg waits out a
+    pause of the daemon: released, it falls for the hold's 5 ms, not for the 150 ms gap."""
+    stats = tmp_path / "stats.json"
+    q0 = 0.5
+    procs.append(start_motorsim(bus, f"plant.q0_rad=[{q0},0.3]", "patient.scenario=none",
+                                "plant.support_until_motor_mode=true", "driver.hold_through_host_gaps_ms=5.0",
+                                "driver.timeout_ms=250.0", stats=stats))
+    client.enter(1)
+    client.enter(2)
+    r = client.torque(1, 0.0)
+    client.torque(2, 0.0)
+    time.sleep(0.15)  # the host sends nothing: as if the daemon were paused
+    after = client.torque(1, 0.0)
+    client.torque(2, 0.0)
+    a1 = LegModel(EXO_PARAMS).accel(q0, 0.3, 0.0, 0.0, 0.0, 0.0)[0]
+    fall = q0 - after.position_rad
+    assert fall < abs(0.5 * a1 * 0.03 ** 2), fall  # well under 30 ms of free fall (150 ms: ~10× more)
+    assert procs[0].stop() == 0
+    counts = json.loads(stats.read_text())["counts"]
+    assert counts["host_gaps_held"] >= 1 and counts["host_gap_s_held"] > 0.1
+
+
 def test_released_leg_settles_at_the_friction_rest(bus, procs, client) -> None:
     procs.append(start_motorsim(bus, "plant.q0_rad=[0.6,0.4]", "patient.scenario=none",
                                 "plant.support_until_motor_mode=true",
