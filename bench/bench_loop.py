@@ -18,10 +18,10 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -31,6 +31,7 @@ sys.path.insert(0, str(HERE))
 from common import write  # noqa: E402
 
 from exoctl.demo import host_pauses_ms, is_shared_host  # noqa: E402
+from exoctl.zenoh_link import free_loopback_port, write_loopback_config  # noqa: E402
 
 BIN = Path(sys.executable).parent
 BARE = """
@@ -48,12 +49,6 @@ def _exe(name: str) -> str:
     return str(path) if path.exists() else name
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def bare_loop(period_us: int, spin_us: int, seconds: float) -> dict:
     n = int(seconds * 1e6 / period_us)
     out = subprocess.run([sys.executable, "-c", BARE, str(period_us), str(spin_us), str(n)],
@@ -64,10 +59,7 @@ def bare_loop(period_us: int, spin_us: int, seconds: float) -> dict:
 def daemon_run(tmp: Path, period_us: int, seconds: float, telemetry: bool, shared_host: bool, env: dict) -> dict:
     """One session: exo-motorsim + exoctld --duration; the daemon's --stats JSON."""
     tag = f"{1e6 / period_us:.0f}hz-{'on' if telemetry else 'off'}"
-    port = free_tcp_port()
-    zenoh = tmp / f"zenoh-{tag}.json5"
-    zenoh.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:%d"] }, '
-                     'scouting: { multicast: { enabled: false }, gossip: { enabled: true } } }' % port)
+    zenoh = write_loopback_config(tmp / f"zenoh-{tag}.json5", free_loopback_port())
     overlay = tmp / f"bench-{tag}.toml"
     overlay.write_text(f'[loop]\nperiod_us = {period_us}\n[telemetry]\nzenoh_config = "{zenoh}"\n'
                        f'log_dir = "{tmp / "logs"}"\n')
@@ -90,8 +82,6 @@ def daemon_run(tmp: Path, period_us: int, seconds: float, telemetry: bool, share
         else:
             raise RuntimeError(f"exo-motorsim exited {sim.wait()}")
         # Keep reading its stderr so the pipe never fills.
-        import threading
-
         threading.Thread(target=lambda: sim.stderr.read(), daemon=True).start()
         r = subprocess.run(daemon_args, env=env, capture_output=True, text=True, timeout=seconds + 60)
         if r.returncode != 0:

@@ -21,6 +21,7 @@ from conftest import CONFIG, ROOT, exe, has_vcan0
 from exoctl.bus import BusSettings, CanLink, open_bus
 from exoctl.protocol import (AK80_9, ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, Command, Reply, decode_reply,
                              encode_command, encode_torque)
+from exoctl.zenoh_link import free_loopback_port, write_loopback_config
 
 MOTORSIM_CONFIG = ROOT / "config" / "motorsim.toml"
 
@@ -124,6 +125,13 @@ class Proc:
             t.join(2)
         return self.p.returncode
 
+    def wait_exit(self, timeout_s: float) -> int:
+        """Its exit code, once it has exited by itself (and its output is all in)."""
+        self.p.wait(timeout_s)
+        for t in self._threads:
+            t.join(2)
+        return self.p.returncode
+
     def kill(self) -> None:
         if self.p.poll() is None:
             self.p.kill()
@@ -203,10 +211,6 @@ def bus_param(request) -> BusUnderTest:
 __all__ = ["BusUnderTest", "Proc", "Client", "start_motorsim", "BUS_KINDS", "bus_param", "CONFIG"]
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class NotifyListener:
@@ -271,10 +275,8 @@ class Rig:
     def __init__(self, bus: BusUnderTest, tmp: Path) -> None:
         self.bus = bus
         self.tmp = tmp
-        self.zport = free_tcp_port()
-        self.zenoh = tmp / "zenoh.json5"
-        self.zenoh.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:%d"] }, '
-                              'scouting: { multicast: { enabled: false }, gossip: { enabled: true } } }' % self.zport)
+        self.zport = free_loopback_port()
+        self.zenoh = write_loopback_config(tmp / "zenoh.json5", self.zport)
         self.daemon_overlay = tmp / "daemon-test.toml"
         text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n'
         sim_text = f'[truth]\nzenoh_config = "{self.zenoh}"\n'

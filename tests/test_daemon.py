@@ -41,20 +41,13 @@ def reference(rig):
     return _REFERENCES[key]
 
 
-def wait_exit(proc, timeout_s: float) -> int:
-    proc.p.wait(timeout_s)
-    for t in proc._threads:
-        t.join(2)
-    return proc.p.returncode
-
-
 def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     rig.require_steady_loop()
     # the patient stops pushing before the session ends (see demo.py: a pure torque
     # source would fling the released light leg)
     sim = rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"end_s": 11.0}')
     d = rig.start_daemon("--autostart", "--duration", "12", watchdog_usec=400_000)
-    assert wait_exit(d, 40) == 0, d.stderr
+    assert d.wait_exit(40) == 0, d.stderr
     assert rig.notify.count("STOPPING=1") == 1
     assert rig.notify.count("WATCHDOG=1") >= 20  # every 0.2 s from the loop
     assert sim.stop() == 0
@@ -87,7 +80,7 @@ def test_sigterm_while_walking_is_a_safe_stop(rig) -> None:
     time.sleep(3.0)
     t_term = time.monotonic()
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 20) == 0, d.stderr
+    assert d.wait_exit(20) == 0, d.stderr
     took = time.monotonic() - t_term
     assert took < 3.0 + 2.0 + 3.0  # stop blend (3 s) + ramp + release, on a busy host
     assert sim.stop() == 0
@@ -129,7 +122,7 @@ def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
         sim.signal(signal.SIGUSR1)
     time.sleep(1.0)
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 20) == 0
+    assert d.wait_exit(20) == 0
     t_fault, message = first_fault(rig.mcap)
     assert "feedback timeout" in message
     delay_ms = (t_fault - t_lost) / 1e6
@@ -157,7 +150,7 @@ def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None
     rig.require_steady_loop()
     sim = rig.start_motorsim("patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}')
     d = rig.start_daemon("--autostart", "--duration", "10")
-    assert wait_exit(d, 40) == 0, d.stderr
+    assert d.wait_exit(40) == 0, d.stderr
     sim.stop()
     stats = json.loads(rig.stats.read_text())
     dropped = stats["faults"]["replies_dropped"]
@@ -188,7 +181,7 @@ def test_a_limit_breach_faults_with_its_cause(rig) -> None:
         r = c.command("start")
         assert not r["ok"] and "reset first" in r["error"]  # latched
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 20) == 0
+    assert d.wait_exit(20) == 0
     t_fault, message = first_fault(rig.mcap)
     assert "position limit: knee" in message
     assert_no_torque_after(rig.mcap, t_fault)
@@ -208,34 +201,33 @@ def listen_frames(bus, seconds: float) -> list:
     return frames
 
 
-def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
+def run_daemon_listening(rig, overlays: list, listen_s: float) -> tuple[subprocess.CompletedProcess, list]:
+    """exoctld --autostart with these config files, and every frame on the bus meanwhile."""
     import threading
 
-    bad = rig.overlay("bad.toml", "[admittance]\nkd = [100.0, -5.0]\n")
     frames: list = []
-    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, 3.0)))
+    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, listen_s)))
     listener.start()
     time.sleep(0.3)
-    r = subprocess.run([exe("exoctld"), "--config", str(CONFIG), "--config", str(bad), "--autostart"],
-                       capture_output=True, text=True, timeout=30, env=rig.bus.child_env())
-    listener.join()
+    cmd = [exe("exoctld"), "--config", str(CONFIG)] + sum((["--config", str(o)] for o in overlays), []) + ["--autostart"]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=rig.bus.child_env())
+    finally:
+        listener.join()
+    return r, frames
+
+
+def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
+    bad = rig.overlay("bad.toml", "[admittance]\nkd = [100.0, -5.0]\n")
+    r, frames = run_daemon_listening(rig, [bad], 3.0)
     assert r.returncode == 2
     assert "admittance.kd[1]: must be > 0" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert frames == []
 
 
 def test_no_motors_exits_1_naming_bus_and_ids_without_torque(rig) -> None:
-    import threading
-
     short = rig.overlay("short.toml", "[safety]\nstart_timeout_s = 1.0\n")
-    frames: list = []
-    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, 3.5)))
-    listener.start()
-    time.sleep(0.3)
-    r = subprocess.run([exe("exoctld"), "--config", str(CONFIG), "--config", str(rig.daemon_overlay),
-                        "--config", str(short), "--autostart"], capture_output=True, text=True, timeout=30,
-                       env=rig.bus.child_env())
-    listener.join()
+    r, frames = run_daemon_listening(rig, [rig.daemon_overlay, short], 3.5)
     assert r.returncode == 1
     assert "no reply from hip (id 1), knee (id 2)" in r.stderr and rig.bus.settings().channel in r.stderr
     assert frames and all(bytes(f.data) == ENTER_MOTOR_MODE for f in frames)  # asked, never commanded
@@ -262,7 +254,7 @@ def test_sighup_reloads_the_live_parameters(rig) -> None:
     with rig.client() as c:
         assert c.params("gait.speed")["params"]["gait.speed"] == 1.5
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 20) == 0
+    assert d.wait_exit(20) == 0
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert any("reloaded" in e for e in events) and any("reload refused" in e and "gait.speed" in e for e in events)
 

@@ -12,22 +12,15 @@ import time
 import numpy as np
 import pytest
 
-from busutil import free_tcp_port
 from conftest import CONFIG, exe
 from exoctl.config import load_config
 from exoctl.mcaplog import is_complete, read_messages
 from exoctl.protocol import lsb
 from exoctl.score import load_session
+from exoctl.zenoh_link import free_loopback_port
 
 T_LSB = lsb(-18.0, 18.0, 12)
 pytestmark = pytest.mark.slow
-
-
-def wait_exit(proc, timeout_s: float) -> int:
-    proc.p.wait(timeout_s)
-    for t in proc._threads:
-        t.join(2)
-    return proc.p.returncode
 
 
 def wait_mode(rig, mode: str, timeout_s: float = 20.0) -> dict:
@@ -113,7 +106,7 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
     rec_out, rec_err = recorder.communicate(timeout=30)
     assert recorder.returncode == 0, rec_err
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 30) == 0, d.stderr
+    assert d.wait_exit(30) == 0, d.stderr
     sim.stop()
     tel = tap.close()
 
@@ -242,7 +235,7 @@ def test_estop_zeroes_torque_in_its_first_cycle_and_latches(rig) -> None:
     reset = rig.cli("reset")
     assert reset.returncode == 0 and "mode idle" in reset.stdout, reset.stderr
     d.signal(signal.SIGTERM)
-    assert wait_exit(d, 20) == 0
+    assert d.wait_exit(20) == 0
     session = load_session([rig.mcap])
     mode = np.array(session.mode)
     first = int(np.flatnonzero(mode == "estop")[0])
@@ -256,7 +249,7 @@ def test_estop_zeroes_torque_in_its_first_cycle_and_latches(rig) -> None:
 
 def test_status_without_a_daemon_says_so_and_exits_3(tmp_path) -> None:
     t0 = time.monotonic()
-    r = subprocess.run([exe("exoctl"), "status", "--connect", f"tcp/127.0.0.1:{free_tcp_port()}", "--timeout", "1"],
+    r = subprocess.run([exe("exoctl"), "status", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout", "1"],
                        capture_output=True, text=True, timeout=30)
     took = time.monotonic() - t0
     assert r.returncode == 3

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .params import ParamError, parse_assignments
+from .records import SequenceGaps
 from .zenoh_link import Client, ZenohError, keys
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
@@ -140,7 +141,8 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
     """A live view of joints, torques, estimate vs truth and loop timing."""
     latest: dict[str, Any] = {}
     truth: dict[str, Any] = {}
-    counts = {"telemetry": 0, "gaps": 0, "last_seq": None}
+    counts = {"telemetry": 0}
+    seq_gaps = SequenceGaps()
     lock = threading.Lock()
 
     def on_tel(_k: str, payload: bytes) -> None:
@@ -149,10 +151,8 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
         except json.JSONDecodeError:
             return
         with lock:
-            seq = msg.get("seq")
-            if counts["last_seq"] is not None and seq is not None and seq != counts["last_seq"] + 1:
-                counts["gaps"] += 1
-            counts["last_seq"] = seq
+            if isinstance(msg.get("seq"), int):
+                seq_gaps.add(msg["seq"])
             counts["telemetry"] += 1
             latest.clear()
             latest.update(msg)
@@ -180,7 +180,7 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
                 break
             stop.wait(1.0 / rate_hz)
             with lock:
-                snap, tr, n, gaps = dict(latest), dict(truth), counts["telemetry"], counts["gaps"]
+                snap, tr, n, gaps = dict(latest), dict(truth), counts["telemetry"], seq_gaps.gaps
             if not snap:
                 if time.monotonic() - t0 > client.timeout_s and shown == 0:
                     raise _unreachable(client)
@@ -346,7 +346,7 @@ def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int
               "duration_s": float(session.t_s[-1] - session.t_s[0]) if len(session.t_s) > 1 else 0.0,
               "modes": sorted(set(session.mode)),
               "faults": [e["message"] for e in session.events if "→ fault" in e["message"] or "→ estop" in e["message"]],
-              "sequence_gaps": sequence_gaps(session.seq)})
+              "sequence_gaps": _sequence_gaps(session.seq)})
     out.mkdir(parents=True, exist_ok=True)
     figs = tracking_figures({"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r,
                                          "q": session.q}}, out)
@@ -375,12 +375,8 @@ def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int
     return EXIT_OK
 
 
-def sequence_gaps(seq: Any) -> int:
-    """Breaks in a cycle-number stream that steps by its decimation (its usual step)."""
-    import numpy as np
-
-    if len(seq) < 2:
-        return 0
-    steps = np.diff(np.asarray(seq, dtype=np.int64))
-    usual = int(np.median(steps))
-    return int((steps != usual).sum())
+def _sequence_gaps(seq: Any) -> int:
+    counter = SequenceGaps()
+    for n in seq:
+        counter.add(int(n))
+    return counter.gaps

@@ -20,6 +20,26 @@ ROW_FIELDS = ("seq", "t_s", "stamp_ns", "mode",
 CycleRow = tuple
 
 
+class SequenceGaps:
+    """Breaks in a stream of cycle numbers that steps by its decimation: the smallest
+    step seen is the stream's own, any other step is a gap."""
+
+    def __init__(self) -> None:
+        self.steps: dict[int, int] = {}
+        self.last: int | None = None
+
+    def add(self, seq: int) -> None:
+        if self.last is not None:
+            step = seq - self.last
+            self.steps[step] = self.steps.get(step, 0) + 1
+        self.last = seq
+
+    @property
+    def gaps(self) -> int:
+        usual = min((s for s in self.steps if s > 0), default=None)
+        return sum(n for s, n in self.steps.items() if s != usual)
+
+
 def cycle_to_dict(r: CycleRow) -> dict[str, Any]:
     """The telemetry / MCAP payload of one cycle (exoctl.Cycle, version 1)."""
     return {"v": SCHEMA_VERSION, "seq": r[0], "t_s": r[1], "stamp_ns": r[2], "mode": MODES[r[3]],

@@ -69,6 +69,22 @@ def make_config(path: str | Path | None = None, listen: list[str] | None = None,
     return cfg
 
 
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for a daemon of one's own: tests, benchmarks)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_loopback_config(path: Path, port: int) -> Path:
+    """A daemon's Zenoh file listening on tcp/127.0.0.1:<port> only, scouting as shipped."""
+    path.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:%d"] }, '
+                    'scouting: { multicast: { enabled: false }, gossip: { enabled: true } } }' % port)
+    return path
+
+
 def open_session(cfg: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(cfg)
