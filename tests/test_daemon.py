@@ -132,9 +132,13 @@ def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
 
 
 def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
-    sim = rig.start_motorsim("patient.scenario=none", shared_host=False)  # the real 25 ms watchdog
+    # the real 25 ms watchdog, nothing held through the host's gaps (the rest of the
+    # shared-host emulator stays: it skips its own pauses)
+    sim = rig.start_motorsim("patient.scenario=none", "driver.timeout_ms=25.0", "driver.hold_through_host_gaps_ms=0.0")
     d = rig.start_daemon("--autostart")
-    time.sleep(3.0)  # walking, torque on
+    # in the start blend, lifting the leg: torque on, and soon, before one of this
+    # host's pauses of the daemon beyond 25 ms has had much chance to trip the watchdog
+    time.sleep(1.5)
     t_kill = time.time_ns()
     d.kill()
     time.sleep(0.5)

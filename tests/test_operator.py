@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from busutil import Proc
 from conftest import CONFIG, exe
 from exoctl.config import load_config
 from exoctl.mcaplog import is_complete, read_messages
@@ -89,9 +90,9 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
     tap = TelemetryTap(rig)
     wait_mode(rig, "active")
     time.sleep(7.5)  # the start blend (3 s), steady walking, the patient pushing from 4 s
-    recorder = subprocess.Popen([exe("exoctl"), "--config", str(CONFIG), "record", "--connect", rig.endpoint,
-                                 "--out", str(tmp_path / "rec.mcap"), "--duration", "4"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=rig.bus.child_env())
+    recorder = Proc([exe("exoctl"), "--config", str(CONFIG), "record", "--connect", rig.endpoint,
+                     "--out", str(tmp_path / "rec.mcap"), "--duration", "4"], rig.bus.child_env())
+    rig.procs.append(recorder)  # stopped by the rig, also when the test fails
     time.sleep(1.5)
     r = rig.cli("set", "admittance.kd=50,50", "gait.speed=1.2")
     assert r.returncode == 0, r.stderr
@@ -103,8 +104,8 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
     frames = [json.loads(line) for line in mon.stdout.splitlines()]
     assert len(frames) >= 5 and frames[-1]["telemetry"]["mode"] == "active" and frames[-1]["truth"] is not None
     time.sleep(7.0)  # the speed quintic (2 s) and the admittance settle
-    rec_out, rec_err = recorder.communicate(timeout=30)
-    assert recorder.returncode == 0, rec_err
+    assert recorder.wait_exit(30) == 0, recorder.stderr
+    rec_out = "\n".join(recorder.out_lines)
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0, d.stderr
     sim.stop()

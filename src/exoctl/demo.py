@@ -118,6 +118,7 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
     say("starting exo-motorsim: " + " ".join(sim_args[1:]))
     sim_log = open(out / "motorsim.log", "w")
     sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
+    daemon: subprocess.Popen | None = None
     try:
         time.sleep(0.5)
         if sim.poll() is not None:
@@ -140,6 +141,12 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
                 sys.stderr.write("\n")
         daemon_rc = daemon.returncode
     finally:
+        if daemon is not None and daemon.poll() is None:  # interrupted: a safe stop first
+            daemon.send_signal(signal.SIGTERM)
+            try:
+                daemon.wait(15)
+            except subprocess.TimeoutExpired:
+                daemon.kill()
         if sim.poll() is None:
             sim.send_signal(signal.SIGTERM)
             try:
