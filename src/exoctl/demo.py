@@ -39,10 +39,19 @@ def host_pauses_ms(seconds: float = 1.0) -> float:
 SHARED_HOST_PAUSE_MS = 2.0  # a real-time host wakes a 0.5 ms sleeper within well under 1 ms
 
 
+def realtime_kernel() -> bool:
+    """A PREEMPT_RT kernel (what the shipped 10 ms feedback timeout assumes)."""
+    try:
+        return Path("/sys/kernel/realtime").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
 def is_shared_host(worst_pause_ms: float) -> bool:
-    """Whether this host's pauses call for config/shared-host*.toml (measured: the VMs
-    here pause 3-5 ms every second and up to ~150 ms now and then)."""
-    return worst_pause_ms > SHARED_HOST_PAUSE_MS
+    """Whether this host calls for config/shared-host*.toml: no real-time kernel, or
+    pauses seen. A 1 s probe alone is not enough: measured here, one saw 0.9 ms and the
+    demo that followed a 180 ms pause (a feedback-timeout fault)."""
+    return not realtime_kernel() or worst_pause_ms > SHARED_HOST_PAUSE_MS
 
 
 def _bin(name: str) -> str:
@@ -98,8 +107,8 @@ def run_demo(cfg_paths: list[str], cfg: ExoConfig, out: Path, duration_s: float,
     worst = host_pauses_ms(1.0)
     if shared_host is None:
         shared_host = is_shared_host(worst)
-    say(f"host check: longest scheduling pause in 1 s: {worst:.1f} ms"
-        + (f" → using config/shared-host*.toml (a busy, virtualised host)" if shared_host else ""))
+    say(f"host check: {'a' if realtime_kernel() else 'no'} real-time kernel, longest scheduling pause in 1 s: {worst:.1f} ms"
+        + (f" → using config/shared-host*.toml (no real-time guarantees here)" if shared_host else ""))
     sim_cfgs = [str(root / "motorsim.toml")]
     daemon_cfgs = list(cfg_paths)
     if shared_host:
