@@ -12,6 +12,7 @@ Runs, one after another, each for --seconds of loop time:
     is what the outside interfaces cost the loop.
 Prints the figures and writes bench/results/loop.json.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,13 +31,13 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from common import write  # noqa: E402
 
-from exoctl.demo import host_pauses_ms, is_shared_host  # noqa: E402
-from exoctl.zenoh_link import free_loopback_port, write_loopback_config  # noqa: E402
+from exoctl.app.demo import host_pauses_ms, is_shared_host  # noqa: E402
+from exoctl.remote.zenoh_link import free_loopback_port, write_loopback_config  # noqa: E402
 
 BIN = Path(sys.executable).parent
 BARE = """
 import json, sys
-from exoctl.loop import FixedRateLoop
+from exoctl.runtime.loop import FixedRateLoop
 period_us, spin_us, n = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 loop = FixedRateLoop(period_us, spin_us)
 loop.run(lambda k, t: k + 1 < n)
@@ -51,8 +52,9 @@ def _exe(name: str) -> str:
 
 def bare_loop(period_us: int, spin_us: int, seconds: float) -> dict:
     n = int(seconds * 1e6 / period_us)
-    out = subprocess.run([sys.executable, "-c", BARE, str(period_us), str(spin_us), str(n)],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", BARE, str(period_us), str(spin_us), str(n)], capture_output=True, text=True, check=True
+    )
     return json.loads(out.stdout)
 
 
@@ -61,16 +63,21 @@ def daemon_run(tmp: Path, period_us: int, seconds: float, telemetry: bool, share
     tag = f"{1e6 / period_us:.0f}hz-{'on' if telemetry else 'off'}"
     zenoh = write_loopback_config(tmp / f"zenoh-{tag}.json5", free_loopback_port())
     overlay = tmp / f"bench-{tag}.toml"
-    overlay.write_text(f'[loop]\nperiod_us = {period_us}\n[telemetry]\nzenoh_config = "{zenoh}"\n'
-                       f'log_dir = "{tmp / "logs"}"\n')
+    overlay.write_text(
+        f'[loop]\nperiod_us = {period_us}\n[telemetry]\nzenoh_config = "{zenoh}"\nlog_dir = "{tmp / "logs"}"\n'
+    )
     cfg = ROOT / "config"
     sim_args = [_exe("exo-motorsim"), "--config", str(cfg / "motorsim.toml")]
     daemon_args = [_exe("exoctld"), "--config", str(cfg / "exo.toml")]
     if shared_host:
         sim_args += ["--config", str(cfg / "shared-host-motorsim.toml")]
         daemon_args += ["--config", str(cfg / "shared-host.toml")]
-    sim_args += ["--set", "patient.scenario=paper-eq33", "--set",
-                 f'patient.options={{"end_s": {max(1.0, seconds - 1.0)}}}']
+    sim_args += [
+        "--set",
+        "patient.scenario=paper-eq33",
+        "--set",
+        f'patient.options={{"end_s": {max(1.0, seconds - 1.0)}}}',
+    ]
     stats = tmp / f"stats-{tag}.json"
     daemon_args += ["--config", str(overlay), "--autostart", "--duration", f"{seconds:g}", "--stats", str(stats)]
     daemon_args += ["--mcap", str(tmp / f"{tag}.mcap")] if telemetry else ["--no-zenoh", "--no-mcap"]
@@ -114,19 +121,29 @@ def main() -> int:
     rates = [int(r) for r in args.rates.split(",")]
     worst = host_pauses_ms(1.0)
     shared = args.shared_host or (not args.no_shared_host and is_shared_host(worst))
-    from exoctl.config import load_config
+    from exoctl.config.settings import load_config
 
     cfg = load_config([ROOT / "config" / "exo.toml"] + ([ROOT / "config" / "shared-host.toml"] if shared else []))
     spin_us = args.spin_us if args.spin_us is not None else cfg.loop.spin_us
-    print(f"host check: longest pause in 1 s {worst:.1f} ms; shared-host overlays {'on' if shared else 'off'}; "
-          f"{args.seconds:g} s per run", flush=True)
+    print(
+        f"host check: longest pause in 1 s {worst:.1f} ms; shared-host overlays {'on' if shared else 'off'}; "
+        f"{args.seconds:g} s per run",
+        flush=True,
+    )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if "CAN_INTERFACE" not in env and not Path("/sys/class/net/vcan0").exists():
         # no SocketCAN here: a host-local udp_multicast bus of this run's own
         env["CAN_INTERFACE"] = "udp_multicast"
         env["CAN_CONFIG"] = json.dumps({"port": 40000 + os.getpid() % 20000})
-    results: dict = {"seconds": args.seconds, "shared_host": shared, "host_pause_ms": worst, "spin_us": spin_us,
-                     "bus": env.get("CAN_INTERFACE", "config default"), "bare": {}, "daemon": {}}
+    results: dict = {
+        "seconds": args.seconds,
+        "shared_host": shared,
+        "host_pause_ms": worst,
+        "spin_us": spin_us,
+        "bus": env.get("CAN_INTERFACE", "config default"),
+        "bare": {},
+        "daemon": {},
+    }
     rows = []
     with tempfile.TemporaryDirectory(prefix="exoctl-bench-") as tmpdir:
         tmp = Path(tmpdir)
@@ -146,11 +163,17 @@ def main() -> int:
             d["wall_s"] = time.monotonic() - t0
             results["daemon"][name] = d
             rows.append((f"exoctld {rate} Hz, telemetry {'on' if tel else 'off'}", d))
-    print(f"\n{'run':34s} {'cycles':>7s} {'overruns':>8s} {'skipped':>7s}   lateness p50/p99/max µs    work p50/p99/max µs")
+    print(
+        f"\n{'run':34s} {'cycles':>7s} {'overruns':>8s} {'skipped':>7s}   "
+        "lateness p50/p99/max µs    work p50/p99/max µs"
+    )
     for name, s in rows:
         lat, work = s["lateness_us"], s["work_us"]
-        print(f"{name:34s} {s['cycles']:7d} {s['overruns']:8d} {s['skipped']:7d}   "
-              f"{lat['p50']:6.0f} {lat['p99']:7.0f} {lat['max']:8.0f}    {work['p50']:6.0f} {work['p99']:6.0f} {work['max']:7.0f}")
+        print(
+            f"{name:34s} {s['cycles']:7d} {s['overruns']:8d} {s['skipped']:7d}   "
+            f"{lat['p50']:6.0f} {lat['p99']:7.0f} {lat['max']:8.0f}    "
+            f"{work['p50']:6.0f} {work['p99']:6.0f} {work['max']:7.0f}"
+        )
         if s.get("faults"):
             print(f"{'':34s} faults: {'; '.join(s['faults'])}")
     on, off = results["daemon"].get("1000hz_telemetry_on"), results["daemon"].get("1000hz_telemetry_off")
@@ -158,13 +181,17 @@ def main() -> int:
         diff = on["work_us"]["p99"] - off["work_us"]["p99"]
         results["telemetry_cost_p99_work_us"] = diff
         results["telemetry_cost_p50_work_us"] = on["work_us"]["p50"] - off["work_us"]["p50"]
-        print(f"\ntelemetry + MCAP at 1 kHz: p99 work {on['work_us']['p99']:.0f} µs on vs {off['work_us']['p99']:.0f} µs "
-              f"off: {diff:+.0f} µs (p50 {results['telemetry_cost_p50_work_us']:+.0f} µs)")
+        print(
+            f"\ntelemetry + MCAP at 1 kHz: p99 work {on['work_us']['p99']:.0f} µs on vs {off['work_us']['p99']:.0f} µs "
+            f"off: {diff:+.0f} µs (p50 {results['telemetry_cost_p50_work_us']:+.0f} µs)"
+        )
     for rate in rates:
         d, b = results["daemon"].get(f"{rate}hz_telemetry_on"), results["bare"].get(f"{rate}")
         if d and b:
-            print(f"{rate} Hz: daemon lateness p99 {d['lateness_us']['p99']:.0f} µs vs bare loop "
-                  f"{b['lateness_us']['p99']:.0f} µs (the floor)")
+            print(
+                f"{rate} Hz: daemon lateness p99 {d['lateness_us']['p99']:.0f} µs vs bare loop "
+                f"{b['lateness_us']['p99']:.0f} µs (the floor)"
+            )
     path = write("loop", results)
     print(f"wrote {path}")
     return 0

@@ -6,6 +6,7 @@
 Both peers are separate processes on the same bus, measured in the same run; the
 ratio emulator / bare echo is what the emulator itself costs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,8 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from common import summary, write  # noqa: E402
 
-from exoctl.bus import BusSettings, open_bus, socketcan_present  # noqa: E402
-from exoctl.protocol import AK80_9, ENTER_MOTOR_MODE, encode_torque  # noqa: E402
+from exoctl.wire.bus import BusSettings, open_bus, socketcan_present  # noqa: E402
+from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, encode_torque  # noqa: E402
 
 
 def round_trips(link, frames: int, motor_id: int, data_fn) -> list[float]:
@@ -55,8 +56,11 @@ def wait_ready(proc: subprocess.Popen, needle: str, stream) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000)
-    ap.add_argument("--interface", choices=("udp_multicast", "socketcan"),
-                    default="socketcan" if socketcan_present("vcan0") else "udp_multicast")
+    ap.add_argument(
+        "--interface",
+        choices=("udp_multicast", "socketcan"),
+        default="socketcan" if socketcan_present("vcan0") else "udp_multicast",
+    )
     args = ap.parse_args()
     if args.interface == "udp_multicast":
         port = random.randint(40000, 60000)
@@ -68,17 +72,37 @@ def main() -> int:
     link = open_bus(settings, "bench")
     results = {}
     try:
-        echo = subprocess.Popen([sys.executable, str(HERE / "echo_peer.py"), settings.interface, settings.channel,
-                                 json.dumps(settings.kwargs)], stdout=subprocess.PIPE, text=True, env=env)
+        echo = subprocess.Popen(
+            [
+                sys.executable,
+                str(HERE / "echo_peer.py"),
+                settings.interface,
+                settings.channel,
+                json.dumps(settings.kwargs),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         wait_ready(echo, "ready", echo.stdout)
         round_trips(link, 100, 5, lambda i: bytes(8))  # warm-up
         results["bare_echo"] = summary(round_trips(link, args.frames, 5, lambda i: bytes(8)))
         echo.terminate()
         echo.wait(10)
 
-        sim = subprocess.Popen([str(Path(sys.executable).parent / "exo-motorsim"), "--config",
-                                str(ROOT / "config" / "motorsim.toml"), "--set", "patient.scenario=none"],
-                               stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+        sim = subprocess.Popen(
+            [
+                str(Path(sys.executable).parent / "exo-motorsim"),
+                "--config",
+                str(ROOT / "config" / "motorsim.toml"),
+                "--set",
+                "patient.scenario=none",
+            ],
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
         wait_ready(sim, "ready on", sim.stderr)
         round_trips(link, 20, 1, lambda i: ENTER_MOTOR_MODE)
         frames = [encode_torque(0.1 * (i % 10), AK80_9) for i in range(10)]
@@ -94,8 +118,10 @@ def main() -> int:
     for name, r in results.items():
         print(f"{name:<12}{r['p50']:>10.1f}{r['p99']:>10.1f}{r['max']:>10.1f}")
     print(f"emulator / bare echo (p50): {ratio:.2f}")
-    path = write(f"roundtrip-{settings.interface}", {"bus": settings.describe(), "frames": args.frames,
-                                                     "results_us": results, "ratio_p50": ratio})
+    path = write(
+        f"roundtrip-{settings.interface}",
+        {"bus": settings.describe(), "frames": args.frames, "results_us": results, "ratio_p50": ratio},
+    )
     print(f"written {path}")
     return 0
 

@@ -6,6 +6,7 @@
 Median over repeats (the machines are shared and noisy). paper-tracking is two
 independent 20 s runs (ASMC, SMC): measured with one process and with two.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,8 +18,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import write  # noqa: E402
 
-from exoctl.model import EXO_PARAMS  # noqa: E402
-from exoctl.sim import SimSettings, paper_observer, paper_tracking  # noqa: E402
+from exoctl.core.model import EXO_PARAMS  # noqa: E402
+from exoctl.sim.offline import SimSettings, paper_observer, paper_tracking  # noqa: E402
 
 
 def measure(fn, repeats: int) -> dict[str, float]:
@@ -48,8 +49,15 @@ def main() -> int:
         r["sim_s_per_wall_s"] = simulated_s / r["wall_s_median"]
         results[name] = r
         print(f"{name:<30}{r['wall_s_median']:>15.3f}{r['sim_s_per_wall_s']:>16.1f}")
-    path = write("sim", {"plant_dt_s": s.plant_dt_s, "control_dt_s": s.control_dt_s, "results": results,
-                         "target": "paper-tracking (20 s) under 1 s of wall time"})
+    path = write(
+        "sim",
+        {
+            "plant_dt_s": s.plant_dt_s,
+            "control_dt_s": s.control_dt_s,
+            "results": results,
+            "target": "paper-tracking (20 s) under 1 s of wall time",
+        },
+    )
     print(f"written {path}")
     return 0
 

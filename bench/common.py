@@ -1,4 +1,5 @@
 """Helpers for the benchmarks: medians, percentiles, JSON output."""
+
 from __future__ import annotations
 
 import json
@@ -6,8 +7,9 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -17,18 +19,22 @@ def summary(values_us: Sequence[float]) -> dict[str, float]:
     v = sorted(values_us)
     if not v:
         return {"n": 0}
+
     def pct(p: float) -> float:
         return v[min(len(v) - 1, int(round(p / 100 * (len(v) - 1))))]
-    return {"n": len(v), "p50": pct(50), "p90": pct(90), "p99": pct(99), "max": v[-1],
-            "mean": statistics.fmean(v)}
+
+    return {"n": len(v), "p50": pct(50), "p90": pct(90), "p99": pct(99), "max": v[-1], "mean": statistics.fmean(v)}
 
 
 def write(name: str, data: dict[str, Any]) -> Path:
     """Write bench/results/NAME.json with the machine's description."""
     RESULTS.mkdir(parents=True, exist_ok=True)
-    data = {"benchmark": name, "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                        "platform": platform.platform()}, **data}
+    data = {
+        "benchmark": name,
+        "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+        **data,
+    }
     path = RESULTS / f"{name}.json"
     path.write_text(json.dumps(data, indent=2) + "\n")
     return path

@@ -3,13 +3,14 @@
 
 The floor the emulator's round trip is compared with (bench_roundtrip.py).
 """
+
 from __future__ import annotations
 
 import json
 import signal
 import sys
 
-from exoctl.bus import BusSettings, open_bus
+from exoctl.wire.bus import BusSettings, open_bus
 
 
 def main() -> int:

@@ -1,17 +1,22 @@
 """`config/motorsim.toml`: the emulated drivers, the leg they move, the patient, faults."""
+
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
-from exoctl.config import JOINTS, BusConfig, MotorConfig, load_motor_models, merge_tables, read_toml
-from exoctl.model import NAMED_PARAMS, LinkParams
-from exoctl.patient import SCENARIOS
-from exoctl.protocol import MotorLimits
-from exoctl.schema import ConfigError, build, spec
+from exoctl.config.files import find_config, layer_files, parse_assignments, set_dotted
+from exoctl.config.settings import motor_limits_for
+from exoctl.core.model import NAMED_PARAMS, LinkParams
+from exoctl.core.patient import SCENARIOS
+from exoctl.core.spec import ConfigError, build, spec
+from exoctl.core.vocabulary import Pair
+from exoctl.wire.bus import BusConfig
+from exoctl.wire.protocol import MotorConfig, MotorLimits, check_motors
 
-Pair = tuple[float, float]
+from .plant import EndStops
 
 
 @dataclass(frozen=True)
@@ -22,19 +27,40 @@ class DriverConfig:
     thermal_time_constant_s: float = spec(120.0, gt=0.0, hi=1e5)
     thermal_c_per_nm2: float = spec(0.05, lo=0.0, hi=100.0, doc="steady temperature rise per N·m²")
     over_temperature_c: float = spec(90.0, gt=0.0, hi=200.0)
-    drop_late_replies_ms: float = spec(0.0, lo=0.0, hi=10000.0,
-                                       doc="0: off. Else a reply this much later than its frame's arrival "
-                                           "(this process was paused) is not sent: a real driver would have "
-                                           "answered at once, and a reply from the past misleads the host")
-    hold_through_host_gaps_ms: float = spec(0.0, lo=0.0, hi=10000.0,
-                                            doc="0: off. Else, while a driver is enabled, a gap in the "
-                                                "host's frames longer than this (the daemon was paused) "
-                                                "is taken out of the plant's time, up to timeout_ms (then "
-                                                "the host is gone and the watchdog acts)")
-    skip_own_pauses_ms: float = spec(0.0, lo=0.0, hi=10000.0,
-                                     doc="0: off. Else a pause of this process longer than this, with "
-                                         "no frame arriving in it, is taken out of the plant's time (the "
-                                         "whole host paused: see config/shared-host-motorsim.toml)")
+    drop_late_replies_ms: float = spec(
+        0.0,
+        lo=0.0,
+        hi=10000.0,
+        doc="0: off. Else a reply this much later than its frame's arrival "
+        "(this process was paused) is not sent: a real driver would have "
+        "answered at once, and a reply from the past misleads the host",
+    )
+    hold_through_host_gaps_ms: float = spec(
+        0.0,
+        lo=0.0,
+        hi=10000.0,
+        doc="0: off. Else, while a driver is enabled, a gap in the "
+        "host's frames longer than this (the daemon was paused) "
+        "is taken out of the plant's time, up to timeout_ms (then "
+        "the host is gone and the watchdog acts)",
+    )
+    skip_own_pauses_ms: float = spec(
+        0.0,
+        lo=0.0,
+        hi=10000.0,
+        doc="0: off. Else a pause of this process longer than this, with "
+        "no frame arriving in it, is taken out of the plant's time (the "
+        "whole host paused: see config/shared-host-motorsim.toml)",
+    )
+    replay_own_pauses_max_ms: float = spec(
+        0.0,
+        lo=0.0,
+        hi=10000.0,
+        doc="0: a pause of this process in which frames arrived is always replayed (the leg "
+        "moves under them at their arrival times). Else such a pause longer than this is taken "
+        "out of the plant's time too: the frames of it were computed without the replies this "
+        "process did not send, which no real driver would have withheld",
+    )
 
 
 @dataclass(frozen=True)
@@ -49,13 +75,32 @@ class PlantConfig:
     stick_velocity_radps: float = spec(1e-3, gt=0.0, hi=1.0)
     q0_rad: Pair = spec((0.0, 0.0), lo=-3.2, hi=3.2, doc="initial pose (default: hanging)")
     dq0_radps: Pair = spec((0.0, 0.0), lo=-50.0, hi=50.0)
-    support_until_motor_mode: bool = spec(False, doc="the leg rests on a support at q0 until the host "
-                                                     "enters motor mode (a raised start pose stays put)")
-    plant_dt_s: float = spec(1e-4, gt=0.0, hi=1e-4, doc="RK4 step, at most 0.1 ms")
+    support_until_motor_mode: bool = spec(
+        False, doc="the leg rests on a support at q0 until the host enters motor mode (a raised start pose stays put)"
+    )
+    hip_range_rad: Pair = spec((-0.8, 1.6), lo=-3.2, hi=3.2, doc="the hip's mechanical end stops")
+    knee_range_rad: Pair = spec((-0.6, 2.0), lo=-3.2, hi=3.2, doc="the knee's mechanical end stops")
+    end_stop_stiffness_nm_per_rad: float = spec(2000.0, lo=0.0, hi=1e5)
+    end_stop_damping_nms_per_rad: float = spec(20.0, lo=0.0, hi=1e4)
+    plant_dt_s: float = spec(
+        1e-4, gt=0.0, hi=1e-3, doc="RK4 step: 0.1 ms; up to 1 ms where a host cannot integrate at 10 kHz"
+    )
 
     def __post_init__(self) -> None:
+        for name in ("hip_range_rad", "knee_range_rad"):
+            lo, hi = getattr(self, name)
+            if lo >= hi:
+                raise ConfigError(f"plant.{name}: the low stop must be below the high one, got [{lo}, {hi}]")
         if self.link is None and self.params not in NAMED_PARAMS:
             raise ConfigError(f"plant.params: no built-in set {self.params!r} (have: {', '.join(NAMED_PARAMS)})")
+
+    def end_stops(self) -> EndStops:
+        return EndStops(
+            (self.hip_range_rad[0], self.knee_range_rad[0]),
+            (self.hip_range_rad[1], self.knee_range_rad[1]),
+            self.end_stop_stiffness_nm_per_rad,
+            self.end_stop_damping_nms_per_rad,
+        )
 
     def link_params(self) -> LinkParams:
         base = self.link or NAMED_PARAMS[self.params]
@@ -84,6 +129,15 @@ class ErrorFault:
 
 
 @dataclass(frozen=True)
+class RestartFault:
+    """A driver restarts (brown-out, power cycle, its watchdog): back in its power-on state."""
+
+    motor: int = spec(lo=1, hi=127)
+    at_s: float = spec(0.0, lo=0.0, doc="session time")
+    gap_ms: float = spec(0.0, lo=0.0, hi=60000.0, doc="silent this long while it boots (0: answers at once)")
+
+
+@dataclass(frozen=True)
 class FaultConfig:
     seed: int = spec(1, lo=0, hi=2**32 - 1)
     drop_fraction: float = spec(0.0, lo=0.0, hi=1.0, doc="replies dropped at random")
@@ -94,6 +148,9 @@ class FaultConfig:
     die_at_s: float = spec(math.inf, gt=0.0, doc="the process dies (no clean stop) at this session time")
     signal_silence_s: float = spec(1.0, gt=0.0, hi=3600.0, doc="SIGUSR1: go silent this long")
     signal_error_code: int = spec(2, lo=1, hi=255, doc="SIGUSR2: toggle this error code on all motors")
+    restarts: tuple[RestartFault, ...] = spec(())
+    signal_restart_motor: int = spec(2, lo=1, hi=127, doc="SIGRTMIN: this driver restarts")
+    signal_restart_gap_ms: float = spec(0.0, lo=0.0, hi=60000.0, doc="SIGRTMIN: silent this long meanwhile")
 
 
 @dataclass(frozen=True)
@@ -106,6 +163,17 @@ class TruthConfig:
 
 
 @dataclass(frozen=True)
+class RealtimeConfig:
+    sched_fifo: bool = spec(True, doc="SCHED_FIFO for the emulator's loop (warns once and goes on without it)")
+    priority: int = spec(70, lo=1, hi=99, doc="below exoctld's loop (80): the daemon's cycle comes first")
+    cpu_affinity: tuple[int, ...] = spec((), lo=0, hi=1023)
+    mlockall: bool = spec(False)
+    idle_wake_ms: float = spec(
+        1.0, lo=1.0, hi=20.0, doc="with no frame due, wake this often to advance the leg (exact either way)"
+    )
+
+
+@dataclass(frozen=True)
 class MotorsimConfig:
     motor_models: str = spec("motor_models.toml")
     bus: BusConfig = spec(factory=BusConfig)
@@ -115,55 +183,32 @@ class MotorsimConfig:
     patient: PatientConfig = spec(factory=PatientConfig)
     faults: FaultConfig = spec(factory=FaultConfig)
     truth: TruthConfig = spec(factory=TruthConfig)
+    realtime: RealtimeConfig = spec(factory=RealtimeConfig)
     path: str = spec("", doc="(set on load)")
     motor_limits: dict[str, MotorLimits] = spec(factory=dict, doc="(set on load)")
 
     def __post_init__(self) -> None:
-        joints = sorted(m.joint for m in self.motors)
-        if joints != sorted(JOINTS):
-            raise ConfigError(f"motors: need exactly one motor per joint ({', '.join(JOINTS)}), got {joints}")
-        if len({m.id for m in self.motors}) != len(self.motors):
-            raise ConfigError("motors: ids must differ")
+        check_motors(self.motors)
         for j in range(2):
             if self.plant.stiction_nm[j] and self.plant.stiction_nm[j] < self.plant.coulomb_nm[j]:
                 raise ConfigError(f"plant.stiction_nm[{j}]: must be at least coulomb_nm[{j}]")
 
 
-def apply_overrides(table: dict[str, Any], overrides: list[str]) -> None:
-    """`section.key=JSON` items (a bare word is a string) set into the TOML table."""
-    import json
-
-    for item in overrides:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        try:
-            parsed = json.loads(value)
-        except json.JSONDecodeError:
-            parsed = value
-        node = table
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {part} is not a table")
-        node[parts[-1]] = parsed
+def default_motorsim_config() -> Path:
+    """$EXO_MOTORSIM_CONFIG, ./config/motorsim.toml, or the shipped motorsim.toml."""
+    return find_config("motorsim.toml", "EXO_MOTORSIM_CONFIG")
 
 
 def load_motorsim_config(path: str | list[str], overrides: list[str] | None = None) -> MotorsimConfig:
     """Read and validate the emulator's config (files layered in order), then apply
-    command-line overrides."""
-    from pathlib import Path
-
+    command-line overrides (`section.key=value`)."""
     paths = [path] if isinstance(path, str) else list(path)
-    table: dict[str, Any] = {}
-    for p in paths:
-        table = merge_tables(table, read_toml(p))
+    table = layer_files(paths, reserved=("path", "motor_limits"))
     path = paths[0]
-    apply_overrides(table, overrides or [])
-    for key in ("path", "motor_limits"):
-        if key in table:
-            raise ConfigError(f"{path}: {key}: unknown key")
+    try:
+        set_dotted(table, parse_assignments(overrides or []))
+    except ConfigError as exc:
+        raise ConfigError(f"--set {exc}") from None
     try:
         cfg = build(MotorsimConfig, table)
     except ConfigError as exc:
@@ -171,8 +216,4 @@ def load_motorsim_config(path: str | list[str], overrides: list[str] | None = No
     models_path = Path(cfg.motor_models)
     if not models_path.is_absolute():
         models_path = Path(path).parent / models_path
-    models = load_motor_models(models_path)
-    for m in cfg.motors:
-        if m.model not in models:
-            raise ConfigError(f"{path}: motors ({m.joint}).model: {m.model!r} is not in {cfg.motor_models}")
-    return replace(cfg, path=str(path), motor_limits={m.joint: models[m.model] for m in cfg.motors})
+    return replace(cfg, path=str(path), motor_limits=motor_limits_for(cfg.motors, models_path, str(path)))

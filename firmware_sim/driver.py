@@ -1,32 +1,44 @@
 """One emulated MIT-mode motor driver (CubeMars AK series), as its firmware behaves.
 
-- disabled after power-up; FF×7 FC enters motor mode, …FD exits, …FE zeroes the
-  position; every accepted frame is answered by one reply, packed *before* the
-  frame is acted on (as the reference firmware's CAN interrupt does);
+- disabled after power-up (and after a restart: `restart`); FF×7 FC enters motor
+  mode, …FD exits, …FE zeroes the position; a command outside motor mode is
+  ignored (the firmware unpacks commands in MOTOR_MODE only); every frame is
+  answered by one reply, packed *before* the frame is acted on (as the reference
+  firmware's CAN interrupt does): position, velocity, and the torque applied (zero
+  outside motor mode; MIT mode has no mode bit);
 - commands decode in single precision exactly as the firmware's unpack_cmd;
 - torque τ = kp(p_des − p) + kd(v_des − v) + t_ff, clamped to the model's range,
   applied only in motor mode, without an active error, and while commands keep
   coming: no command for `timeout_ms` → zero torque until the next command;
 - a first-order thermal model drives the temperature byte and over-temperature.
 """
+
 from __future__ import annotations
 
 import math
 
-from exoctl.config import MotorConfig
-from exoctl.protocol import Command, DriverError, MotorLimits, decode_command_f32, encode_reply, special_kind
+from exoctl.wire.protocol import (
+    Command,
+    DriverError,
+    MotorConfig,
+    MotorLimits,
+    decode_command_f32,
+    encode_reply,
+    prepare_f32_decoding,
+    special_kind,
+)
 
 from .config import DriverConfig
 
 
 class EmulatedDriver:
-    def __init__(self, motor: MotorConfig, limits: MotorLimits, cfg: DriverConfig,
-                 error_disables: bool = True) -> None:
+    def __init__(self, motor: MotorConfig, limits: MotorLimits, cfg: DriverConfig, error_disables: bool = True) -> None:
         self.motor = motor
         self.error_disables = error_disables
         self.id = motor.id
         self.joint = motor.joint
         self.limits = limits
+        prepare_f32_decoding(limits)  # a driver answers its first frame as fast as the next
         self.cfg = cfg
         self.direction = motor.direction
         self.zero_offset_rad = motor.zero_offset_rad
@@ -37,7 +49,25 @@ class EmulatedDriver:
         self.temperature_c = cfg.ambient_c
         self.forced_error = 0  # injected by fault config or signal
         self.over_temperature = False
-        self.counters = {"commands": 0, "special": 0, "replies": 0, "watchdog_trips": 0}
+        self.counters = {
+            "commands": 0,
+            "special": 0,
+            "replies": 0,
+            "watchdog_trips": 0,
+            "ignored_disabled": 0,
+            "restarts": 0,
+        }
+
+    def restart(self) -> None:
+        """A brown-out or power cycle: back in the power-on state (out of motor mode, no
+        command, no latched error); the temperature is the motor's, it stays."""
+        self.enabled = False
+        self.command = Command()
+        self.last_command_s = None
+        self.timed_out = False
+        self.forced_error = 0
+        self.over_temperature = False
+        self.counters["restarts"] += 1
 
     # -- joint <-> motor (the mounting: one place) ---------------------------------------
     def motor_position(self, q_joint_rad: float) -> float:
@@ -74,7 +104,9 @@ class EmulatedDriver:
         if dt_s > 0.0:
             tau = self.joint_torque_nm(q_rad, dq_radps)
             target = self.cfg.ambient_c + self.cfg.thermal_c_per_nm2 * tau * tau
-            self.temperature_c += (target - self.temperature_c) * (1.0 - math.exp(-dt_s / self.cfg.thermal_time_constant_s))
+            self.temperature_c += (target - self.temperature_c) * (
+                1.0 - math.exp(-dt_s / self.cfg.thermal_time_constant_s)
+            )
             if self.temperature_c > self.cfg.over_temperature_c:
                 self.over_temperature = True
             elif self.temperature_c < self.cfg.over_temperature_c - 10.0:
@@ -88,8 +120,9 @@ class EmulatedDriver:
         self.counters["replies"] += 1
         if self.cfg.reply_bytes == 6:
             return encode_reply(self.id, p, v, tau, self.limits)
-        return encode_reply(self.id, p, v, tau, self.limits, temperature_c=int(round(self.temperature_c)),
-                            error=self.error)
+        return encode_reply(
+            self.id, p, v, tau, self.limits, temperature_c=int(round(self.temperature_c)), error=self.error
+        )
 
     def handle(self, data: bytes, now_s: float, q_rad: float, dq_radps: float) -> bytes:
         """Act on one 8-byte frame addressed to this driver; return the reply."""
@@ -106,6 +139,9 @@ class EmulatedDriver:
                 self.command = Command()
             else:  # zero: the present position becomes 0
                 self.zero_offset_rad = -self.direction * q_rad
+            return reply
+        if not self.enabled:
+            self.counters["ignored_disabled"] += 1
             return reply
         self.counters["commands"] += 1
         self.command = decode_command_f32(data, self.limits)

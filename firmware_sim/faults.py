@@ -1,9 +1,12 @@
-"""Fault injection: dropped and delayed replies, silence, driver error codes, death.
+"""Fault injection: dropped and delayed replies, silence, driver error codes,
+driver restarts, death.
 
 Times are session times (seconds since the host first entered motor mode). Signals
 add to the configured faults: SIGUSR1 silences every driver for `signal_silence_s`,
-SIGUSR2 toggles `signal_error_code` on every driver.
+SIGUSR2 toggles `signal_error_code` on every driver, SIGRTMIN restarts driver
+`signal_restart_motor` (silent for `signal_restart_gap_ms` while it boots).
 """
+
 from __future__ import annotations
 
 import random
@@ -18,7 +21,10 @@ class Faults:
         self._signal_silent_until_s: float | None = None
         self._signal_silence_pending = False
         self.signal_error = False
-        self.counts = {"replies_dropped": 0, "replies_delayed": 0, "frames_ignored_silent": 0}
+        self.counts = {"replies_dropped": 0, "replies_delayed": 0, "frames_ignored_silent": 0, "restarts": 0}
+        self._restarts = sorted(cfg.restarts, key=lambda r: r.at_s)
+        self._signal_restart_pending = False
+        self._booting_until: dict[int, float] = {}  # motor id → until this emulator time it is silent
 
     # -- from signal handlers (only set flags: the loop applies them) ---------------------
     def request_silence(self) -> None:
@@ -26,6 +32,34 @@ class Faults:
 
     def toggle_error(self) -> None:
         self.signal_error = not self.signal_error
+
+    def request_restart(self) -> None:
+        self._signal_restart_pending = True
+
+    def restarts_due(self, session_s: float | None, now_s: float) -> list[int]:
+        """Motor ids that restart now (configured or signalled); starts their boot gap."""
+        due: list[tuple[int, float]] = []
+        if self._signal_restart_pending:
+            self._signal_restart_pending = False
+            due.append((self.cfg.signal_restart_motor, self.cfg.signal_restart_gap_ms))
+        while session_s is not None and self._restarts and self._restarts[0].at_s <= session_s:
+            r = self._restarts.pop(0)
+            due.append((r.motor, r.gap_ms))
+        for motor, gap_ms in due:
+            self.counts["restarts"] += 1
+            if gap_ms > 0.0:
+                self._booting_until[motor] = now_s + gap_ms * 1e-3
+        return [m for m, _ in due]
+
+    def booting(self, motor_id: int, now_s: float) -> bool:
+        """Still silent after a restart."""
+        until = self._booting_until.get(motor_id)
+        if until is None:
+            return False
+        if now_s < until:
+            return True
+        del self._booting_until[motor_id]
+        return False
 
     # -- queried by the loop ------------------------------------------------------------------
     def silent(self, session_s: float | None, now_s: float) -> bool:

@@ -8,30 +8,33 @@ the leg's dynamics under the drivers' and the patient's torques in real time.
 SIGTERM / SIGINT: a clean stop (files closed, exit 0). SIGUSR1: go silent for a
 while; SIGUSR2: toggle a driver error code (see [faults]).
 """
+
 from __future__ import annotations
 
 import argparse
-import gc
 import collections
+import gc
 import json
 import logging
 import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
-from exoctl.bus import BusError, CanLink, open_bus, resolve
-from exoctl.patient import make_patient
-from exoctl.protocol import HOST_ID
-from exoctl.schema import ConfigError
+from exoctl.core.patient import make_patient
+from exoctl.core.spec import ConfigError
+from exoctl.runtime.loop import lock_memory, set_affinity, set_fifo
+from exoctl.wire.bus import BusError, CanLink, open_bus, resolve
+from exoctl.wire.protocol import HOST_ID
 
-from .config import MotorsimConfig, load_motorsim_config
+from .config import MotorsimConfig, default_motorsim_config, load_motorsim_config
 from .driver import EmulatedDriver
 from .faults import Faults
 from .plant import Friction, Plant
-from .truth import TRUTH_TOPIC, open_truth_log, truth_record
+from .truth import TruthOutput
 
 log = logging.getLogger("exo-motorsim")
 IDLE_S = 1e-3
@@ -42,51 +45,83 @@ class Emulator:
         self.cfg = cfg
         self.link = link
         p = cfg.plant
-        self.plant = Plant(p.link_params(),
-                           Friction(p.viscous_nms_per_rad, p.coulomb_nm, p.stiction_nm, p.stick_velocity_radps),
-                           p.plant_dt_s, p.q0_rad, p.dq0_radps)
-        self.drivers = {m.id: EmulatedDriver(m, cfg.motor_limits[m.joint], cfg.driver, cfg.faults.error_disables)
-                        for m in cfg.motors}
+        self.plant = Plant(
+            p.link_params(),
+            Friction(p.viscous_nms_per_rad, p.coulomb_nm, p.stiction_nm, p.stick_velocity_radps),
+            p.plant_dt_s,
+            p.q0_rad,
+            p.dq0_radps,
+            p.end_stops(),
+        )
+        self.drivers = {
+            m.id: EmulatedDriver(m, cfg.motor_limits[m.joint], cfg.driver, cfg.faults.error_disables)
+            for m in cfg.motors
+        }
         self.hip = next(d for d in self.drivers.values() if d.joint == "hip")
         self.knee = next(d for d in self.drivers.values() if d.joint == "knee")
         self.patient = make_patient(cfg.patient.scenario, cfg.patient.seed, cfg.patient.options)
         self.faults = Faults(cfg.faults)
         self.session_t0_s: float | None = None
         self.pending: collections.deque[tuple[float, bytes]] = collections.deque()
-        self.counts = {"frames": 0, "ignored_unknown_id": 0, "ignored_bad_dlc": 0, "ignored_other": 0,
-                       "foreign_replies": 0, "replies_sent": 0, "max_loop_gap_ms": 0.0, "loop_gaps_over_5ms": 0,
-                       "pauses_skipped": 0, "paused_s_skipped": 0.0, "late_replies_dropped": 0,
-                       "host_gaps_held": 0, "host_gap_s_held": 0.0}
+        self.counts = {
+            "frames": 0,
+            "ignored_unknown_id": 0,
+            "ignored_bad_dlc": 0,
+            "ignored_other": 0,
+            "foreign_replies": 0,
+            "replies_sent": 0,
+            "max_loop_gap_ms": 0.0,
+            "loop_gaps_over_5ms": 0,
+            "pauses_skipped": 0,
+            "paused_s_skipped": 0.0,
+            "pauses_frozen_with_frames": 0,
+            "late_replies_dropped": 0,
+            "host_gaps_held": 0,
+            "host_gap_s_held": 0.0,
+            "max_wake_late_ms": 0.0,
+            "max_step_ms": 0.0,
+        }
         self.stop_requested = False
         self._last_host_frame: tuple[float, float] | None = None  # the host's last frame: (our clock, real)
         self._holding = False
         self.t0 = time.monotonic()
         self._t0_initial = self.t0
         self.wall_t0_ns = time.time_ns()
-        self._wall_minus_mono = time.time() - time.monotonic()
-        self._offset_checked = time.monotonic()
+        self._wall_minus_mono_s = 0.0
+        self._offset_until_mono = -1.0
         self._truth_period = 1.0 / cfg.truth.rate_hz
         self._next_truth_s = 0.0
-        self.truth = None
-        if truth_path:
-            self.truth = open_truth_log(truth_path, {"config": cfg.path, "patient": cfg.patient.scenario,
-                                                     "link": self.plant.model.params.source})
-        self.publishers: list[Any] = []  # extra truth sinks (Zenoh), fed at rate_hz
+        self.truth: TruthOutput | None = None
+        zenoh_config = None
+        if cfg.truth.zenoh:
+            zpath = Path(cfg.truth.zenoh_config)
+            zenoh_config = str(zpath if zpath.is_absolute() else Path(cfg.path).parent / zpath)
+        if truth_path or zenoh_config:
+            self.truth = TruthOutput(
+                truth_path,
+                zenoh_config,
+                cfg.truth.robot,
+                {"config": cfg.path, "patient": cfg.patient.scenario, "link": self.plant.model.params.source},
+            )
 
     # -- clock --------------------------------------------------------------------------------
     def now_s(self) -> float:
         return time.monotonic() - self.t0
 
-    def arrival_s(self, msg) -> float:
-        """A frame's kernel receive time (python-can stamps it, CLOCK_REALTIME) on our clock."""
-        mono = time.monotonic()
-        if mono - self._offset_checked > 1.0:
-            self._wall_minus_mono = time.time() - mono
-            self._offset_checked = mono
+    def arrival_s(self, msg, mono: float | None = None) -> float:
+        """A frame's kernel receive time (python-can stamps it, CLOCK_REALTIME) on our
+        clock (mono: time.monotonic() just read, if the caller has it)."""
+        if mono is None:
+            mono = time.monotonic()
         stamp = getattr(msg, "timestamp", 0.0) or 0.0
         if stamp <= 0.0:
             return mono - self.t0
-        return stamp - self._wall_minus_mono - self.t0
+        if mono >= self._offset_until_mono:
+            # Read afresh every 0.2 s, not per frame: the wall clock may be stepped any
+            # time, but a clock read is a syscall where there is no vDSO (16 µs in vcan-vm).
+            self._wall_minus_mono_s = time.time() - time.monotonic()
+            self._offset_until_mono = mono + 0.2
+        return min(stamp - self._wall_minus_mono_s, mono) - self.t0
 
     def session_s(self, t_s: float) -> float | None:
         return None if self.session_t0_s is None else t_s - self.session_t0_s
@@ -95,24 +130,25 @@ class Emulator:
         return self.hip.joint_torque_nm(q1, dq1), self.knee.joint_torque_nm(q2, dq2)
 
     def _on_step(self, plant: Plant) -> None:
-        if plant.t_s + 1e-9 < self._next_truth_s or self.session_t0_s is None:
+        if plant.t_s + 1e-9 < self._next_truth_s or self.session_t0_s is None or self.truth is None:
             return
         self._next_truth_s += self._truth_period
         if self._next_truth_s < plant.t_s:
             self._next_truth_s = plant.t_s + self._truth_period
-        rec = truth_record(plant.t_s - self.session_t0_s, plant.x, plant.tau_ext_nm, plant.tau_motor_nm, plant.stuck)
+        if self.truth is None:
+            return
         # plant time → wall clock (skipped host pauses moved t0: they count as wall time)
         t_ns = self.wall_t0_ns + int((plant.t_s + self.t0 - self._t0_initial) * 1e9)
-        if self.truth is not None:
-            self.truth.log(TRUTH_TOPIC, rec, t_ns)
-        for pub in self.publishers:
-            pub(rec, t_ns)
+        self.truth.put(t_ns, plant.t_s - self.session_t0_s, plant.x, plant.tau_ext_nm, plant.tau_motor_nm, plant.stuck)
 
     def advance(self, t_s: float) -> None:
         """Integrate the leg to t_s, stopping at each driver's watchdog deadline."""
         while True:
-            deadlines = [d.last_command_s + d.cfg.timeout_ms * 1e-3 for d in self.drivers.values()
-                         if d.enabled and not d.timed_out and d.last_command_s is not None]
+            deadlines = [
+                d.last_command_s + d.cfg.timeout_ms * 1e-3
+                for d in self.drivers.values()
+                if d.enabled and not d.timed_out and d.last_command_s is not None
+            ]
             stop = min([t_s] + [x + 1e-9 for x in deadlines if x + 1e-9 > self.plant.t_s])
             t_prev = self.plant.t_s
             if self.session_t0_s is None and self.cfg.plant.support_until_motor_mode:
@@ -120,6 +156,11 @@ class Emulator:
             else:
                 self.plant.advance(stop, self._motor_torque, self.patient, self.session_t0_s, self._on_step)
             session = self.session_s(stop)
+            for motor_id in self.faults.restarts_due(session, stop):
+                driver = self.drivers.get(motor_id)
+                if driver is not None:
+                    driver.restart()
+                    log.warning("fault injection: driver %d restarted (power-on state)", motor_id)
             q1, q2, dq1, dq2 = self.plant.x
             for d, q, dq in ((self.hip, q1, dq1), (self.knee, q2, dq2)):
                 d.forced_error = self.faults.error_code(d.id, session)
@@ -128,7 +169,10 @@ class Emulator:
                 return
 
     # -- frames -------------------------------------------------------------------------------
-    def handle(self, msg, t_s: float) -> None:
+    def handle(self, msg, t_s: float, mono: float | None = None) -> None:
+        """mono: time.monotonic() as the caller last read it (read here if not given)."""
+        if mono is None:
+            mono = time.monotonic()
         self.counts["frames"] += 1
         if msg.is_extended_id or getattr(msg, "is_fd", False):
             self.counts["ignored_other"] += 1
@@ -140,13 +184,13 @@ class Emulator:
         if driver is None:
             self.counts["ignored_unknown_id"] += 1
             return
-        self._last_host_frame = (t_s, time.monotonic())
+        self._last_host_frame = (t_s, mono)
         self._holding = False
         data = bytes(msg.data)
         if len(data) != 8:
             self.counts["ignored_bad_dlc"] += 1
             return
-        if self.faults.silent(self.session_s(t_s), t_s):
+        if self.faults.silent(self.session_s(t_s), t_s) or self.faults.booting(driver.id, t_s):
             self.faults.counts["frames_ignored_silent"] += 1
             return
         q1, q2, dq1, dq2 = self.plant.x
@@ -160,7 +204,7 @@ class Emulator:
         if self.faults.drop_reply():
             return
         late = self.cfg.driver.drop_late_replies_ms
-        if late and (self.now_s() - t_s) * 1e3 > late:
+        if late and (mono - self.t0 - t_s) * 1e3 > late:
             self.counts["late_replies_dropped"] += 1
             return
         self.pending.append((t_s + self.faults.reply_delay_s(), reply))
@@ -172,9 +216,14 @@ class Emulator:
                 self.counts["replies_sent"] += 1
 
     def run(self, duration_s: float | None = None) -> int:
-        last = self.now_s()
+        # The clock is read twice a pass (after the wait, after the work), not at every use:
+        # where there is no vDSO a read is a syscall, and the emulator is a pass per frame.
+        mono = time.monotonic()
+        last = mono - self.t0
+        idle_s = self.cfg.realtime.idle_wake_ms * 1e-3
+        asked_s = IDLE_S  # what the last pass waited for, at least IDLE_S: the rest of a gap is a pause
         while not self.stop_requested:
-            t_s = self.now_s()
+            t_s = mono - self.t0  # nothing ran since mono was read, at the end of the last pass
             gap_ms = (t_s - last) * 1e3
             last = t_s
             if gap_ms > self.counts["max_loop_gap_ms"]:
@@ -182,42 +231,52 @@ class Emulator:
             if gap_ms > 5.0:
                 self.counts["loop_gaps_over_5ms"] += 1
             skip = self.cfg.driver.skip_own_pauses_ms
-            if skip and gap_ms > skip:
-                held = self._skip_pause(gap_ms * 1e-3, skip * 1e-3)
-                t_s = self.now_s()
-                last = t_s
+            if skip and gap_ms > skip + (asked_s - IDLE_S) * 1e3:
+                held = self._skip_pause(gap_ms * 1e-3, skip * 1e-3, asked_s)
+                mono = time.monotonic()
+                t_s = last = mono - self.t0
                 if held is not None:
-                    self.advance(min(max(self.arrival_s(held), self.plant.t_s), t_s))
-                    self.handle(held, self.plant.t_s)
-                    self.send_due(self.now_s())
+                    self.advance(min(max(self.arrival_s(held, mono), self.plant.t_s), t_s))
+                    mono = time.monotonic()
+                    self.handle(held, self.plant.t_s, mono)
+                    self.send_due(mono - self.t0)
                     continue
             if duration_s is not None and t_s >= duration_s:
                 break
-            timeout = IDLE_S
+            timeout = idle_s
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - t_s))
+            asked_s = max(timeout, IDLE_S)
             msg = self.link.recv(timeout)
-            now = self.now_s()
+            woke = time.monotonic()
+            now = woke - self.t0
+            waited_ms = (woke - mono - timeout) * 1e3  # beyond what it asked: not scheduled
+            if waited_ms > self.counts["max_wake_late_ms"]:
+                self.counts["max_wake_late_ms"] = round(waited_ms, 3)
             if msg is None:
-                now = self._hold_through_host_gap(now)
+                now = self._hold_through_host_gap(now, woke)
                 self.advance(now)
             else:
                 # Act at the frame's kernel arrival time: when this process was not
                 # scheduled for a while (a busy host), the frames that queued up meanwhile
                 # still move the leg when they really arrived, as a driver's would.
-                t_frame = min(max(self.arrival_s(msg), self.plant.t_s), now)
+                t_frame = min(max(self.arrival_s(msg, woke), self.plant.t_s), now)
                 self.advance(t_frame)
+            mono = time.monotonic()
+            step_ms = (mono - woke) * 1e3  # integrating the leg
+            if step_ms > self.counts["max_step_ms"]:
+                self.counts["max_step_ms"] = round(step_ms, 3)
             session = self.session_s(self.plant.t_s)
             if self.faults.should_die(session):
                 log.warning("fault injection: dying now (no clean stop)")
                 sys.stderr.flush()
                 os._exit(3)
             if msg is not None:
-                self.handle(msg, self.plant.t_s)
-            self.send_due(self.now_s())
+                self.handle(msg, self.plant.t_s, mono)
+            self.send_due(mono - self.t0)
         return 0
 
-    def _hold_through_host_gap(self, now_s: float) -> float:
+    def _hold_through_host_gap(self, now_s: float, mono: float) -> float:
         """The host sent nothing for a while with a driver enabled: on a shared host
         that is the daemon paused, not silent, and the leg waits for it (the gap is
         taken out of the plant's clock) until timeout_ms of real time says it is gone."""
@@ -226,7 +285,7 @@ class Emulator:
         if not hold_s or last is None or not any(d.enabled for d in self.drivers.values()):
             return now_s
         last_s, last_mono = last
-        if time.monotonic() - last_mono > self.cfg.driver.timeout_ms * 1e-3:
+        if mono - last_mono > self.cfg.driver.timeout_ms * 1e-3:
             return now_s
         held_at_s = max(self.plant.t_s, last_s + hold_s)
         excess = now_s - held_at_s
@@ -237,9 +296,9 @@ class Emulator:
         if not self._holding:
             self.counts["host_gaps_held"] += 1
             self._holding = True
-        return self.now_s()
+        return mono - self.t0
 
-    def _skip_pause(self, gap_s: float, threshold_s: float):
+    def _skip_pause(self, gap_s: float, threshold_s: float, asked_s: float = IDLE_S):
         """This process was not scheduled for gap_s. If no frame arrived meanwhile, the
         whole host was paused (the daemon too): take the gap out of the plant's clock,
         so that the leg does not fall through a pause no real hardware would see.
@@ -247,18 +306,34 @@ class Emulator:
         msg = self.link.recv(0.0)
         gap_start = self.now_s() - gap_s
         if msg is not None and self.arrival_s(msg) < gap_start + gap_s - threshold_s:
-            return msg  # frames came in the pause: the host ran, only we did not (replayed)
-        self.t0 += gap_s - IDLE_S
+            replay_s = self.cfg.driver.replay_own_pauses_max_ms * 1e-3
+            if not replay_s or gap_s <= replay_s:
+                return msg  # frames came in the pause: the host ran, only we did not (replayed)
+            # A long pause with frames in it: replaying them would move the leg for the whole
+            # pause under commands the host held blind (it had no replies); frozen instead.
+            self.counts["pauses_frozen_with_frames"] += 1
+        self.t0 += gap_s - asked_s
         self.counts["pauses_skipped"] += 1
-        self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - IDLE_S, 4)
+        self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)
         return msg
 
     def stats(self) -> dict[str, Any]:
-        return {"counts": self.counts, "faults": self.faults.counts, "bus": self.link.stats(),
-                "drivers": {d.joint: {**d.counters, "enabled": d.enabled, "temperature_c": d.temperature_c}
-                            for d in self.drivers.values()},
-                "plant": {"t_s": self.plant.t_s, "q_rad": list(self.plant.x[:2]), "dq_radps": list(self.plant.x[2:])},
-                "truth": self.truth.stats() if self.truth else None}
+        return {
+            "counts": self.counts,
+            "faults": self.faults.counts,
+            "bus": self.link.stats(),
+            "drivers": {
+                d.joint: {**d.counters, "enabled": d.enabled, "temperature_c": d.temperature_c}
+                for d in self.drivers.values()
+            },
+            "plant": {
+                "t_s": self.plant.t_s,
+                "q_rad": list(self.plant.x[:2]),
+                "dq_radps": list(self.plant.x[2:]),
+                "end_stop_hits": self.plant.stop_hits,
+            },
+            "truth": self.truth.stats() if self.truth else None,
+        }
 
     def close(self) -> None:
         if self.truth is not None:
@@ -267,40 +342,52 @@ class Emulator:
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="exo-motorsim", description="Emulated MIT-mode motor drivers and leg.")
-    ap.add_argument("--config", action="append",
-                    help="config file (default config/motorsim.toml); repeat to layer overrides on top")
+    ap.add_argument(
+        "--config",
+        action="append",
+        help="config file (default: $EXO_MOTORSIM_CONFIG, ./config/motorsim.toml or the shipped one); "
+        "repeat to layer overrides on top",
+    )
     ap.add_argument("--truth", help="write the ground truth to this MCAP file")
     ap.add_argument("--duration", type=float, help="stop after this many seconds")
     ap.add_argument("--stats", help="write counters as JSON here on exit")
-    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=JSON",
-                    help="override one config value, e.g. plant.q0_rad=[0.4,0.2] (repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=JSON",
+        help="override one config value, e.g. plant.q0_rad=[0.4,0.2] (repeatable)",
+    )
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="exo-motorsim: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="exo-motorsim: %(message)s", stream=sys.stderr
+    )
     try:
-        cfg = load_motorsim_config(args.config or ["config/motorsim.toml"], args.set)
+        cfg = load_motorsim_config(args.config or [str(default_motorsim_config())], args.set)
         settings = resolve(cfg.bus)
         link = open_bus(settings, tag="motorsim")
     except (ConfigError, BusError) as exc:
         print(f"exo-motorsim: {exc}", file=sys.stderr)
         return 2
+    # One Python thread here (the truth is recorded by a child process, see truth.py),
+    # real-time; its children schedule normally.
+    rt = cfg.realtime
+    warnings = [
+        w
+        for w in (
+            (set_fifo(rt.priority, reset_on_fork=True) if rt.sched_fifo else None),
+            (lock_memory() if rt.mlockall else None),
+        )
+        if w
+    ]
+    policy = "SCHED_FIFO" if rt.sched_fifo and not any("SCHED_FIFO" in w for w in warnings) else "SCHED_OTHER"
     truth_path = args.truth or (cfg.truth.file or None)
     emulator = Emulator(cfg, link, truth_path)
-    if cfg.truth.zenoh:
-        from .zenoh_truth import attach_zenoh_truth
-
-        try:
-            attach_zenoh_truth(emulator, cfg)
-        except Exception as exc:
-            print(f"exo-motorsim: zenoh: {exc}", file=sys.stderr)
-            emulator.close()
-            link.close()
-            return 2
 
     def on_stop(signum: int, frame: Any) -> None:
         emulator.stop_requested = True
@@ -309,22 +396,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGUSR1, lambda s, f: emulator.faults.request_silence())
     signal.signal(signal.SIGUSR2, lambda s, f: emulator.faults.toggle_error())
-    # Like real drivers, answer within a fraction of a millisecond: the truth writer's
-    # thread must not hold the interpreter for the default 5 ms switch interval.
-    sys.setswitchinterval(1e-4)
+    signal.signal(signal.SIGRTMIN, lambda s, f: emulator.faults.request_restart())
     gc.collect()
     gc.freeze()
     gc.set_threshold(50_000, 50, 100)
+    if rt.cpu_affinity:
+        warnings += [w for w in (set_affinity(rt.cpu_affinity),) if w]
+    for w in warnings:
+        log.warning("%s", w)
     motors = ", ".join(f"{d.joint}={d.id} ({d.motor.model})" for d in emulator.drivers.values())
-    log.info("ready on %s (%s); motors %s; patient %s; plant %s", settings.describe(), settings.reason, motors,
-             cfg.patient.scenario, emulator.plant.model.params.source or cfg.plant.params)
+    log.info(
+        "ready on %s (%s); motors %s; patient %s; plant %s; %s",
+        settings.describe(),
+        settings.reason,
+        motors,
+        cfg.patient.scenario,
+        emulator.plant.model.params.source or cfg.plant.params,
+        policy,
+    )
     try:
         rc = emulator.run(args.duration)
     finally:
         emulator.close()
         link.close()
-        for closer in getattr(emulator, "closers", []):
-            closer()
         if args.stats:
             Path(args.stats).write_text(json.dumps(emulator.stats(), indent=2) + "\n")
     log.info("stopped: %s", json.dumps(emulator.counts))

@@ -1,21 +1,51 @@
-"""The emulator's leg: its own RK4 integration, joint friction, the patient's torque.
+"""The emulator's leg: its own RK4 integration, joint friction, end stops, the patient's torque.
+
+End stops: beyond each joint's mechanical range a stiff spring-damper pushes back
+(never pulls), so a leg the drivers let go stops where a real one would, instead of
+spinning to the encoder's limits. Like friction, it is decided at the start of each
+step and held over it (the step, 0.1 ms, is short against the stop's ~25 ms period).
 
 Friction per joint: viscous b·q̇ plus Coulomb F_c·sgn(q̇), with stiction (Karnopp):
 a joint slower than `stick_velocity` stays stuck while the torque needed to hold it
 is within its breakaway torque, and breaks away otherwise. Friction is decided once
 per step and held over it (RK4 across a discontinuity would be meaningless).
 """
+
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
-from exoctl.model import LegModel, LinkParams
-from exoctl.patient import PatientTorque, no_torque
+from exoctl.core.model import LegModel, LinkParams
+from exoctl.core.patient import PatientTorque, no_torque
+from exoctl.core.vocabulary import Pair
 
-Pair = tuple[float, float]
 MotorTorque = Callable[[float, float, float, float], Pair]  # (q1, q2, dq1, dq2) → joint torques
+
+
+@dataclass(frozen=True)
+class EndStops:
+    """Mechanical range per joint (rad) and the stop's stiffness and damping."""
+
+    low_rad: Pair = (-math.inf, -math.inf)
+    high_rad: Pair = (math.inf, math.inf)
+    stiffness_nm_per_rad: float = 2000.0
+    damping_nms_per_rad: float = 20.0
+
+    def torque(self, q: Pair, dq: Pair) -> tuple[Pair, tuple[bool, bool]]:
+        """The stops' torque on each joint, and which joints are against a stop."""
+        out = [0.0, 0.0]
+        hit = [False, False]
+        k, b = self.stiffness_nm_per_rad, self.damping_nms_per_rad
+        for j in (0, 1):
+            if q[j] > self.high_rad[j]:
+                out[j] = min(0.0, -k * (q[j] - self.high_rad[j]) - b * dq[j])
+                hit[j] = True
+            elif q[j] < self.low_rad[j]:
+                out[j] = max(0.0, -k * (q[j] - self.low_rad[j]) - b * dq[j])
+                hit[j] = True
+        return (out[0], out[1]), (hit[0], hit[1])
 
 
 @dataclass(frozen=True)
@@ -33,10 +63,17 @@ class Friction:
 class Plant:
     """State (q, q̇) of the emulated leg, advanced in RK4 steps of at most `dt_s`."""
 
-    def __init__(self, link: LinkParams, friction: Friction = Friction(), dt_s: float = 1e-4,
-                 q0: Pair = (0.0, 0.0), dq0: Pair = (0.0, 0.0)) -> None:
-        if not 0.0 < dt_s <= 1e-4 + 1e-12:
-            raise ValueError("plant step must be in (0, 0.1 ms]")
+    def __init__(
+        self,
+        link: LinkParams,
+        friction: Friction = Friction(),
+        dt_s: float = 1e-4,
+        q0: Pair = (0.0, 0.0),
+        dq0: Pair = (0.0, 0.0),
+        stops: EndStops = EndStops(),
+    ) -> None:
+        if not 0.0 < dt_s <= 1e-3 + 1e-12:
+            raise ValueError("plant step must be in (0, 1 ms]")
         self.model = LegModel(link)
         self.friction = friction
         self.dt_s = dt_s
@@ -44,7 +81,11 @@ class Plant:
         self.x = (q0[0], q0[1], dq0[0], dq0[1])
         self.tau_ext_nm: Pair = (0.0, 0.0)
         self.tau_motor_nm: Pair = (0.0, 0.0)
+        self.tau_stop_nm: Pair = (0.0, 0.0)
         self.stuck = [False, False]
+        self.stops = stops
+        self.at_stop = (False, False)
+        self.stop_hits = 0
 
     def _friction(self, x: tuple[float, float, float, float], tau: Pair) -> tuple[Pair, list[bool]]:
         """Friction torques held over the next step, and which joints stick.
@@ -58,8 +99,7 @@ class Plant:
         dq = (dq1, dq2)
         m11, m12, m22, n1, n2, g1, g2 = self.model.terms(q1, q2, dq1, dq2)
         m = ((m11, m12), (m12, m22))
-        base = (tau[0] - n1 - g1 - fr.viscous_nms_per_rad[0] * dq1,
-                tau[1] - n2 - g2 - fr.viscous_nms_per_rad[1] * dq2)
+        base = (tau[0] - n1 - g1 - fr.viscous_nms_per_rad[0] * dq1, tau[1] - n2 - g2 - fr.viscous_nms_per_rad[1] * dq2)
         fc = fr.coulomb_nm
         fs = (max(fr.stiction_nm[0], fc[0]), max(fr.stiction_nm[1], fc[1]))
         modes: list[tuple[str, ...]] = []
@@ -106,11 +146,19 @@ class Plant:
                 if ok:
                     return (f[0], f[1]), stuck
         # No consistent mode (a degenerate balance): slip against the torque.
-        return ((-fc[0] * math.copysign(1.0, dq1 or base[0]), -fc[1] * math.copysign(1.0, dq2 or base[1])),
-                [False, False])
+        return (
+            (-fc[0] * math.copysign(1.0, dq1 or base[0]), -fc[1] * math.copysign(1.0, dq2 or base[1])),
+            [False, False],
+        )
 
-    def advance(self, t_target_s: float, motor: MotorTorque, patient: PatientTorque = no_torque,
-                patient_t0_s: float | None = None, on_step: Callable[["Plant"], None] | None = None) -> None:
+    def advance(
+        self,
+        t_target_s: float,
+        motor: MotorTorque,
+        patient: PatientTorque = no_torque,
+        patient_t0_s: float | None = None,
+        on_step: Callable[[Plant], None] | None = None,
+    ) -> None:
         """Integrate to t_target_s; motor torques are re-evaluated at every step.
 
         patient_t0_s: the session's time origin (the patient acts only after it).
@@ -124,7 +172,12 @@ class Plant:
                 te = (0.0, 0.0)
             else:
                 te = patient(self.t_s + 0.5 * h - patient_t0_s, (x[0], x[1]), (x[2], x[3]))
-            tau = (tm[0] + te[0], tm[1] + te[1])
+            ts, hit = self.stops.torque((x[0], x[1]), (x[2], x[3]))
+            if hit != self.at_stop:
+                self.stop_hits += hit[0] > self.at_stop[0] or hit[1] > self.at_stop[1]
+                self.at_stop = hit
+            self.tau_stop_nm = ts
+            tau = (tm[0] + te[0] + ts[0], tm[1] + te[1] + ts[1])
             fr = self.friction
             if fr.any:
                 f, stuck = self._friction(x, tau)
@@ -171,5 +224,9 @@ class Plant:
         w1, w2 = dq1 + h * c1, dq2 + h * c2
         d1, d2 = accel(q1 + h * u1, q2 + h * u2, w1, w2)
         k = h / 6.0
-        return (q1 + k * (dq1 + 2 * (v1 + u1) + w1), q2 + k * (dq2 + 2 * (v2 + u2) + w2),
-                dq1 + k * (a1 + 2 * (b1 + c1) + d1), dq2 + k * (a2 + 2 * (b2 + c2) + d2))
+        return (
+            q1 + k * (dq1 + 2 * (v1 + u1) + w1),
+            q2 + k * (dq2 + 2 * (v2 + u2) + w2),
+            dq1 + k * (a1 + 2 * (b1 + c1) + d1),
+            dq2 + k * (a2 + 2 * (b2 + c2) + d2),
+        )

@@ -3,25 +3,39 @@
 The client below is a test instrument (enter motor mode, send torques, read replies),
 not a second controller.
 """
+
 from __future__ import annotations
 
 import json
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 from conftest import CONFIG, ROOT, exe, has_vcan0
-from exoctl.bus import BusSettings, CanLink, open_bus
-from exoctl.protocol import (AK80_9, ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, Command, Reply, decode_reply,
-                             encode_command, encode_torque)
-from exoctl.zenoh_link import free_loopback_port, write_loopback_config
+
+from exoctl.app.demo import rig_cpu
+from exoctl.config.settings import load_config
+from exoctl.remote.zenoh_link import free_loopback_port, write_loopback_config
+from exoctl.wire.bus import BusSettings, CanLink, open_bus
+from exoctl.wire.protocol import (
+    AK80_9,
+    ENTER_MOTOR_MODE,
+    EXIT_MOTOR_MODE,
+    Command,
+    Reply,
+    decode_reply,
+    encode_command,
+    encode_torque,
+)
 
 MOTORSIM_CONFIG = ROOT / "config" / "motorsim.toml"
 
@@ -49,11 +63,15 @@ class BusUnderTest:
     env: dict[str, str] = field(default_factory=dict)
 
     @classmethod
-    def make(cls, kind: str) -> "BusUnderTest":
+    def make(cls, kind: str) -> BusUnderTest:
         if kind == "udp":
             port = free_udp_port()
-            return cls("udp", port, "239.74.163.2",
-                       {"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": json.dumps({"port": port})})
+            return cls(
+                "udp",
+                port,
+                "239.74.163.2",
+                {"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": json.dumps({"port": port})},
+            )
         return cls("socketcan", 0, "vcan0", {"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan0"})
 
     def settings(self) -> BusSettings:
@@ -79,12 +97,13 @@ class Proc:
 
     def __init__(self, args: list[str], env: dict[str, str], cwd: Path = ROOT) -> None:
         self.args = args
-        self.p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True)
+        self.p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.err_lines: list[str] = []
         self.out_lines: list[str] = []
-        self._threads = [threading.Thread(target=self._pump, args=(self.p.stderr, self.err_lines), daemon=True),
-                         threading.Thread(target=self._pump, args=(self.p.stdout, self.out_lines), daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._pump, args=(self.p.stderr, self.err_lines), daemon=True),
+            threading.Thread(target=self._pump, args=(self.p.stdout, self.out_lines), daemon=True),
+        ]
         for t in self._threads:
             t.start()
 
@@ -138,8 +157,9 @@ class Proc:
             self.p.wait(5)
 
 
-def start_motorsim(bus: BusUnderTest, *sets: str, truth: Path | None = None, stats: Path | None = None,
-                   config: Path = MOTORSIM_CONFIG) -> Proc:
+def start_motorsim(
+    bus: BusUnderTest, *sets: str, truth: Path | None = None, stats: Path | None = None, config: Path = MOTORSIM_CONFIG
+) -> Proc:
     args = [exe("exo-motorsim"), "--config", str(config)]
     for s in sets:
         args += ["--set", s]
@@ -204,13 +224,12 @@ class Client:
 def bus_param(request) -> BusUnderTest:
     if request.param == "socketcan" and not has_vcan0():
         import pytest
+
         pytest.skip("no SocketCAN vcan0 on this kernel (tools/dev.py test runs these inside vcan-vm)")
     return BusUnderTest.make(request.param)
 
 
 __all__ = ["BusUnderTest", "Proc", "Client", "start_motorsim", "BUS_KINDS", "bus_param", "CONFIG"]
-
-
 
 
 class NotifyListener:
@@ -230,7 +249,7 @@ class NotifyListener:
         while not self._stop:
             try:
                 data = self.sock.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -258,11 +277,70 @@ class NotifyListener:
 # a CAN frame costs ~100 µs there): measured, the 1 kHz loop overruns a third of its
 # cycles and the light exo-only leg (knee M_eff ≈ 0.1 kg·m²) goes unstable on the
 # resulting delays even at 500 Hz. What that host can run is the leg with the patient
-# in it (Winter's set, the realistic case) at 250 Hz, telemetry and truth at 50 Hz.
-SINGLE_CPU_OVERLAY = '[model]\nparams = "winter"\n[loop]\nperiod_us = 4000\nspin_us = 50\n'
-SINGLE_CPU_TELEMETRY = 'decimation = 5\n'
-SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\n'
-SINGLE_CPU_TRUTH = 'rate_hz = 50.0\n'
+# in it (Winter's set, the realistic case) at 200 Hz, telemetry at 40 Hz and truth at 50 Hz.
+SINGLE_CPU_PERIOD_US = 5000  # measured in vcan-vm while walking: idle CPU 0-2 % at 250 Hz, ~10 % at 200 Hz, 27 % at
+# 125 Hz; but at 125 Hz a stop with the patient pushing went unstable (knee velocity faults)
+SINGLE_CPU_OVERLAY = f'[model]\nparams = "winter"\n[loop]\nperiod_us = {SINGLE_CPU_PERIOD_US}\nspin_us = 50\n'
+SINGLE_CPU_TELEMETRY = "decimation = 5\n"
+# vcan-vm's one CPU (user-mode Linux: every syscall and wake-up is expensive) was saturated
+# by the loop and the emulator alone, both SCHED_FIFO, and the interface and clients starved
+# (status unanswered for minutes). The 10 kHz plant is cut to 2 kHz (RK4 at 0.5 ms agrees
+# with 0.05 ms, tests/test_sim.py) and the emulator's idle wake-ups from 1 kHz to 250 Hz.
+SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.0005\n[realtime]\nidle_wake_ms = 4.0\n'
+SINGLE_CPU_TRUTH_HZ = 50.0
+# On two CPUs the ground truth at 250 Hz, not the emulator's default 1 kHz: its process took
+# 13-14 % of a CPU at 1 kHz (the demo, measured), beside an emulator and an interface that
+# took 44 % and 24-28 %; on a host whose compute ran at half speed (CI: the loop's median work
+# 551 µs, 263 µs here) they no longer fitted, and the interface fell 10 s behind the loop.
+HOST_TRUTH_HZ = 250.0
+
+
+# What a host must give a 1 kHz loop for a hardware-in-the-loop test to judge it. Measured
+# on these 2-CPU VMs: a healthy day overruns 0.2-0.65 % of the cycles (the demo: 63-181 of
+# 28 025), a starved one 1-42 % with the cycle's median work at 357-581 µs of 1 000 (CI and
+# here); the cycle's own cost then fits its period, the host's pauses do not.
+OVERLOAD_OVERRUN_FRACTION = 0.01
+OVERLOAD_WORK_OF_PERIOD = 0.75
+# A bare sleeper at the loop's rate, nothing of ours running, woke over half a period late
+# (1 kHz, measured here) 0.1-0.5 % of the time on a healthy day; 1.2 % and 6.5 % beside
+# SCHED_FIFO spinners that took ~10 % and ~30 % of each CPU (the demo's loop then overran 23 %).
+OVERLOAD_PROBE_LATE = 0.02
+
+_PROBE = """
+import os, sys, time
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+except OSError:
+    pass
+period = int(sys.argv[2]) * 1000
+t0 = time.monotonic_ns()
+lates = []
+for k in range(1, int(sys.argv[1]) + 1):
+    deadline = t0 + k * period
+    time.sleep(max(0, deadline - time.monotonic_ns()) * 1e-9)
+    lates.append(time.monotonic_ns() - deadline)
+print(sum(late > period // 2 for late in lates) / len(lates), max(lates) / 1e6)
+"""
+
+
+def probe_host(period_us: int = 1000, seconds: float = 3.0) -> tuple[float, float]:
+    """(fraction of a bare SCHED_FIFO sleeper's wake-ups, one per period, later than half a
+    period; its worst lateness in ms)."""
+    wakes = str(int(seconds * 1e6 / period_us))
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE, wakes, str(period_us)], capture_output=True, text=True, timeout=30 + seconds
+    )
+    late, worst = out.stdout.split()
+    return float(late), float(worst)
+
+
+def loop_figures(stderr: str) -> tuple[int, int, float] | None:
+    """(cycles, overruns, work p50 in µs) from exoctld's last loop line, if it printed one."""
+    found = re.findall(r"loop: (\d+) cycles, (\d+) overruns.*?work p50 (\d+)", stderr)
+    if not found:
+        return None
+    cycles, overruns, work = found[-1]
+    return int(cycles), int(overruns), float(work)
 
 
 class Rig:
@@ -283,15 +361,34 @@ class Rig:
         self.single_cpu = os.cpu_count() == 1
         if self.single_cpu:
             text += SINGLE_CPU_TELEMETRY + SINGLE_CPU_OVERLAY
-            sim_text += SINGLE_CPU_TRUTH + SINGLE_CPU_SIM_OVERLAY
+            sim_text += SINGLE_CPU_SIM_OVERLAY
+        self.truth_rate_hz = SINGLE_CPU_TRUTH_HZ if self.single_cpu else HOST_TRUTH_HZ
+        cpu = rig_cpu()
+        if cpu is not None:  # as the demo places them: the loop alone, the emulated drivers elsewhere
+            # the interface may use what the loop leaves of its CPU (src/exoctl/app/demo.py: measured)
+            text += f"[loop]\ncpu_affinity = [{cpu}]\n[interface]\nshare_loop_cpu = true\n"
+            sim_text += f"[realtime]\ncpu_affinity = [{(os.cpu_count() or 2) - 2}]\n"
         self.daemon_overlay.write_text(text)
         self.sim_overlay = tmp / "motorsim-test.toml"
         self.sim_overlay.write_text(sim_text)
         self.truth = tmp / "truth.mcap"
         self.mcap = tmp / "exoctld.mcap"
         self.stats = tmp / "motorsim-stats.json"
+        self.daemon_stats = tmp / "daemon-stats.json"
         self.procs: list[Proc] = []
+        self.clients: list = []
+        self.extra_procs: list[subprocess.Popen] = []  # clients a test starts: killed at the end
         self.notify: NotifyListener | None = None
+
+    @property
+    def cycle_hz(self) -> float:
+        """The daemon's rate on this rig, as its layered config files set it."""
+        return 1e6 / load_config(self.config_paths()).loop.period_us
+
+    @property
+    def truth_hz(self) -> float:
+        """The emulator's ground-truth rate on this rig."""
+        return self.truth_rate_hz
 
     def require_steady_loop(self) -> None:
         """Skip a test of control quality where the loop cannot hold its rate."""
@@ -300,8 +397,10 @@ class Rig:
 
             # Measured in vcan-vm (one CPU, slow syscalls): even at 250 Hz with the heavy
             # leg, pauses of 50-120 ms and ~10 % overruns fault a walk within seconds.
-            pytest.skip("one CPU: exoctld cannot walk steadily beside the emulator here "
-                        "(control quality is tested on this host's udp_multicast bus)")
+            pytest.skip(
+                "one CPU: exoctld cannot walk steadily beside the emulator here "
+                "(control quality is tested on this host's udp_multicast bus)"
+            )
 
     def config_paths(self) -> list[Path]:
         """The daemon's config files as the rig layers them (for offline references)."""
@@ -323,6 +422,7 @@ class Rig:
         args += ["--config", str(self.sim_overlay), "--stats", str(self.stats)]
         if truth:
             args += ["--truth", str(self.truth)]
+        args += ["--set", f"truth.rate_hz={self.truth_rate_hz}"]
         for s in sets:
             args += ["--set", s]
         proc = Proc(args, self.bus.child_env())
@@ -330,15 +430,22 @@ class Rig:
         proc.wait_for("ready on")
         return proc
 
-    def start_daemon(self, *args: str, overlays: tuple[Path, ...] = (), shared_host: bool = True,
-                     notify: bool = True, watchdog_usec: int | None = None, wait_ready: bool = True) -> Proc:
+    def start_daemon(
+        self,
+        *args: str,
+        overlays: tuple[Path, ...] = (),
+        shared_host: bool = True,
+        notify: bool = True,
+        watchdog_usec: int | None = None,
+        wait_ready: bool = True,
+    ) -> Proc:
         cmd = [exe("exoctld"), "--config", str(CONFIG)]
         if shared_host:
             cmd += ["--config", str(ROOT / "config" / "shared-host.toml")]
         cmd += ["--config", str(self.daemon_overlay)]
         for o in overlays:
             cmd += ["--config", str(o)]
-        cmd += ["--mcap", str(self.mcap), *args]
+        cmd += ["--mcap", str(self.mcap), "--stats", str(self.daemon_stats), *args]
         extra: dict[str, str] = {}
         if notify:
             self.notify = NotifyListener(self.tmp / "notify.sock")
@@ -348,19 +455,101 @@ class Rig:
         proc = Proc(cmd, self.bus.child_env(**extra))
         self.procs.append(proc)
         if wait_ready and notify:
-            self.notify.wait_for("READY=1", 20.0)
+            self.notify.wait_for("READY=1", 60.0)  # the interface starts first: slow on one loaded CPU
         return proc
 
     def client(self):
-        from exoctl.zenoh_link import Client
+        from exoctl.remote.zenoh_link import Client
 
-        return Client("leg1", [self.endpoint], timeout_s=3.0)
+        c = Client("leg1", [self.endpoint], timeout_s=3.0)
+        self.clients.append(c)  # closed at the end even when a test fails before it does
+        return c
+
+    def cli_args(self, *args: str) -> list[str]:
+        """exoctl COMMAND --connect <this rig's daemon> ARGS..."""
+        return [exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint, *args[1:]]
 
     def cli(self, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
-        return subprocess.run([exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint,
-                               *args[1:]], capture_output=True, text=True, timeout=timeout_s, env=self.bus.child_env())
+        return subprocess.run(
+            self.cli_args(*args), capture_output=True, text=True, timeout=timeout_s, env=self.bus.child_env()
+        )
+
+    def host_check(self) -> tuple[bool, str]:
+        """Whether this test could not judge the loop, and the figures that say so: the rig's
+        processes stopped, a daemon of it overran OVERLOAD_OVERRUN_FRACTION of its cycles
+        though its median work fit OVERLOAD_WORK_OF_PERIOD of a period (the overruns were
+        pauses, not the cycle's cost), and the bare host, nothing of ours running, then still wakes a sleeper
+        at the loop's rate over half a period late OVERLOAD_PROBE_LATE of the time."""
+        period_us = round(1e6 / self.cycle_hz)
+        seen: list[str] = []
+        starved = False
+        for p in self.procs:
+            if Path(p.args[0]).name != "exoctld":
+                continue
+            p.stop(15)
+            figures = loop_figures(p.stderr) or self._recorded_loop_figures()
+            if figures is None:
+                seen.append("exoctld left no loop figures (nor its record a status)")
+                continue
+            cycles, overruns, work_us = figures
+            share = overruns / cycles if cycles else 0.0
+            starved |= share >= OVERLOAD_OVERRUN_FRACTION and work_us < OVERLOAD_WORK_OF_PERIOD * period_us
+            seen.append(
+                f"exoctld overran {overruns} of {cycles} cycles ({100 * share:.0f} %) "
+                f"with a median work of {work_us:.0f} of {period_us} µs"
+            )
+        self.close()
+        late, worst_ms = probe_host(period_us)
+        seen.append(
+            f"then a bare sleeper at the loop's rate woke over half a period late {100 * late:.1f} % "
+            f"of the time (worst {worst_ms:.1f} ms)"
+        )
+        return starved and late >= OVERLOAD_PROBE_LATE, "; ".join(seen)
+
+    def recorded_events(self, last: int = 15) -> str:
+        """The record's last events (mode changes, faults, refusals), one a line, in seconds
+        of the record: what a failed run's daemon did, where its files are not at hand (CI)."""
+        from exoctl.record.mcaplog import read_messages, record_files
+        from exoctl.record.records import TOPIC_EVENTS
+
+        lines: list[tuple[int, str]] = []
+        try:
+            for path in record_files(Path(self.mcap)):
+                for _, _, m in read_messages(path, {TOPIC_EVENTS}):
+                    ts = m.get("timestamp", {})
+                    lines.append((ts.get("sec", 0) * 10**9 + ts.get("nsec", 0), str(m.get("message", ""))))
+        except (OSError, ValueError) as exc:
+            return f"the record could not be read: {exc}"
+        if not lines:
+            return "the record holds no events"
+        t0 = lines[0][0]
+        return "\n".join(f"{(t - t0) * 1e-9:8.3f} s  {msg}" for t, msg in lines[-last:])
+
+    def _recorded_loop_figures(self) -> tuple[int, int, float] | None:
+        """The loop's figures in the record's last status (a SIGKILLed daemon prints none)."""
+        from exoctl.record.mcaplog import read_messages
+        from exoctl.record.records import TOPIC_STATUS
+
+        last = None
+        try:
+            for _, _, msg in read_messages(self.mcap, {TOPIC_STATUS}):
+                last = msg.get("loop") or last
+        except (OSError, ValueError):
+            return None
+        if not last:
+            return None
+        return int(last["cycles"]), int(last["overruns"]), float(last["work_us"]["p50"])
 
     def close(self) -> None:
+        for c in self.clients:  # an open Zenoh session's thread keeps pytest from exiting
+            try:
+                c.close()
+            except Exception:
+                pass
+        for p in self.extra_procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
         for p in self.procs:
             try:
                 p.stop(10)

@@ -1,10 +1,11 @@
 """Admittance (eq. 16): steady state, exact discretisation, continuity under changes."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from exoctl.admittance import Admittance, AdmittanceParams, zoh_discretise
+from exoctl.core.admittance import Admittance, AdmittanceParams, zoh_discretise
 
 
 def settle(adm: Admittance, tau, seconds: float):
@@ -35,7 +36,10 @@ def test_zoh_discretisation_matches_fine_integration() -> None:
     h = dt / 1000
     f = lambda v: np.array([v[1], (-tau - bd * v[1] - kd * v[0]) / md])
     for _ in range(1000):
-        k1 = f(y); k2 = f(y + h / 2 * k1); k3 = f(y + h / 2 * k2); k4 = f(y + h * k3)
+        k1 = f(y)
+        k2 = f(y + h / 2 * k1)
+        k3 = f(y + h / 2 * k2)
+        k4 = f(y + h * k3)
         y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     exact = np.array([f11 * x[0] + f12 * x[1] + g1 * tau, f21 * x[0] + f22 * x[1] + g2 * tau])
     assert exact == pytest.approx(y, abs=1e-12)
@@ -69,8 +73,9 @@ def test_zero_torque_relaxes_the_correction_to_zero() -> None:
     assert max(abs(v) for v in adm.ef) < 1e-6
 
 
-@pytest.mark.parametrize("bad", [dict(kd=(0.0, 1.0)), dict(md=(-1.0, 1.0)), dict(bd=(float("nan"), 1.0)),
-                                 dict(kd=(float("inf"), 1.0))])
+@pytest.mark.parametrize(
+    "bad", [dict(kd=(0.0, 1.0)), dict(md=(-1.0, 1.0)), dict(bd=(float("nan"), 1.0)), dict(kd=(float("inf"), 1.0))]
+)
 def test_non_positive_or_non_finite_parameters_are_refused(bad) -> None:
     with pytest.raises(ValueError):
         AdmittanceParams(**bad)

@@ -1,15 +1,15 @@
 """Bus selection: config, python-can's environment on top, the host-local safety rules."""
+
 from __future__ import annotations
 
 import subprocess
 
 import pytest
-
 from busutil import BusUnderTest, free_udp_port
 from conftest import exe
-from exoctl.bus import BusError, BusSettings, open_bus, resolve, socketcan_present
-from exoctl.config import BusConfig
-from exoctl.schema import ConfigError, build
+
+from exoctl.core.spec import ConfigError, build
+from exoctl.wire.bus import BusConfig, BusError, BusSettings, open_bus, resolve, socketcan_present
 
 
 def test_auto_falls_back_to_host_local_udp_multicast_with_ttl_zero() -> None:
@@ -27,21 +27,29 @@ def test_auto_picks_socketcan_where_the_interface_exists() -> None:
 
 
 def test_environment_overrides_the_config() -> None:
-    s = resolve(BusConfig(interface="socketcan", channel="can0"),
-                environ={"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"port": 45123}'})
+    s = resolve(
+        BusConfig(interface="socketcan", channel="can0"),
+        environ={"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"port": 45123}'},
+    )
     assert s.interface == "udp_multicast" and s.kwargs["port"] == 45123 and s.kwargs["hop_limit"] == 0
     s = resolve(BusConfig(interface="socketcan"), environ={"CAN_CHANNEL": "vcan1"})
     assert (s.interface, s.channel) == ("socketcan", "vcan1")
 
 
-@pytest.mark.parametrize("env, needle", [
-    ({"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"hop_limit": 1}'}, "hop_limit must be 0"),
-    ({"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"}, "IPv4 multicast"),
-    ({"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "192.168.1.10"}, "IPv4 multicast"),
-    ({"CAN_CONFIG": "{port: 1}"}, "CAN_CONFIG is not valid JSON"),
-    ({"CAN_CONFIG": "[1, 2]"}, "JSON object"),
-    ({"CAN_INTERFACE": "pcan"}, "not supported"),
-])
+@pytest.mark.parametrize(
+    "env, needle",
+    [
+        ({"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": '{"hop_limit": 1}'}, "hop_limit must be 0"),
+        (
+            {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"},
+            "IPv4 multicast",
+        ),
+        ({"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "192.168.1.10"}, "IPv4 multicast"),
+        ({"CAN_CONFIG": "{port: 1}"}, "CAN_CONFIG is not valid JSON"),
+        ({"CAN_CONFIG": "[1, 2]"}, "JSON object"),
+        ({"CAN_INTERFACE": "pcan"}, "not supported"),
+    ],
+)
 def test_unsafe_or_malformed_bus_settings_are_refused(env, needle) -> None:
     with pytest.raises(BusError, match=needle):
         resolve(BusConfig(), environ=env)
@@ -61,23 +69,40 @@ def test_missing_socketcan_interface_is_one_line_naming_the_fix() -> None:
 
 
 def test_motorsim_on_a_missing_bus_exits_2_with_one_line(tmp_path) -> None:
-    r = subprocess.run([exe("exo-motorsim"), "--duration", "1"], capture_output=True, text=True, timeout=30,
-                       env={**BusUnderTest.make("udp").child_env(), "CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan9"})
+    r = subprocess.run(
+        [exe("exo-motorsim"), "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env={**BusUnderTest.make("udp").child_env(), "CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan9"},
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "vcan9" in lines[0]
 
 
-def test_own_echoes_are_dropped_on_udp_multicast() -> None:
+@pytest.mark.parametrize("where", ["kernel", "userspace"])
+def test_own_echoes_are_dropped_on_udp_multicast(where, monkeypatch) -> None:
+    """Every member of the group hears a frame, its sender too: the kernel drops the
+    sender's own (a socket filter on its tag), or, where none can be attached,
+    CanLink.recv does; the other member gets every frame either way."""
+    import exoctl.wire.bus as busmod
+
+    if where == "userspace":
+        monkeypatch.setattr(busmod, "_drop_own_echoes", lambda bus, tag: False)
     port = free_udp_port()
     s = BusSettings("udp_multicast", "239.74.163.2", {"port": port, "hop_limit": 0, "fd": False})
     a, b = open_bus(s, "a"), open_bus(s, "b")
     try:
-        assert a.send(1, b"\x01\x02\x03\x04\x05\x06\x07\x08")
-        got = b.recv(1.0)
-        assert got is not None and bytes(got.data) == b"\x01\x02\x03\x04\x05\x06\x07\x08"
-        assert a.recv(0.2) is None  # its own frame came back and was dropped
-        assert a.stats()["echoes_dropped"] == 1 and b.stats()["echoes_dropped"] == 0
+        assert a.echo_filter == b.echo_filter == where
+        for i in range(5):
+            assert a.send(1, bytes([i] * 8))
+        assert b.send(2, b"\x09" * 8)
+        got_b = [bytes(m.data) for m in iter(lambda: b.recv(0.2), None)]
+        assert got_b == [bytes([i] * 8) for i in range(5)]  # all of a's, none of its own
+        got_a = [bytes(m.data) for m in iter(lambda: a.recv(0.2), None)]
+        assert got_a == [b"\x09" * 8]
+        assert a.stats()["echoes_dropped"] == (5 if where == "userspace" else 0)
     finally:
         a.close()
         b.close()

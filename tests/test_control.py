@@ -1,4 +1,5 @@
 """Controllers: exact equivalent control, the adaptive law, switching functions."""
+
 from __future__ import annotations
 
 import math
@@ -6,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from exoctl.control import Asmc, AsmcParams, ComputedTorquePd, Smc, SmcParams, switch
-from exoctl.model import EXO_PARAMS, LegModel
-from exoctl.patient import PaperEq33
-from exoctl.sim import SimSettings, simulate
+from exoctl.core.control import Asmc, AsmcParams, ComputedTorquePd, SmcParams, switch
+from exoctl.core.model import EXO_PARAMS, LegModel
+from exoctl.core.patient import PaperEq33
+from exoctl.sim.offline import SimSettings, simulate
 
 
 def test_switching_functions() -> None:
@@ -62,8 +63,9 @@ def test_computed_torque_pd_is_critically_damped() -> None:
 
 
 def short_tracking(switching: str, controller: str = "asmc", seconds: float = 9.0):
-    s = SimSettings(EXO_PARAMS, duration_s=seconds, asmc=AsmcParams(switching=switching),
-                    smc=SmcParams(switching=switching))
+    s = SimSettings(
+        EXO_PARAMS, duration_s=seconds, asmc=AsmcParams(switching=switching), smc=SmcParams(switching=switching)
+    )
     return simulate(s, PaperEq33(start_s=5.0), controller, ("sheso",), admittance_on=True)
 
 
@@ -83,8 +85,9 @@ def test_sign_switching_makes_the_gain_drift_to_its_cap_and_a_boundary_layer_doe
     assert np.all(err_sat < err_sign)
 
 
-@pytest.mark.parametrize("bad", [dict(lam=(0.0, 1.0)), dict(phi=(-0.1, 0.2)), dict(switching="bang"),
-                                 dict(sigma=(float("nan"), 0.05))])
+@pytest.mark.parametrize(
+    "bad", [dict(lam=(0.0, 1.0)), dict(phi=(-0.1, 0.2)), dict(switching="bang"), dict(sigma=(float("nan"), 0.05))]
+)
 def test_bad_asmc_parameters_are_refused(bad) -> None:
     with pytest.raises(ValueError):
         AsmcParams(**bad)

@@ -5,23 +5,25 @@ so the rigs run with config/shared-host*.toml unless a test is about the default
 tracking is compared away from those pauses (demo.steady_mask) with the offline
 simulator run on the same scenario over the same bus model.
 """
+
 from __future__ import annotations
 
 import json
 import signal
 import subprocess
+import threading
 import time
 
 import numpy as np
 import pytest
-
 from busutil import Client as CanClient
 from conftest import CONFIG, ROOT, exe
-from exoctl.config import load_config
-from exoctl.demo import reference_run, steady_mask
-from exoctl.mcaplog import is_complete, read_messages
-from exoctl.protocol import AK80_9, ENTER_MOTOR_MODE, lsb
-from exoctl.score import load_session, load_truth, score
+
+from exoctl.app.demo import reference_run, steady_mask
+from exoctl.config.settings import load_config
+from exoctl.record.mcaplog import is_complete, read_messages
+from exoctl.record.score import load_session, load_truth, score
+from exoctl.wire.protocol import ENTER_MOTOR_MODE, lsb
 
 T_LSB = lsb(-18.0, 18.0, 12)
 pytestmark = pytest.mark.slow
@@ -152,7 +154,9 @@ def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
 
 def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None:
     rig.require_steady_loop()
-    sim = rig.start_motorsim("patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}')
+    sim = rig.start_motorsim(
+        "patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}'
+    )
     d = rig.start_daemon("--autostart", "--duration", "10")
     assert d.wait_exit(40) == 0, d.stderr
     sim.stop()
@@ -162,7 +166,7 @@ def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None
     assert dropped > 500 and dropped / built == pytest.approx(0.1, abs=0.02)
     session = load_session([rig.mcap])
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
-    assert set(session.mode) <= {"idle", "active", "stopping"}, events  # no fault
+    assert set(session.mode) <= {"idle", "active", "stopping", "holding"}, events  # no fault
     steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
     err = session.q_r - session.q
     rms = np.sqrt(np.mean(err[steady] ** 2, axis=0))
@@ -172,7 +176,7 @@ def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None
 
 def test_a_limit_breach_faults_with_its_cause(rig) -> None:
     limit = rig.overlay("limit.toml", "[safety]\nposition_max_rad = [0.9, 0.35]\n")
-    sim = rig.start_motorsim("patient.scenario=none")
+    rig.start_motorsim("patient.scenario=none")
     d = rig.start_daemon("--autostart", overlays=(limit,))
     deadline = time.monotonic() + 20
     with rig.client() as c:
@@ -191,12 +195,13 @@ def test_a_limit_breach_faults_with_its_cause(rig) -> None:
     assert_no_torque_after(rig.mcap, t_fault)
 
 
-def listen_frames(bus, seconds: float) -> list:
+def listen_frames(bus, until: threading.Event, seconds: float = 60.0) -> list:
+    """Every frame on the bus until `until` is set (or seconds pass)."""
     client = CanClient(bus)
     frames = []
     deadline = time.monotonic() + seconds
     try:
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not until.is_set():
             msg = client.link.recv(0.05)
             if msg is not None:
                 frames.append(msg)
@@ -205,25 +210,45 @@ def listen_frames(bus, seconds: float) -> list:
     return frames
 
 
-def run_daemon_listening(rig, overlays: list, listen_s: float) -> tuple[subprocess.CompletedProcess, list]:
-    """exoctld --autostart with these config files, and every frame on the bus meanwhile."""
-    import threading
-
+def run_daemon_listening(rig, overlays: list) -> tuple[subprocess.CompletedProcess, list]:
+    """exoctld --autostart with these config files, and every frame on the bus until it exits."""
     frames: list = []
-    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, listen_s)))
+    done = threading.Event()
+    listener = threading.Thread(target=lambda: frames.extend(listen_frames(rig.bus, done)))
     listener.start()
     time.sleep(0.3)
-    cmd = [exe("exoctld"), "--config", str(CONFIG)] + sum((["--config", str(o)] for o in overlays), []) + ["--autostart"]
+    cmd = (
+        [exe("exoctld"), "--config", str(CONFIG)] + sum((["--config", str(o)] for o in overlays), []) + ["--autostart"]
+    )
     try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=30, env=rig.bus.child_env())
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=rig.bus.child_env())
     finally:
+        time.sleep(0.2)  # frames still in flight
+        done.set()
         listener.join()
     return r, frames
 
 
+def test_ready_comes_with_the_interface_up_before_any_motor_enters_motor_mode(rig) -> None:
+    """Its start (imports, Zenoh, the record) takes seconds on a loaded computer, and a
+    loop at SCHED_FIFO leaves it little: so it starts first, and READY=1 means operable."""
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon()
+    with rig.client() as c:
+        st = c.query(c.k["status"], timeout_s=5.0)  # one query, not a retry loop
+        assert st is not None and st.get("mode") == "idle", st
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    assert sim.stop() == 0
+    statuses = [t for _, t, _ in read_messages(rig.mcap, {"/exo/status"})]
+    truth = load_truth(rig.truth)
+    motor_mode_ns = truth.stamp_ns[0] - int(truth.t_s[0] * 1e9)  # the session's t = 0: motor mode entered
+    assert statuses and statuses[0] < motor_mode_ns, (statuses[:1], motor_mode_ns)
+
+
 def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
     bad = rig.overlay("bad.toml", "[admittance]\nkd = [100.0, -5.0]\n")
-    r, frames = run_daemon_listening(rig, [bad], 3.0)
+    r, frames = run_daemon_listening(rig, [bad])
     assert r.returncode == 2
     assert "admittance.kd[1]: must be > 0" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert frames == []
@@ -231,7 +256,7 @@ def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
 
 def test_no_motors_exits_1_naming_bus_and_ids_without_torque(rig) -> None:
     short = rig.overlay("short.toml", "[safety]\nstart_timeout_s = 1.0\n")
-    r, frames = run_daemon_listening(rig, [rig.daemon_overlay, short], 3.5)
+    r, frames = run_daemon_listening(rig, [rig.daemon_overlay, short])
     assert r.returncode == 1
     assert "no reply from hip (id 1), knee (id 2)" in r.stderr and rig.bus.settings().channel in r.stderr
     assert frames and all(bytes(f.data) == ENTER_MOTOR_MODE for f in frames)  # asked, never commanded

@@ -1,4 +1,5 @@
 """The gait: eq. 31 at golden instants, smooth scaling, smooth starts and stops."""
+
 from __future__ import annotations
 
 import math
@@ -6,23 +7,39 @@ import math
 import numpy as np
 import pytest
 
-from exoctl.gait import GaitGenerator, PAPER_HIP, PAPER_KNEE
-from exoctl.smooth import SmoothSetpoint
+from exoctl.core.gait import PAPER_HIP, PAPER_KNEE, GaitGenerator
+from exoctl.core.smooth import SmoothSetpoint
 
 
 def eq31(t: float) -> tuple[float, float]:
     """Eq. 31 transcribed literally from the paper (an independent implementation)."""
     c, s = math.cos, math.sin
-    hip = (0.08335 + 0.002038 * c(0.2174 * t) - 0.008812 * s(0.2174 * t)
-           + 0.04158 * c(0.4348 * t) + 0.004634 * s(0.4348 * t)
-           + 0.04158 * c(0.6522 * t) + 0.004634 * s(0.6522 * t)
-           - 0.1409 * c(0.8696 * t) + 0.1545 * s(0.8696 * t)
-           + 0.04073 * c(1.087 * t) + 0.04348 * s(1.087 * t))
-    knee = (0.4202 + 0.02816 * c(0.3142 * t) - 0.0415 * s(0.3142 * t)
-            + 0.0939 * c(0.6284 * t) - 0.09252 * s(0.6284 * t)
-            - 0.2007 * c(0.9426 * t) + 0.3199 * s(0.9426 * t)
-            - 0.08075 * c(1.2568 * t) + 0.09316 * s(1.2568 * t)
-            - 0.03518 * c(1.571 * t) + 0.2463 * s(1.571 * t))
+    hip = (
+        0.08335
+        + 0.002038 * c(0.2174 * t)
+        - 0.008812 * s(0.2174 * t)
+        + 0.04158 * c(0.4348 * t)
+        + 0.004634 * s(0.4348 * t)
+        + 0.04158 * c(0.6522 * t)
+        + 0.004634 * s(0.6522 * t)
+        - 0.1409 * c(0.8696 * t)
+        + 0.1545 * s(0.8696 * t)
+        + 0.04073 * c(1.087 * t)
+        + 0.04348 * s(1.087 * t)
+    )
+    knee = (
+        0.4202
+        + 0.02816 * c(0.3142 * t)
+        - 0.0415 * s(0.3142 * t)
+        + 0.0939 * c(0.6284 * t)
+        - 0.09252 * s(0.6284 * t)
+        - 0.2007 * c(0.9426 * t)
+        + 0.3199 * s(0.9426 * t)
+        - 0.08075 * c(1.2568 * t)
+        + 0.09316 * s(1.2568 * t)
+        - 0.03518 * c(1.571 * t)
+        + 0.2463 * s(1.571 * t)
+    )
     return hip, knee
 
 
@@ -82,7 +99,7 @@ def test_speed_and_amplitude_changes_keep_q_and_qdot_continuous() -> None:
     traj = np.array([gait.evaluate(float(t)) for t in ts])
     dq = np.abs(np.diff(traj[:, 0:2], axis=0))
     ddq = np.abs(np.diff(traj[:, 2:4], axis=0))
-    assert dq.max() < 3.0 * 1e-3   # |q̇| < 3 rad/s
+    assert dq.max() < 3.0 * 1e-3  # |q̇| < 3 rad/s
     assert ddq.max() < 10.0 * 1e-3  # |q̈| < 10 rad/s²
 
 

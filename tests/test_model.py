@@ -1,4 +1,5 @@
 """The leg model: energy conservation, skew symmetry, M > 0, gravity from the potential."""
+
 from __future__ import annotations
 
 import math
@@ -7,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from exoctl.model import EXO_PARAMS, WINTER_PARAMS, LegModel, LinkParams
+from exoctl.core.model import EXO_PARAMS, WINTER_PARAMS, LegModel, LinkParams
 
 SETS = {"exo": EXO_PARAMS, "winter": WINTER_PARAMS}
 
@@ -52,10 +53,15 @@ def test_paper_coriolis_makes_the_passive_leg_gain_energy() -> None:
     e0 = model.energy_j(*x)
     h = 1e-4
     for _ in range(20000):  # 2 s of RK4 on the paper's dynamics
+
         def f(s):
             a = accel_paper(*s)
             return np.array([s[2], s[3], a[0], a[1]])
-        k1 = f(x); k2 = f(x + h / 2 * k1); k3 = f(x + h / 2 * k2); k4 = f(x + h * k3)
+
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     gain = (model.energy_j(*x) - e0) / (e0 - rest_energy(model))
     assert abs(gain) > 1e-3, "the paper's C should not conserve energy"

@@ -1,18 +1,18 @@
 """exo-motorsim as a real process on the real bus, held to the MIT-mode protocol."""
+
 from __future__ import annotations
 
 import json
-import math
 import signal
 import time
 
 import numpy as np
 import pytest
-
 from busutil import Client, start_motorsim
-from exoctl.mcaplog import is_complete, read_messages
-from exoctl.model import EXO_PARAMS, LegModel
-from exoctl.protocol import ENTER_MOTOR_MODE, ZERO_POSITION, Command, encode_torque, AK80_9, lsb
+
+from exoctl.core.model import EXO_PARAMS, LegModel
+from exoctl.record.mcaplog import is_complete, read_messages
+from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, ZERO_POSITION, encode_torque, lsb
 
 T_LSB = lsb(-18.0, 18.0, 12)
 
@@ -56,8 +56,17 @@ def test_handshake_and_one_reply_per_frame(bus, procs, client, tmp_path) -> None
 
 def test_released_leg_falls_as_the_model_says(bus, procs, client) -> None:
     q0 = (0.5, 0.3)
-    procs.append(start_motorsim(bus, f"plant.q0_rad=[{q0[0]},{q0[1]}]", "patient.scenario=none",
-                                "plant.support_until_motor_mode=true"))
+    procs.append(
+        start_motorsim(
+            bus,
+            f"plant.q0_rad=[{q0[0]},{q0[1]}]",
+            "patient.scenario=none",
+            "plant.support_until_motor_mode=true",
+            # the hold is this test client's 2 ms commands: a pause of the client on a busy
+            # host (CI: the knee sank 0.047 rad) must not trip the 25 ms watchdog mid-hold
+            "driver.timeout_ms=250",
+        )
+    )
     model = LegModel(EXO_PARAMS)
     g1, g2 = model.gravity(*q0)
     for mid in (1, 2):
@@ -89,29 +98,44 @@ def test_shared_host_hold_keeps_the_leg_still_through_a_gap_of_the_host(bus, pro
     pause of the daemon: released, it falls for the hold's 5 ms, not for the 150 ms gap."""
     stats = tmp_path / "stats.json"
     q0 = 0.5
-    procs.append(start_motorsim(bus, f"plant.q0_rad=[{q0},0.3]", "patient.scenario=none",
-                                "plant.support_until_motor_mode=true", "driver.hold_through_host_gaps_ms=5.0",
-                                "driver.timeout_ms=250.0", stats=stats))
+    procs.append(
+        start_motorsim(
+            bus,
+            f"plant.q0_rad=[{q0},0.3]",
+            "patient.scenario=none",
+            "plant.support_until_motor_mode=true",
+            "driver.hold_through_host_gaps_ms=5.0",
+            "driver.timeout_ms=250.0",
+            stats=stats,
+        )
+    )
     client.enter(1)
     client.enter(2)
-    r = client.torque(1, 0.0)
+    client.torque(1, 0.0)
     client.torque(2, 0.0)
     time.sleep(0.15)  # the host sends nothing: as if the daemon were paused
     after = client.torque(1, 0.0)
     client.torque(2, 0.0)
     a1 = LegModel(EXO_PARAMS).accel(q0, 0.3, 0.0, 0.0, 0.0, 0.0)[0]
     fall = q0 - after.position_rad
-    assert fall < abs(0.5 * a1 * 0.03 ** 2), fall  # well under 30 ms of free fall (150 ms: ~10× more)
+    assert fall < abs(0.5 * a1 * 0.03**2), fall  # well under 30 ms of free fall (150 ms: ~10× more)
     assert procs[0].stop() == 0
     counts = json.loads(stats.read_text())["counts"]
     assert counts["host_gaps_held"] >= 1 and counts["host_gap_s_held"] > 0.1
 
 
 def test_released_leg_settles_at_the_friction_rest(bus, procs, client) -> None:
-    procs.append(start_motorsim(bus, "plant.q0_rad=[0.6,0.4]", "patient.scenario=none",
-                                "plant.support_until_motor_mode=true",
-                                "plant.viscous_nms_per_rad=[0.3,0.1]", "plant.coulomb_nm=[0.6,0.3]",
-                                "plant.stiction_nm=[0.8,0.4]"))
+    procs.append(
+        start_motorsim(
+            bus,
+            "plant.q0_rad=[0.6,0.4]",
+            "patient.scenario=none",
+            "plant.support_until_motor_mode=true",
+            "plant.viscous_nms_per_rad=[0.3,0.1]",
+            "plant.coulomb_nm=[0.6,0.3]",
+            "plant.stiction_nm=[0.8,0.4]",
+        )
+    )
     for mid in (1, 2):
         client.enter(mid)
     last = []
@@ -151,7 +175,10 @@ def test_watchdog_zeroes_torque_within_timeout_and_one_frame(bus, procs, client)
     first_zero = next(i for i, (_, _, tau) in enumerate(pings) if abs(tau) <= T_LSB)
     # still on until the timeout: a ping answered before 25 ms was handled before it ...
     early = [tau for _, t_rx, tau in pings if t_rx < 0.024]
-    assert len(early) >= 3 and all(abs(tau - 3.0) <= T_LSB for tau in early), [(round(a * 1e3, 2), round(b * 1e3, 2), round(c, 2)) for a, b, c in pings]
+    # (two at least: a loaded host's round trip of 6-7 ms leaves room for two or three)
+    assert len(early) >= 2 and all(abs(tau - 3.0) <= T_LSB for tau in early), [
+        (round(a * 1e3, 2), round(b * 1e3, 2), round(c, 2)) for a, b, c in pings
+    ]
     assert all(abs(tau - 3.0) <= T_LSB for _, _, tau in pings[:first_zero])
     # ... and off within the timeout plus a frame (send times: the latency only delays replies)
     assert pings[first_zero][0] <= 0.025 + 0.015, pings[first_zero]
@@ -168,11 +195,13 @@ def test_bad_frames_are_ignored_and_counted(bus, procs, client, tmp_path) -> Non
     procs.append(start_motorsim(bus, stats=stats))
     client.enter(1)
     raw = client.link.bus
-    frames = [can.Message(arbitration_id=9, data=bytes(8), is_extended_id=False),   # unknown id
-              can.Message(arbitration_id=1, data=b"\x01\x02\x03", is_extended_id=False),  # wrong DLC
-              can.Message(arbitration_id=2, data=bytes(2), is_extended_id=False),
-              can.Message(arbitration_id=1, data=bytes(8), is_extended_id=True),     # extended id
-              can.Message(arbitration_id=0x7F, data=b"", is_extended_id=False)]
+    frames = [
+        can.Message(arbitration_id=9, data=bytes(8), is_extended_id=False),  # unknown id
+        can.Message(arbitration_id=1, data=b"\x01\x02\x03", is_extended_id=False),  # wrong DLC
+        can.Message(arbitration_id=2, data=bytes(2), is_extended_id=False),
+        can.Message(arbitration_id=1, data=bytes(8), is_extended_id=True),  # extended id
+        can.Message(arbitration_id=0x7F, data=b"", is_extended_id=False),
+    ]
     for _ in range(3):
         for f in frames:
             if client.link._tagged:
@@ -187,9 +216,16 @@ def test_bad_frames_are_ignored_and_counted(bus, procs, client, tmp_path) -> Non
 
 
 def test_zero_position_frame_sets_the_present_position_to_zero(bus, procs, client) -> None:
-    procs.append(start_motorsim(bus, "plant.q0_rad=[0.4,0.0]", "plant.support_until_motor_mode=true",
-                                "plant.viscous_nms_per_rad=[5.0,5.0]",
-                                "plant.stiction_nm=[5.0,5.0]", "plant.coulomb_nm=[5.0,5.0]"))
+    procs.append(
+        start_motorsim(
+            bus,
+            "plant.q0_rad=[0.4,0.0]",
+            "plant.support_until_motor_mode=true",
+            "plant.viscous_nms_per_rad=[5.0,5.0]",
+            "plant.stiction_nm=[5.0,5.0]",
+            "plant.coulomb_nm=[5.0,5.0]",
+        )
+    )
     r = client.enter(1)
     assert r.position_rad == pytest.approx(0.4, abs=1e-3)
     client.exchange(1, ZERO_POSITION)
@@ -213,7 +249,7 @@ def test_delayed_replies(bus, procs, client) -> None:
     for _ in range(10):
         t0 = time.monotonic()
         client.send(1, encode_torque(0.0, AK80_9))
-        for t, r in client.replies(0.3):
+        for t, _reply in client.replies(0.3):
             delays.append(t - t0)
             break
     assert len(delays) == 10
@@ -289,7 +325,8 @@ def test_bad_config_is_a_one_line_error(bus, tmp_path) -> None:
 
     bad = tmp_path / "motorsim.toml"
     bad.write_text("[plant]\nplant_dt_s = 0.01\n")
-    r = subprocess.run([exe("exo-motorsim"), "--config", str(bad)], capture_output=True, text=True, timeout=30,
-                       env=bus.child_env())
+    r = subprocess.run(
+        [exe("exo-motorsim"), "--config", str(bad)], capture_output=True, text=True, timeout=30, env=bus.child_env()
+    )
     assert r.returncode == 2
-    assert "plant.plant_dt_s: must be <= 0.0001" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "plant.plant_dt_s: must be <= 0.001" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -1,4 +1,5 @@
 """SHESO and ESO: the implicit sliding variable, convergence, stability at 1 kHz."""
+
 from __future__ import annotations
 
 import math
@@ -6,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from exoctl.model import EXO_PARAMS, WINTER_PARAMS
-from exoctl.observer import sliding_tanh, solve_sliding_variable
-from exoctl.patient import Step
-from exoctl.sim import SimSettings, simulate
+from exoctl.core.model import EXO_PARAMS, WINTER_PARAMS
+from exoctl.core.observer import sliding_tanh, solve_sliding_variable
+from exoctl.core.patient import Step
+from exoctl.sim.offline import SimSettings, simulate
 
 SETS = {"exo": EXO_PARAMS, "winter": WINTER_PARAMS}
 
@@ -37,8 +38,9 @@ class Sine:
 
 
 def run(name: str, patient, duration_s: float = 6.0, observers=("sheso", "eso"), control_dt_s: float = 1e-3):
-    settings = SimSettings(SETS[name], duration_s=duration_s, control_dt_s=control_dt_s,
-                           plant_dt_s=min(5e-4, control_dt_s))
+    settings = SimSettings(
+        SETS[name], duration_s=duration_s, control_dt_s=control_dt_s, plant_dt_s=min(5e-4, control_dt_s)
+    )
     return simulate(settings, patient, "pd", observers, admittance_on=False)
 
 

@@ -1,9 +1,11 @@
 """The operator's interfaces end to end: exo-motorsim, exoctld and the `exoctl` CLI as
 separate processes, Zenoh on loopback, the record on disk.
 """
+
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import threading
@@ -11,14 +13,14 @@ import time
 
 import numpy as np
 import pytest
-
 from busutil import Proc
 from conftest import CONFIG, exe
-from exoctl.config import load_config
-from exoctl.mcaplog import is_complete, read_messages
-from exoctl.protocol import lsb
-from exoctl.score import load_session
-from exoctl.zenoh_link import free_loopback_port
+
+from exoctl.config.settings import load_config
+from exoctl.record.mcaplog import is_complete, read_messages
+from exoctl.record.score import load_session
+from exoctl.remote.zenoh_link import free_loopback_port
+from exoctl.wire.protocol import lsb
 
 T_LSB = lsb(-18.0, 18.0, 12)
 pytestmark = pytest.mark.slow
@@ -59,7 +61,7 @@ class TelemetryTap:
 def gait_speed(t_s: np.ndarray, q_d: np.ndarray) -> float:
     """The cadence factor of a window of q_d: the speed and phase at which eq. 31
     (amplitude 1) fits it best (its period, ~29 s, is longer than any window)."""
-    from exoctl.gait import PAPER_HIP, PAPER_KNEE
+    from exoctl.core.gait import PAPER_HIP, PAPER_KNEE
 
     pick = np.linspace(0, len(t_s) - 1, 80).astype(int)
     t, q = t_s[pick] - t_s[0], q_d[pick]
@@ -85,13 +87,28 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
     rig.require_steady_loop()
     # A constant patient torque once walking: the admittance offset is −τ/K_d, so a
     # new K_d shows up in q_r − q_d; a new cadence shows up in q̇_d.
-    sim = rig.start_motorsim("patient.scenario=step", "truth.zenoh=true", 'patient.options={"torque_nm": [2.0, 1.0], "start_s": 4.0}')
+    sim = rig.start_motorsim(
+        "patient.scenario=step", "truth.zenoh=true", 'patient.options={"torque_nm": [2.0, 1.0], "start_s": 4.0}'
+    )
     d = rig.start_daemon("--autostart")
     tap = TelemetryTap(rig)
     wait_mode(rig, "active")
     time.sleep(7.5)  # the start blend (3 s), steady walking, the patient pushing from 4 s
-    recorder = Proc([exe("exoctl"), "--config", str(CONFIG), "record", "--connect", rig.endpoint,
-                     "--out", str(tmp_path / "rec.mcap"), "--duration", "4"], rig.bus.child_env())
+    recorder = Proc(
+        [
+            exe("exoctl"),
+            "--config",
+            str(CONFIG),
+            "record",
+            "--connect",
+            rig.endpoint,
+            "--out",
+            str(tmp_path / "rec.mcap"),
+            "--duration",
+            "4",
+        ],
+        rig.bus.child_env(),
+    )
     rig.procs.append(recorder)  # stopped by the rig, also when the test fails
     time.sleep(1.5)
     r = rig.cli("set", "admittance.kd=50,50", "gait.speed=1.2")
@@ -166,8 +183,12 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
 
     # `exoctl record` took the Zenoh keys into an MCAP that `exoctl report` reads
     assert "recorded" in rec_out
-    rep = subprocess.run([exe("exoctl"), "report", str(tmp_path / "rec.mcap"), "--out", str(tmp_path / "rep"),
-                          "--json"], capture_output=True, text=True, timeout=120)
+    rep = subprocess.run(
+        [exe("exoctl"), "report", str(tmp_path / "rec.mcap"), "--out", str(tmp_path / "rep"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert rep.returncode == 0, rep.stderr
     m = json.loads(rep.stdout)
     assert m["cycles"] > 3.0 * rate_hz and m["sequence_gaps"] == 0 and m["estimation_rmse_nm"] is not None
@@ -240,18 +261,22 @@ def test_estop_zeroes_torque_in_its_first_cycle_and_latches(rig) -> None:
     session = load_session([rig.mcap])
     mode = np.array(session.mode)
     first = int(np.flatnonzero(mode == "estop")[0])
-    assert mode[first - 1] == "active" and np.abs(session.tau_sent[first - 20:first]).max() > 0.05
+    assert mode[first - 1] == "active" and np.abs(session.tau_sent[first - 20 : first]).max() > 0.05
     estopped = mode == "estop"
     assert estopped.sum() > 200
     # zero from the first e-stop cycle on (within 2 cycles of the request reaching the loop)
     assert np.abs(session.tau_sent[estopped]).max() <= T_LSB
-    assert np.abs(session.tau_sent[first:first + 2]).max() <= T_LSB
+    assert np.abs(session.tau_sent[first : first + 2]).max() <= T_LSB
 
 
 def test_status_without_a_daemon_says_so_and_exits_3(tmp_path) -> None:
     t0 = time.monotonic()
-    r = subprocess.run([exe("exoctl"), "status", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout", "1"],
-                       capture_output=True, text=True, timeout=30)
+    r = subprocess.run(
+        [exe("exoctl"), "status", "--connect", f"tcp/127.0.0.1:{free_loopback_port()}", "--timeout", "1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     took = time.monotonic() - t0
     assert r.returncode == 3
     lines = r.stderr.strip().splitlines()
@@ -266,15 +291,25 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     time.sleep(5.0)
     t_kill = time.time_ns()
     d.kill()
-    assert not is_complete(rig.mcap)
-    r = subprocess.run([exe("exoctl"), "report", str(rig.mcap), "--truth", str(rig.truth), "--out", str(tmp_path / "rep"),
-                        "--json"],
-                       capture_output=True, text=True, timeout=120)
+    # the record as it was at the kill: the interface process, left alone, goes on to close it
+    # (report and comparison read the same bytes; they raced its last writes before)
+    killed = tmp_path / "killed.mcap"
+    shutil.copyfile(rig.mcap, killed)
+    assert not is_complete(killed)
+    r = subprocess.run(
+        [exe("exoctl"), "report", str(killed), "--truth", str(rig.truth), "--out", str(tmp_path / "rep"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)
-    session = load_session([rig.mcap])
+    session = load_session([killed])
     lost_s = (t_kill - session.stamp_ns[-1]) / 1e9
     assert lost_s <= 1.2, lost_s  # flush_s 0.5 plus the chunk being written
     period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
-    assert m["cycles"] == len(session.t_s) > 0.8 * 5.0 / period_s
+    # every recovered row is counted, and they span the walk: on a host that made the loop skip
+    # deadlines (counted, not lost) there are fewer rows than 5 s of periods (CI: 3 664)
+    assert m["cycles"] == len(session.t_s) and session.t_s[-1] - session.t_s[0] > 0.8 * 5.0
+    assert len(session.t_s) > 0.5 * 5.0 / period_s
     assert (tmp_path / "rep" / "metrics.json").exists() and max(m["estimation_rmse_nm"]) < 1.0

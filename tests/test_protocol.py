@@ -1,18 +1,36 @@
 """MIT-mode codec: golden bytes, round trips within one LSB, the DBC held to the codec."""
+
 from __future__ import annotations
 
 import math
 
 import cantools
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import ROOT
-from exoctl.config import load_config, load_motor_models
-from exoctl.dbc import generate_dbc
-from exoctl.protocol import (AK80_9, ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, ZERO_POSITION, Command, ProtocolError,
-                             decode_command, decode_command_f32, decode_reply, encode_command, encode_reply,
-                             encode_torque, float_to_uint, float_to_uint_f32, lsb, special_kind, uint_to_float)
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from exoctl.config.settings import load_config, load_motor_models
+from exoctl.wire.dbc import generate_dbc
+from exoctl.wire.protocol import (
+    AK80_9,
+    ENTER_MOTOR_MODE,
+    EXIT_MOTOR_MODE,
+    ZERO_POSITION,
+    Command,
+    ProtocolError,
+    decode_command,
+    decode_command_f32,
+    decode_reply,
+    encode_command,
+    encode_reply,
+    encode_torque,
+    float_to_uint,
+    float_to_uint_f32,
+    lsb,
+    special_kind,
+    uint_to_float,
+)
 
 MODELS = load_motor_models(ROOT / "config" / "motor_models.toml")
 
@@ -68,15 +86,22 @@ def test_bad_lengths_are_refused(length: int) -> None:
 @given(data=st.data())
 def test_command_round_trip_within_one_lsb(model: str, data) -> None:
     lim = MODELS[model]
-    cmd = Command(data.draw(st.floats(lim.p_min_rad, lim.p_max_rad)), data.draw(st.floats(lim.v_min_radps, lim.v_max_radps)),
-                  data.draw(st.floats(lim.kp_min, lim.kp_max)), data.draw(st.floats(lim.kd_min, lim.kd_max)),
-                  data.draw(st.floats(lim.t_min_nm, lim.t_max_nm)))
+    cmd = Command(
+        data.draw(st.floats(lim.p_min_rad, lim.p_max_rad)),
+        data.draw(st.floats(lim.v_min_radps, lim.v_max_radps)),
+        data.draw(st.floats(lim.kp_min, lim.kp_max)),
+        data.draw(st.floats(lim.kd_min, lim.kd_max)),
+        data.draw(st.floats(lim.t_min_nm, lim.t_max_nm)),
+    )
     frame = encode_command(cmd, lim)
     for decoded, f32 in ((decode_command(frame, lim), False), (decode_command_f32(frame, lim), True)):
-        for field, (lo, hi, bits) in {"p_des_rad": (lim.p_min_rad, lim.p_max_rad, 16),
-                                      "v_des_radps": (lim.v_min_radps, lim.v_max_radps, 12),
-                                      "kp": (lim.kp_min, lim.kp_max, 12), "kd": (lim.kd_min, lim.kd_max, 12),
-                                      "t_ff_nm": (lim.t_min_nm, lim.t_max_nm, 12)}.items():
+        for field, (lo, hi, bits) in {
+            "p_des_rad": (lim.p_min_rad, lim.p_max_rad, 16),
+            "v_des_radps": (lim.v_min_radps, lim.v_max_radps, 12),
+            "kp": (lim.kp_min, lim.kp_max, 12),
+            "kd": (lim.kd_min, lim.kd_max, 12),
+            "t_ff_nm": (lim.t_min_nm, lim.t_max_nm, 12),
+        }.items():
             sent, got = getattr(cmd, field), getattr(decoded, field)
             step = lsb(lo, hi, bits)
             # the firmware's float32 decode adds its own rounding (a few ulps of the range)
@@ -86,8 +111,13 @@ def test_command_round_trip_within_one_lsb(model: str, data) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(p=st.floats(-12.5, 12.5), v=st.floats(-50, 50), t=st.floats(-18, 18), temp=st.integers(0, 255),
-       err=st.integers(0, 6))
+@given(
+    p=st.floats(-12.5, 12.5),
+    v=st.floats(-50, 50),
+    t=st.floats(-18, 18),
+    temp=st.integers(0, 255),
+    err=st.integers(0, 6),
+)
 def test_reply_round_trip_within_one_lsb(p: float, v: float, t: float, temp: int, err: int) -> None:
     for f32 in (True, False):
         r = decode_reply(encode_reply(1, p, v, t, AK80_9, temp, err, f32=f32), AK80_9)
@@ -103,14 +133,16 @@ def test_single_precision_encoder_matches_the_double_one_but_at_code_boundaries(
     a = float_to_uint(x, -18.0, 18.0, 12)
     b = float_to_uint_f32(x, -18.0, 18.0, 12)
     assert abs(a - b) <= 1
-    assert uint_to_float(a, -18.0, 18.0, 12) == pytest.approx(decode_command_f32(encode_torque(x, AK80_9), AK80_9).t_ff_nm,
-                                                           abs=1e-5)
+    assert uint_to_float(a, -18.0, 18.0, 12) == pytest.approx(
+        decode_command_f32(encode_torque(x, AK80_9), AK80_9).t_ff_nm, abs=1e-5
+    )
 
 
 def test_committed_dbc_is_the_generated_one() -> None:
     cfg = load_config(ROOT / "config" / "exo.toml")
-    assert (ROOT / "config" / "exo.dbc").read_text() == generate_dbc(cfg.motors, cfg.motor_limits), \
+    assert (ROOT / "config" / "exo.dbc").read_text() == generate_dbc(cfg.motors, cfg.motor_limits), (
         "config/exo.dbc is stale: regenerate it with `exoctl dbc --out config/exo.dbc`"
+    )
 
 
 @settings(max_examples=200, deadline=None)
@@ -127,16 +159,23 @@ def test_dbc_decodes_commands_as_the_codec_does(p, v, kp, kd, t) -> None:
         assert theirs[f"{joint}_kd"] == pytest.approx(ours.kd, abs=lsb(0, 5, 12))
         assert theirs[f"{joint}_t_ff"] == pytest.approx(ours.t_ff_nm, abs=lsb(-18, 18, 12))
     # and the DBC's encoding decodes (with our codec) to within one LSB of what was asked
-    enc = db.encode_message("knee_command", {"knee_p_des": p, "knee_v_des": v, "knee_kp": kp, "knee_kd": kd,
-                                             "knee_t_ff": t})
+    enc = db.encode_message(
+        "knee_command", {"knee_p_des": p, "knee_v_des": v, "knee_kp": kp, "knee_kd": kd, "knee_t_ff": t}
+    )
     back = decode_command(enc, AK80_9)
     assert back.t_ff_nm == pytest.approx(t, abs=lsb(-18, 18, 12) * 1.001)
     assert back.p_des_rad == pytest.approx(p, abs=lsb(-12.5, 12.5, 16) * 1.001)
 
 
 @settings(max_examples=200, deadline=None)
-@given(mid=st.sampled_from([1, 2]), p=st.floats(-12.5, 12.5), v=st.floats(-50, 50), t=st.floats(-18, 18),
-       temp=st.integers(0, 255), err=st.integers(0, 6))
+@given(
+    mid=st.sampled_from([1, 2]),
+    p=st.floats(-12.5, 12.5),
+    v=st.floats(-50, 50),
+    t=st.floats(-18, 18),
+    temp=st.integers(0, 255),
+    err=st.integers(0, 6),
+)
 def test_dbc_decodes_replies_by_motor_id(mid, p, v, t, temp, err) -> None:
     db = cantools.database.load_file(str(ROOT / "config" / "exo.dbc"))
     frame = encode_reply(mid, p, v, t, AK80_9, temp, err)

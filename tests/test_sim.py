@@ -1,17 +1,17 @@
 """The offline simulator reproduces the paper's results (Table 1, Figs. 3-9) in kind."""
+
 from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-
 from conftest import exe
-from exoctl.model import EXO_PARAMS, WINTER_PARAMS
-from exoctl.patient import PaperEq32, PaperEq33
-from exoctl.sim import SimSettings, paper_observer, paper_tracking, simulate
+
+from exoctl.core.model import EXO_PARAMS, WINTER_PARAMS
+from exoctl.core.patient import PaperEq32, PaperEq33
+from exoctl.sim.offline import SimSettings, paper_observer, paper_tracking, simulate
 
 
 def test_plant_step_is_accurate() -> None:
@@ -20,10 +20,8 @@ def test_plant_step_is_accurate() -> None:
     The patient's torque is held at each sub-step's midpoint (so that eq. 32's held
     noise lands in its own sample), which makes the error second order: 2e-6 rad at
     0.5 ms, 0.2 % of ASMC's tracking RMSE."""
-    coarse = simulate(SimSettings(EXO_PARAMS, duration_s=8.0, plant_dt_s=5e-4), PaperEq33(), "asmc",
-                      ("sheso",), True)
-    fine = simulate(SimSettings(EXO_PARAMS, duration_s=8.0, plant_dt_s=5e-5), PaperEq33(), "asmc",
-                    ("sheso",), True)
+    coarse = simulate(SimSettings(EXO_PARAMS, duration_s=8.0, plant_dt_s=5e-4), PaperEq33(), "asmc", ("sheso",), True)
+    fine = simulate(SimSettings(EXO_PARAMS, duration_s=8.0, plant_dt_s=5e-5), PaperEq33(), "asmc", ("sheso",), True)
     assert np.max(np.abs(coarse.q - fine.q)) < 1e-5
     assert np.max(np.abs(coarse.estimates_nm["sheso"] - fine.estimates_nm["sheso"])) < 1e-5
 
@@ -111,15 +109,23 @@ def test_cli_writes_the_metrics_contract_and_figures(tmp_path) -> None:
             assert len(m["controllers"][name][key]) == 2
     assert len(m["controllers"]["asmc"]["estimation_rmse_nm"]) == 2
     assert sorted(p.name for p in out.glob("fig*.png")) == [
-        "fig4_torque_estimate_hip.png", "fig5_torque_estimate_knee.png", "fig6_tracking_hip.png",
-        "fig7_tracking_knee.png", "fig8_tracking_error_hip.png", "fig9_tracking_error_knee.png"]
+        "fig4_torque_estimate_hip.png",
+        "fig5_torque_estimate_knee.png",
+        "fig6_tracking_hip.png",
+        "fig7_tracking_knee.png",
+        "fig8_tracking_error_hip.png",
+        "fig9_tracking_error_knee.png",
+    ]
 
 
-@pytest.mark.parametrize("args, needle", [
-    (("--params", "nope"), "no parameter set 'nope'"),
-    (("--duration", "-1"), "duration_s must be finite and positive"),
-    (("--control-dt", "0"), "control_dt_s"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("--params", "nope"), "no parameter set 'nope'"),
+        (("--duration", "-1"), "duration_s must be finite and positive"),
+        (("--control-dt", "0"), "control_dt_s"),
+    ],
+)
 def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, args, needle) -> None:
     r = run_cli("sim", "--scenario", "paper-observer", "--out", str(tmp_path), *args)
     assert r.returncode == 2

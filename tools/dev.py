@@ -2,12 +2,13 @@
 """Set up the project's virtual environment and run the main job or the tests.
 
     python3 tools/dev.py demo [exoctl demo options]   # motor emulator + daemon + report
-    python3 tools/dev.py test [pytest options]        # the test suite (and SocketCAN via vcan-vm)
+    python3 tools/dev.py test [pytest options]        # ruff, mypy, the test suite (and SocketCAN via vcan-vm)
 
 Needs nothing but Python 3.11+: it creates `.venv/` beside this repository's
 pyproject.toml and installs the project (editable, with its test extras) there,
 again whenever pyproject.toml changes.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -30,7 +31,7 @@ def _say(msg: str) -> None:
 
 def ensure_venv() -> Path:
     """The venv's python, with the project installed (re-installed when pyproject changes)."""
-    if sys.version_info < (3, 11):
+    if sys.version_info < (3, 11):  # noqa: UP036 (a user may run it with an older python3)
         sys.exit(f"[dev] Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
     python = BIN / "python"
     digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
@@ -40,24 +41,49 @@ def ensure_venv() -> Path:
         _say(f"creating {VENV}")
         venv.EnvBuilder(with_pip=True, clear=False).create(VENV)
     _say("installing exoctl and its dependencies (pip install -e '.[test]')")
-    subprocess.run([str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                    "-e", f"{ROOT}[test]"], check=True, cwd=ROOT)
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-e", f"{ROOT}[test]"],
+        check=True,
+        cwd=ROOT,
+    )
     STAMP.write_text(digest + "\n")
     return python
 
 
 def find_vcan_vm() -> str | None:
-    """The workplace's vcan-vm tool ($VCAN_VM, PATH, or ../shared/tools beside the repo)."""
-    candidates = [os.environ.get("VCAN_VM"), shutil.which("vcan-vm"),
-                  str(ROOT.parent / "shared" / "tools" / "vcan-vm"), "/work/shared/tools/vcan-vm"]
+    """The workplace's vcan-vm tool: $VCAN_VM, on PATH, or shared/tools/vcan-vm in a folder above the repo."""
+    candidates = [os.environ.get("VCAN_VM"), shutil.which("vcan-vm")]
+    candidates += [str(d / "shared" / "tools" / "vcan-vm") for d in ROOT.parents]
     for c in candidates:
         if c and os.access(c, os.X_OK):
             return c
     return None
 
 
+LINTED = ["src", "firmware_sim", "tests", "bench", "tools", "docs", "config"]
+
+
+def run_checks(python: Path) -> int:
+    """ruff (lint and format) and mypy, as configured in pyproject.toml."""
+    for what, cmd in (
+        ("ruff check", ["-m", "ruff", "check", *LINTED]),
+        ("ruff format --check", ["-m", "ruff", "format", "--check", "--quiet", *LINTED]),
+        ("mypy", ["-m", "mypy"]),
+    ):
+        _say(what)
+        rc = subprocess.run([str(python), *cmd], cwd=ROOT).returncode
+        if rc != 0:
+            _say(f"{what} failed (exit {rc})")
+            return rc
+    return 0
+
+
 def run_tests(python: Path, extra: list[str]) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if not os.environ.get("EXOCTL_SKIP_CHECKS"):
+        rc = run_checks(python)
+        if rc != 0:
+            return rc
     rc = subprocess.run([str(python), "-m", "pytest", *extra], cwd=ROOT, env=env).returncode
     if rc != 0:
         return rc
@@ -75,8 +101,24 @@ def run_tests(python: Path, extra: list[str]) -> int:
         _say(f"vcan-vm cannot run on this machine (exit {probe.returncode}): SocketCAN tests were skipped")
         return 0
     _say("running the SocketCAN tests on a real vcan0 inside vcan-vm")
-    return subprocess.run([vm, "--timeout", "1500", "--", str(python), "-m", "pytest", "-m", "socketcan",
-                           "-p", "no:cacheprovider", *extra], cwd=ROOT, env=env).returncode
+    return subprocess.run(
+        [
+            vm,
+            "--timeout",
+            "1500",
+            "--",
+            str(python),
+            "-m",
+            "pytest",
+            "-m",
+            "socketcan",
+            "-p",
+            "no:cacheprovider",
+            *extra,
+        ],
+        cwd=ROOT,
+        env=env,
+    ).returncode
 
 
 def main(argv: list[str]) -> int:

@@ -1,0 +1,1 @@
+"""What people run: the operator's CLI, the demo, reports and figures."""

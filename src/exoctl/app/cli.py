@@ -1,0 +1,449 @@
+"""`exoctl`: the operator's command line.
+
+Exit codes: 0 done; 1 refused or failed (the reason on one line); 2 bad usage or bad
+input; 3 the daemon cannot be reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from exoctl import __version__
+from exoctl.config.settings import ExoConfig, default_config_path, load_config
+from exoctl.core.errors import EXIT_OK, EXIT_USAGE, ExoError
+from exoctl.core.spec import ConfigError
+
+
+def _load(args: argparse.Namespace) -> ExoConfig:
+    paths = [Path(p) for p in args.config] if args.config else [default_config_path()]
+    try:
+        return load_config(paths)
+    except ConfigError as exc:
+        raise ExoError(str(exc), EXIT_USAGE) from None
+
+
+# -- sim ----------------------------------------------------------------------------------
+def cmd_sim(args: argparse.Namespace) -> int:
+    from exoctl.app.plots import estimate_figures, observer_figures, tracking_figures
+    from exoctl.app.progress import ProgressLine
+    from exoctl.app.tables import table1, tracking_table
+    from exoctl.sim.offline import SimSettings, run_scenario
+
+    cfg = _load(args)
+    model_cfg = cfg.model
+    if args.params:
+        if args.params not in model_cfg.sets:
+            raise ExoError(
+                f"--params: no parameter set {args.params!r} (have: {', '.join(sorted(model_cfg.sets))})", EXIT_USAGE
+            )
+        model_cfg = replace(model_cfg, params=args.params)
+    sim = cfg.sim
+    try:
+        settings = SimSettings(
+            link=model_cfg.link,
+            duration_s=args.duration if args.duration is not None else sim.duration_s,
+            control_dt_s=args.control_dt if args.control_dt is not None else sim.control_dt_s,
+            plant_dt_s=min(sim.plant_dt_s, args.control_dt) if args.control_dt is not None else sim.plant_dt_s,
+            seed=args.seed if args.seed is not None else sim.seed,
+            sheso=cfg.sheso,
+            eso=cfg.eso,
+            admittance=cfg.admittance,
+            asmc=cfg.asmc,
+            smc=cfg.smc,
+            pd_kp=sim.pd_kp,
+            pd_kv=sim.pd_kv,
+        )
+    except ValueError as exc:
+        raise ExoError(str(exc), EXIT_USAGE) from None
+    bar = ProgressLine(f"{args.scenario} ({model_cfg.params})")
+    try:
+        metrics, records = run_scenario(args.scenario, settings, progress=bar, jobs=args.jobs)
+    except FloatingPointError as exc:
+        bar.done()
+        raise ExoError(str(exc)) from None
+    bar.done()
+    metrics["params_set"] = model_cfg.params
+    out = Path(args.out) if args.out else Path("out") / f"sim-{args.scenario}-{model_cfg.params}"
+    figures: list[Path] = []
+    if not args.no_figures:
+        if args.scenario == "paper-observer":
+            rec = records["observer"]
+            figures += observer_figures(rec.t_s, rec.tau_ext_nm, rec.estimates_nm, out)
+        else:
+            rec = records["asmc"]
+            figures += estimate_figures(rec.t_s, rec.tau_ext_nm, rec.estimates_nm["sheso"], out)
+            figures += tracking_figures(
+                {name: {"t_s": r.t_s, "q_d": r.q_d, "q_r": r.q_r, "q": r.q} for name, r in records.items()}, out
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    metrics["figures"] = [p.name for p in figures]
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(table1(metrics) if args.scenario == "paper-observer" else tracking_table(metrics))
+        print(
+            f"\n{settings.duration_s:g} s simulated in {metrics['wall_s']:.2f} s of wall time; "
+            f"metrics and {len(figures)} figures in {out}/"
+        )
+    return EXIT_OK
+
+
+# -- operator commands (Zenoh) --------------------------------------------------------------
+def _client(args: argparse.Namespace):
+    from exoctl.app.operator import connect
+    from exoctl.remote.zenoh_link import listen_endpoints
+
+    cfg = _load(args)
+    robot = args.robot or cfg.robot.name
+    endpoints = [args.connect] if args.connect else listen_endpoints(cfg.resolve(cfg.telemetry.zenoh_config))
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise ExoError("--timeout must be a positive number of seconds", EXIT_USAGE)
+    if any(e.startswith("tls/") for e in endpoints) and not args.cert:
+        raise ExoError("a tls/ endpoint needs --cert DIR/NAME (a certificate from exoctl certs issue)", EXIT_USAGE)
+    return connect(robot, endpoints, args.timeout, Path(args.cert) if args.cert else None)
+
+
+def cmd_operator(args: argparse.Namespace) -> int:
+    from exoctl.app import operator as op
+
+    if args.command == "report":
+        return op.report(
+            Path(args.file),
+            Path(args.truth) if args.truth else None,
+            Path(args.out) if args.out else Path(args.file).with_suffix("").parent / (Path(args.file).stem + "-report"),
+            args.json,
+        )
+    client = _client(args)
+    try:
+        if args.command == "status":
+            return op.status(client, args.json)
+        if args.command == "get":
+            return op.get(client, args.key, args.json)
+        if args.command == "set":
+            return op.set_params(client, args.assignments, args.json)
+        if args.command in ("start", "stop", "estop", "reset"):
+            return op.command(
+                client, args.command, args.json, getattr(args, "mode", None), release=getattr(args, "release", False)
+            )
+        if args.command == "monitor":
+            return op.monitor(client, args.duration, args.rate, args.json)
+        if args.command == "record":
+            return op.record(
+                client, Path(args.out), [args.keys] if args.keys else client.feeds(), args.duration, args.json
+            )
+    finally:
+        client.close()
+    raise ExoError(f"unknown command {args.command}", EXIT_USAGE)
+
+
+# -- demo ---------------------------------------------------------------------------------
+def cmd_demo(args: argparse.Namespace) -> int:
+    from exoctl.app.demo import format_report, run_demo
+
+    cfg = _load(args)
+    paths = [str(p) for p in (args.config or [default_config_path()])]
+    if not (math.isfinite(args.duration) and args.duration >= 8.0):
+        raise ExoError("--duration must be at least 8 s (3 s blend in, 3 s blend out)", EXIT_USAGE)
+    out = Path(args.out)
+    shared = True if args.shared_host else (False if args.no_shared_host else None)
+
+    def say(msg: str) -> None:
+        print(f"demo: {msg}", file=sys.stderr, flush=True)
+
+    try:
+        metrics = run_demo(paths, cfg, out, args.duration, args.scenario, shared, say, seed=args.seed)
+    except RuntimeError as exc:
+        raise ExoError(str(exc).splitlines()[0] if str(exc) else "demo failed") from None
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    else:
+        print(format_report(metrics))
+        print(f"\nmetrics.json, figures, logs and MCAP files in {out}/")
+    return EXIT_OK
+
+
+# -- dbc ----------------------------------------------------------------------------------
+def cmd_dbc(args: argparse.Namespace) -> int:
+    from exoctl.wire.dbc import generate_dbc
+
+    cfg = _load(args)
+    text = generate_dbc(cfg.motors, cfg.motor_limits)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+# -- config -------------------------------------------------------------------------------
+def cmd_config_init(args: argparse.Namespace) -> int:
+    from exoctl.config.files import init_dir
+
+    written = init_dir(Path(args.dir), force=args.force)
+    print(f"wrote {len(written)} files into {args.dir}/: " + ", ".join(p.name for p in written))
+    print(
+        f"edit them, then: exoctld --config {Path(args.dir) / 'exo.toml'}; "
+        f"exo-motorsim --config {Path(args.dir) / 'motorsim.toml'}"
+    )
+    return EXIT_OK
+
+
+# -- study --------------------------------------------------------------------------------
+def cmd_study(args: argparse.Namespace) -> int:
+    import time
+
+    from exoctl.app import study as report
+    from exoctl.app.progress import ProgressLine
+    from exoctl.sim.offline import SimSettings
+    from exoctl.sim.study import AXES, run_study
+
+    cfg = _load(args)
+    axes = [a.strip() for a in args.axes.split(",")] if args.axes else list(AXES)
+    unknown = [a for a in axes if a not in AXES]
+    if unknown:
+        raise ExoError(f"--axes: unknown axis {unknown[0]!r} (known: {', '.join(AXES)})", EXIT_USAGE)
+    sim = cfg.sim
+    base = SimSettings(
+        link=cfg.model.link,
+        duration_s=args.duration or sim.duration_s,
+        control_dt_s=sim.control_dt_s,
+        plant_dt_s=sim.plant_dt_s,
+        seed=sim.seed,
+        sheso=cfg.sheso,
+        eso=cfg.eso,
+        admittance=cfg.admittance,
+        asmc=cfg.asmc,
+        smc=cfg.smc,
+        pd_kp=sim.pd_kp,
+        pd_kv=sim.pd_kv,
+    )
+    out = Path(args.out)
+    bar = ProgressLine(f"study: {', '.join(axes)}")
+    t0 = time.monotonic()
+    points = run_study(base, axes, jobs=args.jobs, remedies=not args.no_remedies, progress=bar)
+    bar.done()
+    wall = time.monotonic() - t0
+    extra: dict = {"axes": axes, "duration_s": base.duration_s, "wall_s": wall, "model": cfg.model.params}
+    if args.hil:
+        paths = [str(p) for p in (args.config or [default_config_path()])]
+        extra["hil"] = report.run_hil(paths, cfg, out, 20.0, print)
+    path = report.write(points, out, extra)
+    figs = [] if args.no_figures else report.figures(points, out)
+    print(report.table(points))
+    for h in extra.get("hil", []):
+        m, off = h["metrics"] or {}, h["offline"]
+        fmt = lambda v: " / ".join("—" if x is None else f"{x:.4f}" for x in (v or [None, None]))  # noqa: E731
+        print(
+            f"HIL {h['axis']:18s} {h['value']:7g}: tracking {fmt(m.get('tracking_rmse_rad'))} rad "
+            f"(offline {fmt(off['tracking_rmse_rad'])}); τ̂ RMSE {fmt(m.get('estimation_rmse_nm'))} N·m "
+            f"(offline {fmt(off['estimation_rmse_nm'])}); faults: {'; '.join(h['faults']) or 'none'}"
+        )
+    print(f"\n{len(points)} records in {wall:.0f} s: {path}" + (f", {len(figs)} figures in {out}/" if figs else ""))
+    return EXIT_OK
+
+
+# -- console ------------------------------------------------------------------------------
+def cmd_console(args: argparse.Namespace) -> int:
+    from exoctl.app.console import serve
+
+    if not 0 <= args.port <= 65535:
+        raise ExoError("--port must be 0..65535", EXIT_USAGE)
+    client = _client(args)
+    try:
+        return serve(client, args.host, args.port)
+    finally:
+        client.close()
+
+
+# -- certs --------------------------------------------------------------------------------
+def cmd_certs(args: argparse.Namespace) -> int:
+    from exoctl.remote import certs
+
+    folder = Path(args.dir)
+    if args.certs_command == "init":
+        written = certs.init(folder, robot=args.robot, hosts=tuple(args.host or ()), days=args.days)
+        print(f"CA and robot certificate in {folder}/: " + ", ".join(p.name for p in written))
+        print(
+            f"next: exoctl certs issue {folder} NAME --role viewer|operator; "
+            f'[remote] enabled = true, certs_dir = "{folder}" in the daemon\'s config'
+        )
+    elif args.certs_command == "issue":
+        written = certs.issue(folder, args.name, args.role, days=args.days)
+        print(
+            f"{args.name} ({args.role}): "
+            + ", ".join(str(p) for p in written)
+            + f"; hand over these two and {folder / 'ca.pem'} (never ca.key); the daemon knows it after a restart"
+        )
+    elif args.certs_command == "revoke":
+        certs.revoke(folder, args.name)
+        print(f"{args.name}: out of {folder / 'roles.toml'}; restart exoctld to shut them out")
+    else:
+        clients = certs.read_roles(folder)
+        for c in clients:
+            print(f"{c.name:20s} {c.role:9s} until {c.not_after}  serial {c.serial}")
+        if not clients:
+            print(f"no clients in {folder / 'roles.toml'}")
+    return EXIT_OK
+
+
+# -- parser -------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="exoctl", description="Operate and simulate the exoctl exoskeleton.")
+    parser.add_argument("--version", action="version", version=f"exoctl {__version__}")
+    parser.add_argument(
+        "--config",
+        action="append",
+        help="config file (default: $EXOCTL_CONFIG, ./config/exo.toml or the shipped one); repeat to layer overrides",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("sim", help="offline simulation of the paper's scenarios (Table 1, Figs. 3-9)")
+    p.add_argument("--scenario", required=True, choices=("paper-observer", "paper-tracking"))
+    p.add_argument("--duration", type=float, help="simulated seconds (default 20)")
+    p.add_argument("--seed", type=int, help="seed of eq. 32's noise (default 0)")
+    p.add_argument("--params", help="link-parameter set: exo (default) or winter")
+    p.add_argument("--control-dt", type=float, help="control period in s (default 0.001)")
+    p.add_argument("--out", help="output folder (default out/sim-SCENARIO-PARAMS)")
+    p.add_argument("--json", action="store_true", help="print metrics.json instead of the table")
+    p.add_argument("--jobs", type=int, default=None, help="processes for independent runs (default: up to 2)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("demo", help="run exo-motorsim + exoctld on the default bus for a session, then report")
+    p.add_argument("--duration", type=float, default=20.0, help="session seconds (default 20)")
+    p.add_argument(
+        "--scenario",
+        default="paper-eq33",
+        help="patient torque: paper-eq33 (default), paper-eq32, step, spring, none, csv:PATH",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--json", action="store_true", help="print metrics.json")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")
+    g.add_argument("--no-shared-host", action="store_true", help="never use them (real-time host)")
+    p.set_defaults(func=cmd_demo)
+
+    def common(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--robot", help="robot name (default: [robot] name of the config)")
+        p.add_argument("--connect", help="Zenoh endpoint of the daemon (default: its config's, tcp/127.0.0.1:7447)")
+        p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon (default 2)")
+        p.add_argument(
+            "--cert",
+            metavar="DIR/NAME",
+            help="remote operation over mTLS: NAME.pem / NAME.key from `exoctl certs issue`, "
+            "DIR/ca.pem beside them; --connect tls/HOST:PORT",
+        )
+        p.add_argument("--json", action="store_true", help="machine-readable output")
+        p.set_defaults(func=cmd_operator)
+        return p
+
+    common(sub.add_parser("status", help="the daemon's mode, faults, loop timing, motors, parameters"))
+    p = common(sub.add_parser("get", help="live parameters (all, or one KEY)"))
+    p.add_argument("key", nargs="?")
+    p = common(sub.add_parser("set", help="set live parameters: KEY=VALUE ... (lists as admittance.kd=80,80)"))
+    p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    p = common(sub.add_parser("start", help="start walking (blends from the current pose)"))
+    p.add_argument("--mode", choices=("active", "passive"), help="walk mode (default: the mode parameter)")
+    p = common(
+        sub.add_parser(
+            "stop", help="stop walking: blend to standing, hold while the patient pushes, then release into damping"
+        )
+    )
+    p.add_argument(
+        "--release",
+        action="store_true",
+        help="release now (or once standing) even if the patient still pushes: the drivers' damping takes the leg",
+    )
+    common(sub.add_parser("estop", help="emergency stop: torque off at once, latched"))
+    common(sub.add_parser("reset", help="clear a fault or e-stop (back to idle)"))
+    p = common(sub.add_parser("monitor", help="live view: joints, torques, estimate vs truth, loop timing"))
+    p.add_argument("--duration", type=float, help="leave after this many seconds")
+    p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
+    p = common(sub.add_parser("record", help="record exo/** from Zenoh into an MCAP file"))
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--keys", help="Zenoh key expression (default exo/<robot>/**)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    p = sub.add_parser("study", help="robustness sweeps: model mismatch, friction, latency, quantisation, rate")
+    p.add_argument(
+        "--axes",
+        help="comma-separated: mass, mass_thigh, mass_shank, com, friction_viscous, "
+        "friction_coulomb, latency_ms, quantisation, rate_hz (default: all)",
+    )
+    p.add_argument("--jobs", type=int, help="processes (default: the CPUs)")
+    p.add_argument("--out", default="out/study", help="output folder (default out/study)")
+    p.add_argument("--duration", type=float, help="simulated seconds per run (default the config's, 20)")
+    p.add_argument("--no-remedies", action="store_true", help="skip the remedies' records")
+    p.add_argument(
+        "--hil", action="store_true", help="also a few points through exo-motorsim + exoctld (20 s each, ~4 min)"
+    )
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=cmd_study)
+    p = common(sub.add_parser("console", help="the therapist's screen: the session live in a browser, with controls"))
+    p.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (default 8080; 0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
+    p.set_defaults(func=cmd_console)
+    p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
+    p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
+    p.add_argument("--truth", help="exo-motorsim's --truth MCAP (default: the file's own sim/truth channel)")
+    p.add_argument("--out", help="output folder (default FILE-report/ beside the file)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_operator)
+
+    p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
+    p.add_argument("--out", help="file to write (default: standard output)")
+    p.set_defaults(func=cmd_dbc)
+
+    p = sub.add_parser("certs", help="certificates for remote operation (mTLS): CA, robot, clients and roles")
+    csub = p.add_subparsers(dest="certs_command", required=True, metavar="ACTION")
+    q = csub.add_parser("init", help="a new CA and the robot's certificate in DIR")
+    q.add_argument("dir", metavar="DIR")
+    q.add_argument("--robot", default="leg1", help="the robot's name (default leg1)")
+    q.add_argument("--host", action="append", help="a name or address clients reach the robot by (repeat)")
+    q.add_argument("--days", type=int, default=3650)
+    q.set_defaults(func=cmd_certs)
+    q = csub.add_parser("issue", help="a client certificate and key for NAME, with its role")
+    q.add_argument("dir", metavar="DIR")
+    q.add_argument("name", metavar="NAME")
+    q.add_argument("--role", required=True, choices=("viewer", "operator"))
+    q.add_argument("--days", type=int, default=365)
+    q.set_defaults(func=cmd_certs)
+    q = csub.add_parser("revoke", help="take NAME out of roles.toml (shut out at the daemon's next start)")
+    q.add_argument("dir", metavar="DIR")
+    q.add_argument("name", metavar="NAME")
+    q.set_defaults(func=cmd_certs)
+    q = csub.add_parser("list", help="the clients and their roles")
+    q.add_argument("dir", metavar="DIR")
+    q.set_defaults(func=cmd_certs)
+
+    p = sub.add_parser("config", help="the shipped config files")
+    csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    q = csub.add_parser("init", help="copy the shipped config files into DIR for editing")
+    q.add_argument("dir", metavar="DIR")
+    q.add_argument("--force", action="store_true", help="overwrite files already there")
+    q.set_defaults(func=cmd_config_init)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ExoError as exc:
+        print(f"exoctl: {exc}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        print("exoctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""`exoctl console`: the therapist's screen, a web page served on loopback.
+
+The server is a Zenoh client of the daemon like any other (`--connect`, `--cert`): it
+never touches the loop. Zenoh's threads only append to bounded deques (telemetry is
+decoded one sample in `every`, ~60 Hz for the page); an asyncio task pushes what came
+in to every open page over a WebSocket at `push_hz`, and the page's commands go to the
+daemon from a small thread pool (an e-stop has a thread of its own, never queued
+behind a slow request).
+
+It binds 127.0.0.1 only. To use the console from another machine, run it there, with
+`--connect tls/HOST:PORT --cert DIR/NAME` (remote operation): the page itself is never
+served beyond loopback, so no browser elsewhere reaches a daemon without a certificate.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import concurrent.futures
+import json
+import logging
+import math
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from exoctl.app.operator import who
+from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.remote.zenoh_link import Client
+
+log = logging.getLogger("exoctl.console")
+STATIC = Path(str(resources.files("exoctl.app") / "console_static"))
+HISTORY_S = 10.0
+UNREACHABLE_S = 1.5  # no status for this long: the daemon is said to be unreachable
+LIVE_KEYS = ("admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude")
+WALKING = ("active", "passive")
+
+
+def _num(v: Any) -> float | None:
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+class Feed:
+    """What the daemon publishes, kept for the page: fed by Zenoh threads, read by asyncio."""
+
+    def __init__(self, every: int) -> None:
+        self.every = max(1, every)
+        self.seen = 0
+        self.points: collections.deque[list[Any]] = collections.deque(maxlen=4000)  # for the page, decimated
+        self.fresh: collections.deque[list[Any]] = collections.deque(maxlen=4000)  # not yet pushed
+        self.status: dict[str, Any] | None = None
+        self.status_mono = 0.0
+        self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=200)
+        self.new_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=200)
+        self.clock: tuple[int, float] | None = None  # (stamp_ns, t_s) of the latest sample: truth's time base
+        self.truth: collections.deque[list[Any]] = collections.deque(maxlen=2000)
+        self.walked_s = 0.0
+        self._last_t: float | None = None
+
+    def on_telemetry(self, _key: str, payload: bytes) -> None:
+        self.seen += 1
+        if self.seen % self.every:
+            return  # the page draws ~60 points a second; the other samples are not even decoded
+        m = json.loads(payload)
+        t = m["t_s"]
+        if self._last_t is not None and m["mode"] in WALKING and 0 < t - self._last_t < 1.0:
+            self.walked_s += t - self._last_t
+        self._last_t = t
+        self.clock = (m["stamp_ns"], t)
+        tau = m["tau_ext_hat_nm"] if m.get("estimate_valid", True) else [None, None]
+        p = [round(t, 4), *m["q_d_rad"], *m["q_r_rad"], *m["q_rad"], *map(_num, tau), m["mode"]]
+        self.points.append(p)
+        self.fresh.append(p)
+
+    def on_truth(self, _key: str, payload: bytes) -> None:
+        if self.clock is None:
+            return
+        m = json.loads(payload)
+        stamp = m.get("stamp_ns")
+        if stamp is None:
+            return
+        ref_ns, ref_t = self.clock
+        self.truth.append([round(ref_t + (stamp - ref_ns) * 1e-9, 4), *m["tau_ext_nm"]])
+
+    def on_status(self, _key: str, payload: bytes) -> None:
+        self.status = json.loads(payload)
+        self.status_mono = time.monotonic()
+
+    def on_event(self, _key: str, payload: bytes) -> None:
+        m = json.loads(payload)
+        if "message" not in m:
+            return
+        e = {
+            "stamp_ns": m.get("timestamp", {}).get("sec", 0) * 10**9 + m.get("timestamp", {}).get("nsec", 0),
+            "level": m.get("level"),
+            "message": m["message"],
+        }
+        self.events.append(e)
+        self.new_events.append(e)
+
+    @property
+    def reachable(self) -> bool:
+        return self.status is not None and time.monotonic() - self.status_mono < UNREACHABLE_S
+
+
+class Console:
+    """The web server, its Zenoh client and the open pages."""
+
+    def __init__(self, client: Client, who: str, push_hz: float = 30.0, every: int = 16) -> None:
+        self.client = client
+        self.who = who
+        self.push_hz = push_hz
+        self.feed = Feed(every)
+        self.pages: set[web.WebSocketResponse] = set()
+        self.pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="console-req")
+        self.estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-estop")
+        k = client.k
+        self.subs = [
+            client.subscribe(k["telemetry"], self.feed.on_telemetry),
+            client.subscribe(k["status"], self.feed.on_status),
+            client.subscribe(k["events"], self.feed.on_event),
+        ]
+        if client.identity is None:  # a remote certificate may subscribe to the three feeds only
+            self.subs.append(client.subscribe(k["truth"], self.feed.on_truth))
+        self._stop = threading.Event()
+        self._poller = threading.Thread(target=self._poll_status, name="console-status", daemon=True)
+        self._poller.start()
+        self.pushes = 0
+
+    def _poll_status(self) -> None:
+        """Ask for the status when none is published (a daemon just back, or one whose
+        publisher we missed): the page learns at once that it is live again."""
+        while not self._stop.wait(0.5):
+            if time.monotonic() - self.feed.status_mono > 0.6:
+                st = self.client.query(self.client.k["status"], timeout_s=0.5)
+                if st and "mode" in st:
+                    self.feed.status = st
+                    self.feed.status_mono = time.monotonic()
+
+    # -- HTTP -------------------------------------------------------------------------------
+    def app(self) -> web.Application:
+        app = web.Application()
+        app.router.add_get("/", self.index)
+        app.router.add_get("/ws", self.websocket)
+        app.router.add_static("/static/", STATIC)
+        app.on_startup.append(self._start_pushing)
+        app.on_shutdown.append(self._close_pages)
+        return app
+
+    async def index(self, _request: web.Request) -> web.FileResponse:
+        return web.FileResponse(STATIC / "console.html", headers={"Cache-Control": "no-store"})
+
+    async def _start_pushing(self, app: web.Application) -> None:
+        app["pusher"] = asyncio.create_task(self._push_loop())
+
+    async def _close_pages(self, app: web.Application) -> None:
+        app["pusher"].cancel()
+        for ws in list(self.pages):
+            await ws.close()
+
+    def hello(self) -> dict[str, Any]:
+        f = self.feed
+        t_end = f.points[-1][0] if f.points else 0.0
+        return {
+            "type": "hello",
+            "robot": self.client.robot,
+            "who": self.who,
+            "history_s": HISTORY_S,
+            "points": [p for p in f.points if p[0] >= t_end - HISTORY_S],
+            "truth": [p for p in f.truth if p[0] >= t_end - HISTORY_S],
+            "events": list(f.events)[-50:],
+            "status": f.status,
+            "reachable": f.reachable,
+            "walked_s": f.walked_s,
+        }
+
+    async def _push_loop(self) -> None:
+        period = 1.0 / self.push_hz
+        last_status: dict[str, Any] | None = None
+        was_reachable: bool | None = None
+        while True:
+            await asyncio.sleep(period)
+            f = self.feed
+            msg: dict[str, Any] = {"type": "update", "reachable": f.reachable, "walked_s": round(f.walked_s, 1)}
+            pts = [f.fresh.popleft() for _ in range(len(f.fresh))]
+            if pts:
+                msg["points"] = pts
+            tr = [f.truth[i] for i in range(max(0, len(f.truth) - 8), len(f.truth))] if f.truth else []
+            if tr:
+                msg["truth"] = tr
+            if f.status is not last_status:
+                msg["status"] = last_status = f.status
+            ev = [f.new_events.popleft() for _ in range(len(f.new_events))]
+            if ev:
+                msg["events"] = ev
+            news = any(k in msg for k in ("points", "truth", "status", "events"))
+            if not news and was_reachable == f.reachable:
+                continue  # nothing new to say
+            was_reachable = f.reachable
+            data = json.dumps(msg)
+            for ws in list(self.pages):
+                if ws.closed:
+                    self.pages.discard(ws)
+                    continue
+                try:
+                    await ws.send_str(data)
+                except (ConnectionError, RuntimeError):
+                    self.pages.discard(ws)
+            self.pushes += 1
+
+    async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0)
+        await ws.prepare(request)
+        await ws.send_str(json.dumps(self.hello()))
+        self.pages.add(ws)
+        try:
+            async for msg in ws:
+                if msg.type != WSMsgType.TEXT:
+                    continue
+                try:
+                    req = json.loads(msg.data)
+                    if not isinstance(req, dict):
+                        raise ValueError
+                except ValueError:
+                    await ws.send_str(json.dumps({"type": "reply", "ok": False, "error": "not a JSON object"}))
+                    continue
+                asyncio.create_task(self._answer(ws, req))
+        finally:
+            self.pages.discard(ws)
+        return ws
+
+    async def _answer(self, ws: web.WebSocketResponse, req: dict[str, Any]) -> None:
+        loop = asyncio.get_running_loop()
+        kind = req.get("type")
+        body: dict[str, Any] = {"by": self.who}
+        if kind == "cmd" and req.get("cmd") == "estop":
+            r = await loop.run_in_executor(self.estop_pool, self.client.command, "estop", body)
+        elif kind == "cmd" and req.get("cmd") in ("start", "stop", "reset"):
+            if req.get("cmd") == "start" and req.get("mode") in WALKING:
+                body["mode"] = req["mode"]
+            r = await loop.run_in_executor(self.pool, self.client.command, req["cmd"], body)
+        elif kind == "set" and isinstance(req.get("changes"), dict):
+            r = await loop.run_in_executor(self.pool, self.client.set, req["changes"], self.who)
+        else:
+            r = {"ok": False, "error": "unknown request"}
+        if r is None:
+            r = {"ok": False, "error": "the daemon did not answer (unreachable?)"}
+        out = {"type": "reply", "id": req.get("id"), **{k: r.get(k) for k in ("ok", "error", "mode", "changed")}}
+        if not ws.closed:
+            await ws.send_str(json.dumps(out))
+
+    def close(self) -> None:
+        self._stop.set()
+        for s in self.subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.estop_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def serve(client: Client, host: str, port: int, push_hz: float = 30.0, every: int = 16, ready: Any = None) -> int:
+    """Serve the console until SIGINT / SIGTERM."""
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        raise ExoError(
+            f"--host {host}: the console serves loopback only; run it on the machine with the browser, "
+            "with --connect tls/HOST:PORT --cert DIR/NAME",
+            EXIT_USAGE,
+        )
+    console = Console(client, client.identity and f"{client.identity} (certificate)" or who("console"), push_hz, every)
+
+    async def main() -> None:
+        runner = web.AppRunner(console.app(), handle_signals=True)
+        await runner.setup()
+        site = web.TCPSite(runner, host, port)
+        await site.start()
+        bound = runner.addresses[0][1] if runner.addresses else port
+        print(f"exoctl console: http://{host}:{bound}/ (robot {client.robot}; Ctrl-C to stop)", flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await stop.wait()
+        await runner.cleanup()
+
+    try:
+        asyncio.run(main())
+    except OSError as exc:
+        raise ExoError(f"cannot serve on {host}:{port}: {exc.strerror or exc}", EXIT_USAGE) from None
+    finally:
+        console.close()
+    return 0

@@ -1,0 +1,277 @@
+// exoctl console: the session live, from the console server's WebSocket (/ws).
+// Every number on the page is the daemon's; the page only asks.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const KEYS = ["admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude"];
+const COLORS = { qd: "#8a8f9c", qr: "#1f6fb2", q: "#c8102e", hip: "#1f6fb2", knee: "#c77700" };
+let historyS = 10;
+let ws = null;
+let reqId = 0;
+let lastMode = null;
+let params = {};
+const pending = new Map();
+
+// -- plots ------------------------------------------------------------------------------------
+// columns: t, then per plot its series; kept as plain arrays and trimmed to the window
+const data = { t: [], hip: [[], [], []], knee: [[], [], []], tau: [[], [], [], []] };
+const truth = { t: [], v: [[], []] };
+
+function makePlot(el, series, yLabel) {
+  const width = el.clientWidth || 800;
+  return new uPlot({
+    width, height: 190, scales: { x: { time: false } },
+    axes: [{ label: "t (s)" }, { label: yLabel }],
+    legend: { live: false },
+    series: [{}, ...series.map(([label, stroke, dash]) => ({ label, stroke, width: 2, dash, spanGaps: false }))],
+  }, [[], ...series.map(() => [])], el);
+}
+
+const plots = {
+  hip: makePlot($("plot-hip"), [["q_d", COLORS.qd, [6, 4]], ["q_r", COLORS.qr], ["q", COLORS.q]], "rad"),
+  knee: makePlot($("plot-knee"), [["q_d", COLORS.qd, [6, 4]], ["q_r", COLORS.qr], ["q", COLORS.q]], "rad"),
+  tau: makePlot($("plot-tau"), [["τ̂ hip", COLORS.hip], ["τ̂ knee", COLORS.knee],
+    ["τ hip (true)", COLORS.hip, [3, 3]], ["τ knee (true)", COLORS.knee, [3, 3]]], "N·m"),
+};
+window.addEventListener("resize", () => {
+  for (const [id, p] of Object.entries(plots)) p.setSize({ width: $("plot-" + id).clientWidth, height: 190 });
+});
+
+function truthAt(t) {  // the true torque nearest in time (it comes at its own rate)
+  const ts = truth.t;
+  if (!ts.length || t < ts[0] - 0.05 || t > ts[ts.length - 1] + 0.05) return [null, null];
+  let lo = 0, hi = ts.length - 1;
+  while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (ts[mid] <= t) lo = mid; else hi = mid; }
+  const k = Math.abs(ts[lo] - t) <= Math.abs(ts[hi] - t) ? lo : hi;
+  return [truth.v[0][k], truth.v[1][k]];
+}
+
+function addTruth(rows) {
+  for (const r of rows || []) {
+    if (truth.t.length && r[0] <= truth.t[truth.t.length - 1]) continue;
+    truth.t.push(r[0]); truth.v[0].push(r[1]); truth.v[1].push(r[2]);
+  }
+  while (truth.t.length && truth.t[0] < truth.t[truth.t.length - 1] - historyS - 1) {
+    truth.t.shift(); truth.v[0].shift(); truth.v[1].shift();
+  }
+}
+
+function addPoints(rows) {
+  for (const p of rows || []) {
+    // p = [t, qd_h, qd_k, qr_h, qr_k, q_h, q_k, tau_h, tau_k, mode]
+    if (data.t.length && p[0] < data.t[data.t.length - 1]) clearPlots();  // a restarted daemon's clock
+    data.t.push(p[0]);
+    data.hip[0].push(p[1]); data.hip[1].push(p[3]); data.hip[2].push(p[5]);
+    data.knee[0].push(p[2]); data.knee[1].push(p[4]); data.knee[2].push(p[6]);
+    const tr = truthAt(p[0]);
+    data.tau[0].push(p[7]); data.tau[1].push(p[8]); data.tau[2].push(tr[0]); data.tau[3].push(tr[1]);
+  }
+  const tEnd = data.t.length ? data.t[data.t.length - 1] : 0;
+  let cut = 0;
+  while (cut < data.t.length && data.t[cut] < tEnd - historyS) cut++;
+  if (cut) {
+    data.t.splice(0, cut);
+    for (const s of [...data.hip, ...data.knee, ...data.tau]) s.splice(0, cut);
+  }
+}
+
+function clearPlots() {
+  data.t.length = 0;
+  for (const s of [...data.hip, ...data.knee, ...data.tau]) s.length = 0;
+}
+
+function redraw() {
+  plots.hip.setData([data.t, ...data.hip]);
+  plots.knee.setData([data.t, ...data.knee]);
+  plots.tau.setData([data.t, ...data.tau]);
+}
+
+// -- status, events, parameters ---------------------------------------------------------------
+const fmt = (v, d = 2) => (typeof v === "number" && isFinite(v) ? v.toFixed(d) : "—");
+
+function showLink(reachable) {
+  const el = $("link");
+  el.textContent = reachable ? "daemon live" : "DAEMON UNREACHABLE — reconnecting…";
+  el.className = reachable ? "link" : "link down";
+  el.dataset.state = reachable ? "live" : "unreachable";
+  if (!reachable) setMode(null);
+}
+
+function setMode(mode) {
+  const el = $("mode");
+  el.textContent = mode || "unreachable";
+  el.className = "mode " + (mode || "unreachable");
+  el.dataset.mode = mode || "unreachable";
+  const walking = mode === "active" || mode === "passive";
+  $("start-active").disabled = $("start-passive").disabled = !(mode === "idle");
+  $("stop").disabled = !(walking || mode === "stopping" || mode === "holding");
+  $("reset").disabled = !(mode === "fault" || mode === "estop" || mode === "idle");
+}
+
+function showStatus(st) {
+  if (!st) return;
+  if (st.mode !== lastMode) { lastMode = st.mode; }
+  setMode(st.mode);
+  $("robot").textContent = "robot " + (st.robot || "") + (st.note ? " · " + st.note : "");
+  const f = $("fault");
+  if (st.fault && (st.mode === "fault" || st.mode === "estop")) {
+    f.hidden = false;
+    f.textContent = (st.mode === "estop" ? "E-STOP: " : "FAULT: ") + (st.fault.cause || st.fault.kind || "");
+  } else {
+    f.hidden = true;
+  }
+  const loop = st.loop || {};
+  const lat = loop.lateness_us || {};
+  $("loop").textContent = `late p99 ${fmt(lat.p99, 0)} µs, max ${fmt(lat.max, 0)} µs; ` +
+    `overruns ${loop.overruns ?? "—"} of ${loop.cycles ?? "—"}`;
+  for (const joint of ["hip", "knee"]) {
+    const m = (st.motors || {})[joint] || {};
+    const temp = m.temperature_c == null ? "—" : m.temperature_c + " °C";
+    const err = m.error ? `error ${m.error}` : "no error";
+    const mm = m.motor_mode === false ? ", OUT of motor mode" : "";
+    $("motor-" + joint).textContent = `${temp}, ${err}${mm}`;
+  }
+  if (st.params) showParams(st.params);
+}
+
+function showParams(p) {
+  params = p;
+  for (const tr of document.querySelectorAll("#params tr[data-key]")) {
+    const v = p[tr.dataset.key];
+    for (const input of tr.querySelectorAll("input")) {
+      if (input.classList.contains("edited") || document.activeElement === input) continue;
+      const j = input.dataset.j;
+      const x = j === undefined ? v : (v || [])[Number(j)];
+      input.value = typeof x === "number" ? String(+x.toFixed(4)) : "";
+    }
+  }
+}
+
+function addEvents(list) {
+  const ol = $("events");
+  for (const e of list || []) {
+    const li = document.createElement("li");
+    const when = new Date(e.stamp_ns / 1e6);
+    li.className = e.level >= 4 ? "err" : e.level === 3 ? "warn" : "";
+    const t = document.createElement("time");
+    t.textContent = when.toLocaleTimeString();
+    li.append(t, document.createTextNode(e.message));
+    ol.prepend(li);
+  }
+  while (ol.children.length > 200) ol.lastChild.remove();
+}
+
+// -- requests ---------------------------------------------------------------------------------
+function send(req) {
+  return new Promise((resolve) => {
+    if (!ws || ws.readyState !== WebSocket.OPEN) {
+      resolve({ ok: false, error: "not connected to the console server" });
+      return;
+    }
+    req.id = ++reqId;
+    pending.set(req.id, resolve);
+    ws.send(JSON.stringify(req));
+  });
+}
+
+function say(r, what) {
+  const el = $("reply");
+  el.textContent = r.ok ? `${what}: ok` + (r.mode ? `, mode ${r.mode}` : "") : `${what} refused: ${r.error}`;
+  el.className = r.ok ? "reply" : "reply bad";
+}
+
+function estop() {
+  window.estopPressedMs = Date.now();  // for the tests: press to the loop's transition
+  send({ type: "cmd", cmd: "estop" }).then((r) => say(r, "E-stop"));
+}
+$("estop").addEventListener("pointerdown", (ev) => { ev.preventDefault(); estop(); });  // first press: down, not up
+$("estop").addEventListener("keydown", (ev) => {
+  if (ev.key === "Enter" || ev.key === " ") { ev.preventDefault(); estop(); }
+});
+$("estop").addEventListener("click", (ev) => { if (ev.detail === 0) estop(); });  // assistive tech: click only
+document.addEventListener("keydown", (ev) => {
+  if (ev.key === "Escape") { ev.preventDefault(); estop(); }
+});
+$("start-active").onclick = () => send({ type: "cmd", cmd: "start", mode: "active" }).then((r) => say(r, "Start"));
+$("start-passive").onclick = () => send({ type: "cmd", cmd: "start", mode: "passive" }).then((r) => say(r, "Start"));
+$("stop").onclick = () => send({ type: "cmd", cmd: "stop" }).then((r) => say(r, "Stop"));
+$("reset").onclick = () => {
+  if (window.confirm("Reset: clear the fault or e-stop and go back to idle?")) {
+    send({ type: "cmd", cmd: "reset" }).then((r) => say(r, "Reset"));
+  }
+};
+
+for (const input of document.querySelectorAll("#params input")) {
+  input.addEventListener("input", () => input.classList.add("edited"));
+}
+$("revert").onclick = () => {
+  for (const input of document.querySelectorAll("#params input")) input.classList.remove("edited");
+  for (const tr of document.querySelectorAll("#params tr")) tr.classList.remove("refused");
+  $("param-error").textContent = "";
+  showParams(params);
+};
+$("param-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const changes = {};
+  for (const tr of document.querySelectorAll("#params tr[data-key]")) {
+    const inputs = [...tr.querySelectorAll("input")];
+    if (!inputs.some((i) => i.classList.contains("edited"))) continue;
+    const vals = inputs.map((i) => Number(i.value.trim()));
+    if (inputs.some((i) => i.value.trim() === "")) {
+      changes[tr.dataset.key] = inputs.length > 1 ? inputs.map((i) => i.value) : inputs[0].value;
+    } else {
+      changes[tr.dataset.key] = inputs.length > 1 ? vals : vals[0];
+    }
+  }
+  for (const tr of document.querySelectorAll("#params tr")) tr.classList.remove("refused");
+  if (!Object.keys(changes).length) { $("param-error").textContent = "nothing edited"; return; }
+  const r = await send({ type: "set", changes });
+  if (r.ok) {
+    $("param-error").textContent = "";
+    for (const input of document.querySelectorAll("#params input")) input.classList.remove("edited");
+    $("reply").textContent = "parameters applied: " + Object.keys(r.changed || {}).join(", ");
+    $("reply").className = "reply";
+  } else {
+    $("param-error").textContent = "refused, nothing changed: " + r.error;
+    const key = KEYS.find((k) => (r.error || "").startsWith(k));
+    const row = key && document.querySelector(`#params tr[data-key="${key}"]`);
+    if (row) row.classList.add("refused");
+  }
+});
+
+// -- the connection ---------------------------------------------------------------------------
+function connect() {
+  ws = new WebSocket(`ws://${location.host}/ws`);
+  ws.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.type === "hello") {
+      historyS = m.history_s || 10;
+      clearPlots();
+      addTruth(m.truth); addPoints(m.points); addEvents(m.events);
+      showLink(m.reachable); showStatus(m.status);
+      $("walked").textContent = `${fmt(m.walked_s, 0)} s`;
+    } else if (m.type === "update") {
+      addTruth(m.truth); addPoints(m.points);
+      if (m.status) showStatus(m.status);
+      addEvents(m.events);
+      showLink(m.reachable);
+      if (m.reachable && m.status === undefined && lastMode) setMode(lastMode);
+      $("walked").textContent = `${fmt(m.walked_s, 0)} s`;
+    } else if (m.type === "reply") {
+      const resolve = pending.get(m.id);
+      pending.delete(m.id);
+      if (resolve) resolve(m);
+    }
+  };
+  ws.onclose = () => {
+    showLink(false);
+    $("link").textContent = "CONSOLE SERVER UNREACHABLE — reconnecting…";
+    for (const resolve of pending.values()) resolve({ ok: false, error: "connection lost" });
+    pending.clear();
+    setTimeout(connect, 1000);
+  };
+}
+
+setMode(null);
+connect();
+(function frame() { redraw(); requestAnimationFrame(frame); })();

@@ -1,0 +1,355 @@
+"""`exoctl demo`: exo-motorsim and exoctld as real processes on the default bus, a
+gait session with a patient-torque scenario, a clean stop of both, and a report
+scoring the daemon's record against the emulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exoctl.config.settings import ExoConfig
+from exoctl.record.score import load_truth
+from exoctl.wire.protocol import AK80_9
+
+Say = Callable[[str], None]
+
+
+def host_pauses_ms(seconds: float = 1.0) -> float:
+    """The longest time this process was not scheduled while sleeping 0.5 ms steps."""
+    worst = 0.0
+    t0 = last = time.monotonic()
+    while last - t0 < seconds:
+        time.sleep(0.0005)
+        now = time.monotonic()
+        worst = max(worst, (now - last) * 1e3)
+        last = now
+    return worst
+
+
+SHARED_HOST_PAUSE_MS = 2.0  # a real-time host wakes a 0.5 ms sleeper within well under 1 ms
+
+
+def realtime_kernel() -> bool:
+    """A PREEMPT_RT kernel (what the shipped 10 ms feedback timeout assumes)."""
+    try:
+        return Path("/sys/kernel/realtime").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
+def is_shared_host(worst_pause_ms: float) -> bool:
+    """Whether this host calls for config/shared-host*.toml: no real-time kernel, or
+    pauses seen. A 1 s probe alone is not enough: measured here, one saw 0.9 ms and the
+    demo that followed a 180 ms pause (a feedback-timeout fault)."""
+    return not realtime_kernel() or worst_pause_ms > SHARED_HOST_PAUSE_MS
+
+
+def rig_cpu() -> int | None:
+    """The CPU the demo, the test rigs and the benchmarks give the loop: the last of
+    several, so that the interface, the clients and everything else run on the others;
+    None with one CPU."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[-1] if len(cpus) >= 2 else None
+
+
+def placement_overlays(folder: Path, period_us: int = 1000) -> tuple[list[str], list[str]]:
+    """(exoctld --config files, exo-motorsim --set items): the loop alone on rig_cpu(),
+    the emulated drivers on another CPU.
+
+    Measured here (10 demos each way): with the drivers sharing the loop's CPU, a pause
+    of that virtual CPU left them silent for up to 200 ms after the loop resumed, and 4
+    of 10 demos faulted; on CPUs of their own, 0 of 10 (the loop's frames then cost a
+    cross-CPU wake-up: ~20 µs more send time per cycle). At 2 kHz, both on one CPU
+    need more than the kernel's 95 % real-time budget (loop 56 %, emulator 36 %).
+
+    The interface process may share the loop's CPU ([interface] share_loop_cpu): kept off
+    it, it shared the other with the emulator at SCHED_FIFO, which on a host slowed to half
+    speed took nearly all of that CPU. Measured, 6 demos each way alternating: loop overruns
+    4-1595 (median 11) sharing against 12-948 (median 270) kept off; the interface's worst
+    lag behind the loop similar (median 1.5 / 1.8 s: in the slow spells nothing fits)."""
+    del period_us  # the same placement at any rate
+    cpu = rig_cpu()
+    if cpu is None:
+        return [], []
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "placement.toml"
+    path.write_text(
+        f"# written by exoctl: the loop alone on CPU {cpu} at SCHED_FIFO, the emulated drivers elsewhere;\n"
+        "# the interface may use what the loop leaves of its CPU\n"
+        f"[loop]\ncpu_affinity = [{cpu}]\n[interface]\nshare_loop_cpu = true\n"
+    )
+    others = sorted(set(os.sched_getaffinity(0)) - {cpu})
+    return [str(path)], [f"realtime.cpu_affinity={others[-1:]}"]
+
+
+def _bin(name: str) -> str:
+    path = Path(sys.executable).parent / name
+    return str(path) if path.exists() else name
+
+
+def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> dict[str, Any]:
+    """The offline simulator on the demo's scenario, bus effects included (a cycle of
+    reply delay, MIT quantisation), started as the daemon starts: from rest, blended."""
+    from exoctl.core.patient import make_patient
+    from exoctl.sim.offline import SimSettings, simulate
+
+    lim = cfg.motor_limits.get("hip", AK80_9)
+    settings = SimSettings(
+        link=cfg.model.link,
+        duration_s=duration_s,
+        control_dt_s=cfg.loop.period_us * 1e-6,
+        plant_dt_s=min(cfg.sim.plant_dt_s, cfg.loop.period_us * 1e-6),
+        seed=seed,
+        sheso=cfg.sheso,
+        eso=cfg.eso,
+        admittance=cfg.admittance,
+        asmc=cfg.asmc,
+        smc=cfg.smc,
+        bus_delay_s=2e-4,
+        quantize=lim,
+    )
+    rec = simulate(
+        settings, make_patient(scenario, seed), cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0)
+    )
+    err = rec.q_r - rec.q
+    est = rec.tau_ext_nm - rec.estimates_nm[cfg.observer.kind]
+    return {
+        "tracking_rmse_rad": [float(np.sqrt(np.mean(err[:, j] ** 2))) for j in (0, 1)],
+        "estimation_rmse_nm": [float(np.sqrt(np.mean(est[:, j] ** 2))) for j in (0, 1)],
+        "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start",
+    }
+
+
+def steady_mask(
+    t_s: np.ndarray,
+    lateness_us: np.ndarray,
+    settle_s: float = 0.3,
+    gap_s: float | None = None,
+    stale: np.ndarray | None = None,
+) -> np.ndarray:
+    """Cycles not within settle_s after a pause of this host: the loop's (a late wake
+    or a gap longer than gap_s, default 3 ms or 2.5 periods) or the drivers' (stale feedback)."""
+    disturbed = np.zeros(len(t_s), dtype=bool)
+    if gap_s is None:
+        period_s = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
+        gap_s = max(0.003, 2.5 * period_s)
+    gaps = np.diff(np.r_[t_s[0], t_s]) > gap_s
+    events = gaps | (lateness_us > gap_s * 1e6)
+    if stale is not None:
+        events |= stale
+    starts = np.where(events)[0]
+    for i in starts:
+        end = np.searchsorted(t_s, t_s[i] + settle_s)
+        disturbed[i:end] = True
+    return ~disturbed
+
+
+def run_demo(
+    cfg_paths: list[str],
+    cfg: ExoConfig,
+    out: Path,
+    duration_s: float,
+    scenario: str,
+    shared_host: bool | None,
+    say: Say,
+    seed: int = 0,
+    sim_sets: tuple[str, ...] = (),
+    daemon_overlays: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """One session of the real processes (the emulator with `sim_sets` on top, the daemon
+    with `daemon_overlays`), then its report in `out`."""
+    root = Path(cfg.path).resolve().parent
+    out.mkdir(parents=True, exist_ok=True)
+    for old in ("exoctld.mcap", "truth.mcap", *(f.name for f in out.glob("exoctld-r*.mcap"))):
+        (out / old).unlink(missing_ok=True)
+    worst = host_pauses_ms(1.0)
+    if shared_host is None:
+        shared_host = is_shared_host(worst)
+    say(
+        f"host check: {'a' if realtime_kernel() else 'no'} real-time kernel, "
+        f"longest scheduling pause in 1 s: {worst:.1f} ms"
+        + (" → using config/shared-host*.toml (no real-time guarantees here)" if shared_host else "")
+    )
+    sim_cfgs = [str(root / "motorsim.toml")]
+    daemon_cfgs = list(cfg_paths)
+    if shared_host:
+        sim_cfgs.append(str(root / "shared-host-motorsim.toml"))
+        daemon_cfgs.append(str(root / "shared-host.toml"))
+    placed_cfgs, placed_sets = placement_overlays(out)
+    daemon_cfgs += placed_cfgs + list(daemon_overlays)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # The patient pushes to the end: the stop holds the leg standing while the estimate
+    # says so, for at most [stop] shutdown_hold_s, then releases it into the drivers' damping.
+    sim_args = [
+        _bin("exo-motorsim"),
+        *sum((["--config", c] for c in sim_cfgs), []),
+        "--set",
+        f"patient.scenario={scenario}",
+        "--set",
+        f"patient.seed={seed}",
+        "--set",
+        "truth.zenoh=true",
+        *sum((["--set", x] for x in (*placed_sets, *sim_sets)), []),
+        "--truth",
+        str(out / "truth.mcap"),
+        "--stats",
+        str(out / "motorsim-stats.json"),
+    ]
+    daemon_args = [
+        _bin("exoctld"),
+        *sum((["--config", c] for c in daemon_cfgs), []),
+        "--autostart",
+        "--duration",
+        f"{duration_s:g}",
+        "--mcap",
+        str(out / "exoctld.mcap"),
+    ]
+    say("starting exo-motorsim: " + " ".join(sim_args[1:]))
+    sim_log = open(out / "motorsim.log", "w")
+    sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
+    daemon: subprocess.Popen | None = None
+    try:
+        time.sleep(0.5)
+        if sim.poll() is not None:
+            raise RuntimeError(f"exo-motorsim exited {sim.returncode}: " + (out / "motorsim.log").read_text().strip())
+        say("starting exoctld: " + " ".join(daemon_args[1:]))
+        with open(out / "exoctld.log", "w") as dlog:
+            t0 = time.monotonic()
+            daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
+            budget = duration_s + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 30.0
+            while daemon.poll() is None:
+                if time.monotonic() - t0 > budget:
+                    daemon.send_signal(signal.SIGTERM)
+                    daemon.wait(15)
+                    break
+                if sys.stderr.isatty():
+                    sys.stderr.write(f"\r  session {time.monotonic() - t0:5.1f} s / {duration_s:g} s")
+                    sys.stderr.flush()
+                time.sleep(0.2)
+            if sys.stderr.isatty():
+                sys.stderr.write("\n")
+        daemon_rc = daemon.returncode
+    finally:
+        if daemon is not None and daemon.poll() is None:  # interrupted: a safe stop first
+            daemon.send_signal(signal.SIGTERM)
+            try:
+                daemon.wait(15)
+            except subprocess.TimeoutExpired:
+                daemon.kill()
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)
+            try:
+                sim.wait(15)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+        sim_log.close()
+    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {sim.returncode}")
+    if daemon_rc != 0:
+        raise RuntimeError(f"exoctld exited {daemon_rc}: " + (out / "exoctld.log").read_text().strip()[-2000:])
+    return report(
+        out,
+        cfg,
+        scenario,
+        duration_s,
+        seed,
+        say,
+        extra={
+            "host_pause_ms": worst,
+            "shared_host": shared_host,
+            "daemon_config": daemon_cfgs,
+            "motorsim_config": sim_cfgs,
+        },
+    )
+
+
+def _final_status(path: Path) -> dict[str, Any] | None:
+    from exoctl.record.mcaplog import read_messages
+    from exoctl.record.records import TOPIC_STATUS
+
+    last = None
+    for _, _, msg in read_messages(path, {TOPIC_STATUS}):
+        last = msg
+    return last
+
+
+def report(
+    out: Path,
+    cfg: ExoConfig,
+    scenario: str,
+    duration_s: float,
+    seed: int,
+    say: Say,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The session report (app.report) of a finished demo in `out`, with the offline
+    reference run and the tracking away from host pauses."""
+    from exoctl.app.report import session_report
+
+    truth = load_truth(out / "truth.mcap")
+    from exoctl.record.mcaplog import record_files
+
+    records = record_files(out / "exoctld.mcap")
+    status = _final_status(records[-1]) or {}
+    loop = status.get("loop", {})
+    ref = reference_run(cfg, scenario, duration_s, seed)
+    session, metrics = session_report(
+        records,
+        truth,
+        out,
+        period_us=cfg.loop.period_us,
+        extra={
+            "scenario": scenario,
+            "duration_s": duration_s,
+            "period_us": float(cfg.loop.period_us),
+            "overruns": int(loop.get("overruns", 0)),
+            "skipped_cycles": int(loop.get("skipped", 0)),
+            "faults": [{"t_s": f["t_s"], "cause": f["cause"]} for f in status.get("faults", [])],
+            "offline_reference": ref,
+            **(extra or {}),
+        },
+    )
+    walk = session.walking
+    steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & walk
+    err = session.q_r - session.q
+    metrics["tracking_rmse_steady_rad"] = [
+        float(np.sqrt(np.mean(err[steady, j] ** 2))) if steady.any() else None for j in (0, 1)
+    ]
+    metrics["steady_fraction"] = float(steady.sum() / max(1, walk.sum()))
+    r = ref["tracking_rmse_rad"]
+    metrics["tracking_ratio_to_offline"] = [metrics["tracking_rmse_rad"][j] / r[j] if r[j] else None for j in (0, 1)]
+    metrics["tracking_steady_ratio_to_offline"] = [
+        (metrics["tracking_rmse_steady_rad"][j] / r[j]) if (r[j] and metrics["tracking_rmse_steady_rad"][j]) else None
+        for j in (0, 1)
+    ]
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def format_report(m: dict[str, Any]) -> str:
+    def pair(v: list[float | None], fmt: str = ".4f") -> str:
+        return " / ".join("—" if x is None else format(x, fmt) for x in v)
+
+    lines = [
+        f"Demo: {m['scenario']}, {m['duration_s']:g} s, {m['cycles']} cycles at {1e6 / m['period_us']:.0f} Hz",
+        f"  tracking RMSE q_r − q (hip / knee): {pair(m['tracking_rmse_rad'])} rad "
+        f"(offline, same scenario over CAN: {pair(m['offline_reference']['tracking_rmse_rad'])})",
+        f"    away from host pauses ({m['steady_fraction'] * 100:.0f} % of cycles): "
+        f"{pair(m['tracking_rmse_steady_rad'])} rad",
+        f"  torque estimate RMSE vs ground truth: {pair(m['estimation_rmse_nm'] or [None, None])} N·m",
+        f"  loop: lateness p50 {m['lateness_us']['p50']:.0f} / p99 {m['lateness_us']['p99']:.0f} / max "
+        f"{m['lateness_us']['max']:.0f} µs; work p50 {m['work_us']['p50']:.0f} / p99 {m['work_us']['p99']:.0f} µs; "
+        f"overruns {m['overruns']}",
+        "  faults: "
+        + ("none" if not m["faults"] else "; ".join(f"{f['t_s']:.2f} s {f['cause']}" for f in m["faults"])),
+    ]
+    return "\n".join(lines)

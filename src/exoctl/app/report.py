@@ -1,0 +1,73 @@
+"""The session report: metrics.json and figures of a recorded session.
+
+One report for every caller: `exoctl report FILE` and the demo's end of session.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from exoctl.record.records import SequenceGaps
+from exoctl.record.score import Session, Truth, load_session, load_truth, score, truth_at, truth_window
+
+
+def sequence_gaps(seq: Any) -> int:
+    counter = SequenceGaps()
+    for n in seq:
+        counter.add(int(n))
+    return counter.gaps
+
+
+def fault_events(session: Session) -> list[str]:
+    return [e["message"] for e in session.events if "→ fault" in e["message"] or "→ estop" in e["message"]]
+
+
+def try_truth(path: Path | None) -> Truth | None:
+    """The ground truth in `path` (an emulator's --truth file, or a recording with it), if any."""
+    if path is None or not path.exists():
+        return None
+    try:
+        return load_truth(path)
+    except (ValueError, KeyError):
+        return None
+
+
+def session_report(
+    paths: list[Path],
+    truth: Truth | None,
+    out: Path,
+    period_us: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> tuple[Session, dict[str, Any]]:
+    """Score the session, draw its figures into `out`, write out/metrics.json."""
+    from exoctl.app.plots import estimate_figures, timing_figure, tracking_figures
+
+    session = load_session(paths)
+    m = score(session, truth)
+    m.update(
+        {
+            "duration_s": float(session.t_s[-1] - session.t_s[0]) if len(session.t_s) > 1 else 0.0,
+            "modes": sorted(set(session.mode)),
+            "fault_events": fault_events(session),
+            "sequence_gaps": sequence_gaps(session.seq),
+        }
+    )
+    m.update(extra or {})
+    out.mkdir(parents=True, exist_ok=True)
+    figs = tracking_figures(
+        {"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r, "q": session.q}}, out
+    )
+    if truth is not None:
+        inside = truth_window(session, truth)
+        if inside.any():
+            figs += estimate_figures(
+                session.t_s[inside], truth_at(truth, session.stamp_ns[inside]), session.estimate_shown[inside], out
+            )
+    if period_us is None:
+        period_us = float(session.t_s[1] - session.t_s[0]) * 1e6 if len(session.t_s) > 1 else 1000.0
+    figs.append(timing_figure(session.work_us, session.lateness_us, out, round(period_us)))
+    m["figures"] = [p.name for p in figs]
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    return session, m

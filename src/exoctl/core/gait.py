@@ -1,0 +1,270 @@
+"""Desired gait q_d(t) (paper eq. 31) with live cadence / range-of-motion scaling and
+smooth starts and stops.
+
+Every trajectory evaluates to a `JointTrajectory`: (q1, q2, q̇1, q̇2, q̈1, q̈2) in rad,
+rad/s, rad/s². Speed and amplitude follow quintic set-points, starts and stops are
+minimum-jerk blends between trajectories, so q_d and q̇_d stay continuous whatever
+the operator does and whenever.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from exoctl.core.smooth import SmoothSetpoint, min_jerk
+
+JointTrajectory = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class FourierSeries:
+    """q(φ) = a0 + Σ a_k cos(w_k φ) + b_k sin(w_k φ) for one joint."""
+
+    a0: float
+    terms: tuple[tuple[float, float, float], ...]  # (w_k rad/s, a_k rad, b_k rad)
+
+    def __post_init__(self) -> None:
+        w1 = self.terms[0][0] if self.terms else 0.0
+        harmonic = bool(self.terms) and all(
+            abs(w - (k + 1) * w1) <= 1e-9 * (k + 1) * abs(w1) for k, (w, _, _) in enumerate(self.terms)
+        )
+        object.__setattr__(self, "_base_radps", w1 if harmonic else None)
+
+    def evaluate(self, phase_s: float) -> tuple[float, float, float]:
+        """(q, dq/dφ, d²q/dφ²) at phase φ (seconds of gait at speed 1)."""
+        q = self.a0
+        dq = 0.0
+        ddq = 0.0
+        base = self._base_radps  # type: ignore[attr-defined]
+        if base is not None:
+            # w_k = k·w_1 (eq. 31 is): angle-addition recurrences, one sin/cos in all.
+            c1 = math.cos(base * phase_s)
+            s1 = math.sin(base * phase_s)
+            c, s = c1, s1
+            for w, a, b in self.terms:
+                q += a * c + b * s
+                dq += w * (b * c - a * s)
+                ddq -= w * w * (a * c + b * s)
+                c, s = c * c1 - s * s1, s * c1 + c * s1
+            return q, dq, ddq
+        for w, a, b in self.terms:
+            c = math.cos(w * phase_s)
+            s = math.sin(w * phase_s)
+            q += a * c + b * s
+            dq += w * (b * c - a * s)
+            ddq -= w * w * (a * c + b * s)
+        return q, dq, ddq
+
+
+# Eq. 31 exactly as printed (the hip's 0.4348 and 0.6522 terms share coefficients in
+# the paper; kept, since that is the published gait).
+PAPER_HIP = FourierSeries(
+    0.08335,
+    (
+        (0.2174, 0.002038, -0.008812),
+        (0.4348, 0.04158, 0.004634),
+        (0.6522, 0.04158, 0.004634),
+        (0.8696, -0.1409, 0.1545),
+        (1.087, 0.04073, 0.04348),
+    ),
+)
+PAPER_KNEE = FourierSeries(
+    0.4202,
+    (
+        (0.3142, 0.02816, -0.0415),
+        (0.6284, 0.0939, -0.09252),
+        (0.9426, -0.2007, 0.3199),
+        (1.2568, -0.08075, 0.09316),
+        (1.571, -0.03518, 0.2463),
+    ),
+)
+
+
+class Trajectory(Protocol):
+    def evaluate(self, t_s: float) -> JointTrajectory: ...
+
+
+class Hold:
+    """A fixed pose at rest."""
+
+    def __init__(self, q1_rad: float, q2_rad: float) -> None:
+        self.pose = (q1_rad, q2_rad, 0.0, 0.0, 0.0, 0.0)
+
+    def evaluate(self, t_s: float) -> JointTrajectory:
+        return self.pose
+
+
+class GaitPattern:
+    """Eq. 31 on a phase φ with φ' = speed(t), scaled about its mean by amplitude(t)."""
+
+    def __init__(
+        self,
+        hip: FourierSeries,
+        knee: FourierSeries,
+        speed: float,
+        amplitude: float,
+        transition_s: float,
+        t_s: float = 0.0,
+    ) -> None:
+        self.hip = hip
+        self.knee = knee
+        self.speed = SmoothSetpoint(speed, transition_s, t_s)
+        self.amplitude = SmoothSetpoint(amplitude, transition_s, t_s)
+        self._phase_origin = self.speed.integral(t_s)
+
+    def restart(self, t_s: float) -> None:
+        """Phase 0 at t_s (a new walk starts from the gait's beginning)."""
+        self._phase_origin = self.speed.integral(t_s)
+
+    def phase_s(self, t_s: float) -> float:
+        return self.speed.integral(t_s) - self._phase_origin
+
+    def evaluate(self, t_s: float) -> JointTrajectory:
+        phase = self.phase_s(t_s)
+        if t_s >= self.speed.settled_from_s and t_s >= self.amplitude.settled_from_s:
+            # No transition under way (the usual case): constant speed and amplitude.
+            sp = self.speed.target
+            am = self.amplitude.target
+            hip, knee = self.hip, self.knee
+            f1, df1, ddf1 = hip.evaluate(phase)
+            f2, df2, ddf2 = knee.evaluate(phase)
+            k1 = am * sp
+            k2 = k1 * sp
+            return (
+                hip.a0 + am * (f1 - hip.a0),
+                knee.a0 + am * (f2 - knee.a0),
+                k1 * df1,
+                k1 * df2,
+                k2 * ddf1,
+                k2 * ddf2,
+            )
+        sp, dsp, _ = self.speed.at(t_s)
+        am, dam, ddam = self.amplitude.at(t_s)
+        out = []
+        for series in (self.hip, self.knee):
+            f, df, ddf = series.evaluate(phase)
+            dev = f - series.a0
+            q = series.a0 + am * dev
+            dq = dam * dev + am * df * sp
+            ddq = ddam * dev + 2.0 * dam * df * sp + am * (ddf * sp * sp + df * dsp)
+            out.append((q, dq, ddq))
+        (q1, dq1, ddq1), (q2, dq2, ddq2) = out
+        return q1, q2, dq1, dq2, ddq1, ddq2
+
+
+class Blend:
+    """Minimum-jerk blend from one trajectory into another over [t0, t0 + T]."""
+
+    def __init__(self, source: Trajectory, target: Trajectory, t0_s: float, duration_s: float) -> None:
+        self.source = source
+        self.target = target
+        self.t0_s = t0_s
+        self.duration_s = duration_s
+
+    def done(self, t_s: float) -> bool:
+        return t_s >= self.t0_s + self.duration_s
+
+    def evaluate(self, t_s: float) -> JointTrajectory:
+        s, ds, dds = min_jerk((t_s - self.t0_s) / self.duration_s)
+        ds /= self.duration_s
+        dds /= self.duration_s**2
+        a = self.source.evaluate(t_s)
+        b = self.target.evaluate(t_s)
+        out = [0.0] * 6
+        for j in (0, 1):
+            dq0 = b[j] - a[j]
+            dv = b[j + 2] - a[j + 2]
+            out[j] = a[j] + s * dq0
+            out[j + 2] = a[j + 2] + s * dv + ds * dq0
+            out[j + 4] = a[j + 4] + s * (b[j + 4] - a[j + 4]) + 2.0 * ds * dv + dds * dq0
+        return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+class GaitGenerator:
+    """The desired trajectory the controller follows: hold, start, walk, stop.
+
+    Starts blend from a given pose (the leg's measured pose) into the gait from its
+    phase 0; stops blend from wherever the reference is into the standing pose.
+    """
+
+    def __init__(
+        self,
+        speed: float = 1.0,
+        amplitude: float = 1.0,
+        transition_s: float = 2.0,
+        start_s: float = 3.0,
+        stop_s: float = 3.0,
+        stand_rad: tuple[float, float] = (0.0, 0.0),
+        hip: FourierSeries = PAPER_HIP,
+        knee: FourierSeries = PAPER_KNEE,
+    ) -> None:
+        for name, value in (
+            ("speed", speed),
+            ("amplitude", amplitude),
+            ("transition_s", transition_s),
+            ("start_s", start_s),
+            ("stop_s", stop_s),
+        ):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"gait {name} must be finite and positive, got {value!r}")
+        self.pattern = GaitPattern(hip, knee, speed, amplitude, transition_s)
+        self.start_s = start_s
+        self.stop_s = stop_s
+        self.stand_rad = stand_rad
+        self._current: Trajectory = Hold(*stand_rad)
+        self._walking = False
+
+    @property
+    def walking(self) -> bool:
+        """True from a start until a stop is requested."""
+        return self._walking
+
+    def settled(self, t_s: float) -> bool:
+        """True when holding a pose with no blend under way."""
+        self._collapse(t_s)
+        return isinstance(self._current, Hold)
+
+    def walk_now(self, t_s: float) -> None:
+        """Be on the gait at t_s with no blend (the paper's simulations start so)."""
+        self.pattern.restart(t_s)
+        self._current = self.pattern
+        self._walking = True
+
+    def start(self, t_s: float, pose_rad: tuple[float, float]) -> None:
+        """Blend from `pose_rad` (at rest) into the gait's phase 0 over start_s."""
+        self.pattern.restart(t_s)
+        self._current = Blend(Hold(*pose_rad), self.pattern, t_s, self.start_s)
+        self._walking = True
+
+    def stop(self, t_s: float) -> None:
+        """Blend from the current reference to the standing pose over stop_s."""
+        self._collapse(t_s)
+        self._current = Blend(self._current, Hold(*self.stand_rad), t_s, self.stop_s)
+        self._walking = False
+
+    def hold(self, pose_rad: tuple[float, float]) -> None:
+        """Hold `pose_rad` at once (idle / after a fault: no motion requested)."""
+        self._current = Hold(*pose_rad)
+        self._walking = False
+
+    def set_speed(self, t_s: float, speed: float) -> None:
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"gait speed must be finite and positive, got {speed!r}")
+        self.pattern.speed.set_target(speed, t_s)
+
+    def set_amplitude(self, t_s: float, amplitude: float) -> None:
+        if not (math.isfinite(amplitude) and amplitude >= 0.0):
+            raise ValueError(f"gait amplitude must be finite and non-negative, got {amplitude!r}")
+        self.pattern.amplitude.set_target(amplitude, t_s)
+
+    def _collapse(self, t_s: float) -> None:
+        cur = self._current
+        while isinstance(cur, Blend) and cur.done(t_s):
+            cur = cur.target
+        self._current = cur
+
+    def evaluate(self, t_s: float) -> JointTrajectory:
+        self._collapse(t_s)
+        return self._current.evaluate(t_s)

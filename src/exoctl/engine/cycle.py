@@ -1,0 +1,516 @@
+"""One control cycle, as data in and data out: read → update → write → record.
+
+`ControlCore` is the cycle without I/O: it takes the drivers' latest replies and the
+requests of the cycle, and says what to send and what to record. It holds the
+pipeline (gait, observer, admittance, controller), the safety checks, the limp
+detector, what is known of each driver's state, and the mode machine. The daemon's
+loop process and the in-process tests (firmware_sim/inproc.py: the emulator on a
+virtual clock) run it through the same `run_cycle`.
+
+What the drivers' replies can tell (MIT mode has no mode bit): a motor that answers
+is alive; one that was silent beyond the feedback timeout, reported an error, or
+whose position jumped may have restarted, and is taken as out of motor mode until
+`reset` enters it again; one that reports no torque while commanded some is limp.
+A driver that drops out of motor mode while nothing is commanded cannot be told
+from one that did not.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from exoctl.config.params import LiveParams
+from exoctl.config.settings import ExoConfig
+from exoctl.core.control import Asmc
+from exoctl.core.modes import (
+    TORQUE_MODES,
+    Action,
+    Decision,
+    Drive,
+    Facts,
+    Mode,
+    ModeMachine,
+    Request,
+    StopRules,
+    Verdict,
+)
+from exoctl.core.vocabulary import JOINTS, Pair
+from exoctl.engine.pipeline import ControlPipeline, StepResult
+from exoctl.engine.safety import LimpDetector, SafetySupervisor
+from exoctl.wire.motors import JointFeedback, Measurement
+from exoctl.wire.protocol import DriverError
+
+READY, NOT_READY = 1, 0
+STALE_PERIODS = 2.5  # a reply older than this (and none this cycle): stale
+MAX_CATCH_UP = 3  # periods the control time may advance in one cycle
+ENCODER_MARGIN_RAD = 0.05
+GAIN_DECAY = 0.99  # per cycle: the interval's peak hold decays back to the period in ~0.1 s at 1 kHz
+
+
+class MotorPort(Protocol):
+    """The drivers as the cycle sees them (motors.MotorClient on a bus, or a simulation)."""
+
+    @property
+    def ordered(self) -> Sequence[Any]: ...  # per joint: .feedback (JointFeedback), .cfg (MotorConfig), .limits
+
+    def drain(self) -> int: ...
+    def take_measurements(self) -> list[Measurement]: ...
+
+    seq: int  # the rounds of frames sent so far
+
+    def feedback_age_ms(self, now_ns: int) -> list[float]: ...
+    def silence_ms(self, now_ns: int) -> list[float]: ...
+    def clear_fresh(self) -> None: ...
+    def send_commands(self, tau_nm: Pair, kd_nms: Pair, live: tuple[bool, bool]) -> Pair: ...
+    def enter_motor_mode(self) -> None: ...
+
+
+def stop_rules(cfg: ExoConfig) -> StopRules:
+    s, st = cfg.safety, cfg.stop
+    drive = {"damping": Drive.DAMP, "zero": Drive.ZERO}
+    return StopRules(
+        blend_bound_s=cfg.gait.stop_s + 2.0,
+        release_below_nm=st.release_below_nm,
+        release_after_s=st.release_after_s,
+        hold_max_s=st.hold_max_s or math.inf,
+        shutdown_hold_s=st.shutdown_hold_s,
+        ramp_down_s=s.ramp_down_s,
+        idle_drive=drive[s.idle_action],
+        fault_drive=drive[s.fault_action],
+        estop_drive=drive[s.estop_action],
+    )
+
+
+@dataclass
+class Output:
+    """What a cycle sends and what it records (one instance, refilled every cycle)."""
+
+    enter: bool = False  # send enter-motor-mode frames instead of commands
+    tau_nm: Pair = (0.0, 0.0)  # t_ff per joint
+    kd_nms: Pair = (0.0, 0.0)  # the drivers' damping per joint
+    live: tuple[bool, bool] = (True, True)  # False: a zero frame to this joint's driver (not ready)
+    mode: Mode = Mode.IDLE
+    result: StepResult | None = None
+    q: Pair = (0.0, 0.0)
+    dq: Pair = (0.0, 0.0)
+    acted_nm: Pair = (0.0, 0.0)
+    ages_ms: Pair = (0.0, 0.0)
+    silence_ms: Pair = (0.0, 0.0)
+    stale: bool = False
+    t_ctrl_s: float = 0.0
+    estimate_valid: bool = False
+    acting: tuple[bool, bool] = (False, False)
+    ready: tuple[int, int] = (READY, READY)
+    decision: Decision = field(default_factory=Decision)
+    params_changed: bool = False
+    models_ns: int = 0
+    safety_ns: int = 0
+
+
+class ControlCore:
+    def __init__(self, cfg: ExoConfig, period_s: float, clock_ns: Any = time.perf_counter_ns) -> None:
+        self.cfg = cfg
+        self.period_s = period_s
+        self.clock_ns = clock_ns
+        self.pipeline = ControlPipeline(cfg, period_s)
+        self.safety = SafetySupervisor(cfg.safety, period_s)
+        s = cfg.safety
+        self.limp = LimpDetector(s.limp_min_command_nm, s.limp_max_ratio, s.limp_cycles)
+        self.params = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
+        self.pipeline.set_walk_mode(self.params.mode)
+        self.machine = ModeMachine(stop_rules(cfg))
+        self.motor_ids = tuple(cfg.motor(j).id for j in JOINTS)
+        self.ready = [False, False]
+        self.not_ready_why = ["no handshake yet", "no handshake yet"]
+        self.stale_cycles = 0
+        self.out = Output()
+        self._sent = ((0.0, 0.0), (0.0, 0.0))  # (two cycles ago, last cycle) as the drivers decode them
+        self._sent_by_round: dict[int, Pair] = {}  # the same by round of frames (torque_source "sent")
+        self._t_ctrl = 0.0
+        self._t_loop_prev: float | None = None
+        self._last_result: StepResult | None = None
+        self._last_tau: Pair = (0.0, 0.0)
+        self._last_kd: Pair = (0.0, 0.0)
+        self._torque_on_since_s: float | None = None
+        self._enter_sent_ns: int | None = None
+        self._prev_pos: list[tuple[int, float, float] | None] = [None, None]  # (received_ns, q, q̇)
+        self._facts = Facts(t_s=0.0)
+        self._saturated_prev = (False, False)
+        self._walk_mode = Mode(self.params.mode)
+        self._prev_wake_ns: int | None = None
+        self._interval_peak_s = period_s
+        self.gain_scale = 1.0
+        self._not_ready_text: str | None = self._not_ready()
+
+    # -- start-up ----------------------------------------------------------------------------
+    def handshake_done(self) -> None:
+        """Every driver answered the enter-motor-mode frames of the start-up handshake."""
+        self.ready = [True, True]
+        self.not_ready_why = ["", ""]
+        self._not_ready_text = None
+
+    # -- the cycle -----------------------------------------------------------------------------
+    def update(
+        self,
+        t_s: float,
+        now_ns: int,
+        fb: Sequence[JointFeedback],
+        silence_ms: Sequence[float],
+        ages_ms: Sequence[float],
+        requests: Iterable[Request],
+        overrun_streak: int = 0,
+        measurements: Sequence[Measurement] = (),
+    ) -> Output:
+        """One cycle at loop time t_s (s) with the drivers' latest replies `fb` and every
+        round both answered since the last cycle (`measurements`, oldest first)."""
+        t_begin = self.clock_ns()
+        cfg = self.cfg
+        out = self.out
+        f0, f1 = fb[0], fb[1]
+        q = (f0.position_rad, f1.position_rad)
+        dq = (f0.velocity_radps, f1.velocity_radps)
+        reported = (f0.torque_nm, f1.torque_nm)
+        measured = bool(measurements)
+        stale_ms = STALE_PERIODS * self.period_s * 1e3
+        stale = (not f0.fresh and ages_ms[0] > stale_ms) or (not f1.fresh and ages_ms[1] > stale_ms)
+        # Control time advances with the cycles run (at most MAX_CATCH_UP periods at once,
+        # not at all on stale feedback): after a pause the gait goes on from where it was.
+        if self._t_loop_prev is None or stale:
+            t_ctrl = self._t_ctrl
+        else:
+            t_ctrl = self._t_ctrl + min(t_s - self._t_loop_prev, MAX_CATCH_UP * self.period_s)
+        self._t_ctrl = t_ctrl
+        self._t_loop_prev = t_s
+        gain_scale = self._gain_scale(now_ns, max(ages_ms[0], ages_ms[1]) * 1e-3)
+        m = self.machine
+        d = m.begin()
+        jump = self._track_drivers(fb, silence_ms, d)
+        facts = self._facts
+        facts.t_s = t_s
+        facts.verdict = None
+        facts.not_ready = self._not_ready_text
+        if requests or m.reset_pending:  # what only a start or a reset needs
+            facts.walk_mode = self._walk_mode
+            facts.reset_blocker = self._reset_blocker(fb, silence_ms)
+            facts.motors_entered = self._enter_sent_ns is not None and self.ready[0] and self.ready[1]
+        out.params_changed = False
+        for req in requests:
+            if req.kind == "set":
+                self._apply_set(req, t_ctrl, d)
+                continue
+            if req.kind == "start":
+                facts.start_blocker = self.safety.start_blocker(q, dq)
+            m.handle(req, facts)
+        out.enter = self._act(d.actions, t_ctrl, q, now_ns)
+        mode = m.mode
+        torque_on = mode in TORQUE_MODES
+        if torque_on and self._torque_on_since_s is None:
+            self._torque_on_since_s = t_s
+        elif not torque_on:
+            self._torque_on_since_s = None
+
+        verdict: Verdict | None = None
+        if torque_on:
+            verdict = jump or self.safety.check(q, dq, silence_ms, [f0.error, f1.error])
+            if overrun_streak >= cfg.loop.max_consecutive_overruns:
+                verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
+            before, last = self._sent
+            for j, f in enumerate((f0, f1)):
+                # one reply since the last cycle, in time: a backlog's replies report old torques
+                if f.fresh and f.arrivals == 1 and ages_ms[j] < stale_ms:
+                    self.limp.update(j, before[j], last[j], f.torque_nm)
+                    limp = self.limp.verdict(j, self.motor_ids[j], last[j], f.torque_nm)
+                    if limp is not None:
+                        verdict = verdict or limp
+                        self._mark_not_ready(j, "applied no torque when commanded (limp)", d)
+        else:
+            self.limp.clear()
+        releasing_prev = m.stop_phase == "release"
+        limp_count = self.limp.count  # under suspicion (a reply that skipped the check keeps it)
+        acting = (
+            torque_on and f0.fresh and not limp_count[0] and not self._saturated_prev[0] and not releasing_prev,
+            torque_on and f1.fresh and not limp_count[1] and not self._saturated_prev[1] and not releasing_prev,
+        )
+        valid = (
+            torque_on
+            and measured
+            and not stale
+            and not releasing_prev
+            and acting[0]
+            and acting[1]
+            and self._torque_on_since_s is not None
+            and t_s - self._torque_on_since_s >= cfg.observer.settle_s
+            and measurements[-1].sampled_ns * 1e-9 - self.pipeline.observer_since_s >= cfg.observer.settle_s
+            and self._within_encoder(q)
+        )
+        t_b = self.clock_ns()
+
+        if cfg.observer.torque_source == "reported":
+            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, m.torque_nm) for m in measurements]
+        else:  # the torque sent in the round before: it acted until this round's frames arrived
+            by_round = self._sent_by_round
+            fallback = self._sent[0]
+            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, by_round.get(m.seq - 1, fallback)) for m in measurements]
+        acted = seen[-1][3] if seen else reported
+        p = self.pipeline
+        if stale:
+            p.coast()
+            res = self._last_result or p.step(t_ctrl, q, dq, seen)
+            self.stale_cycles += 1
+        else:
+            res = p.step(
+                t_ctrl,
+                q,
+                dq,
+                seen,
+                use_estimate=valid,
+                acting=acting,
+                gain_scale=gain_scale,
+            )
+            self._last_result = res
+        t_c = self.clock_ns()
+        if torque_on:
+            if verdict is None and p.walking and not stale:
+                verdict = self.safety.check_tracking((res.q_r[0], res.q_r[1]), q)
+            tau, sat = self.safety.saturate(res.tau_nm)
+            verdict = verdict or sat
+            self._saturated_prev = (self.safety.saturated[0], self.safety.saturated[1])
+        else:
+            tau = (0.0, 0.0)
+            self._saturated_prev = (False, False)
+        facts.verdict = verdict
+        facts.stop_settled = p.stop_settled(t_ctrl)
+        facts.estimate_nm = res.tau_ext_nm
+        facts.estimate_valid = valid
+        m.update(facts)
+        out.enter = self._act(d.actions, t_ctrl, q, now_ns) or out.enter
+
+        # What to send.
+        kd_cfg = cfg.safety.damping_nms_per_rad
+        if d.drive == Drive.CONTROL:
+            if stale and self._last_tau is not None and not d.releasing:
+                send_tau, send_kd = self._last_tau, self._last_kd  # the drivers keep the last command
+            else:
+                s = d.scale
+                send_tau = (tau[0] * s, tau[1] * s)
+                damp = (1.0 - s) if (d.releasing and self.machine.rules.idle_drive == Drive.DAMP) else 0.0
+                send_kd = (kd_cfg[0] * damp, kd_cfg[1] * damp)
+        elif d.drive == Drive.DAMP:
+            send_tau, send_kd = (0.0, 0.0), kd_cfg
+        else:
+            send_tau, send_kd = (0.0, 0.0), (0.0, 0.0)
+        self._last_tau, self._last_kd = send_tau, send_kd
+        out.tau_nm = send_tau
+        out.kd_nms = send_kd
+        out.live = (self.ready[0], self.ready[1])
+        out.mode = m.mode
+        out.result = res
+        out.q, out.dq = q, dq
+        out.acted_nm = acted
+        out.ages_ms = (ages_ms[0], ages_ms[1])
+        out.silence_ms = (silence_ms[0], silence_ms[1])
+        out.stale = stale
+        out.t_ctrl_s = t_ctrl
+        out.estimate_valid = valid and m.mode in TORQUE_MODES
+        out.acting = acting
+        out.ready = (READY if self.ready[0] else NOT_READY, READY if self.ready[1] else NOT_READY)
+        out.decision = d
+        out.models_ns = t_c - t_b
+        out.safety_ns = self.clock_ns() - t_begin - out.models_ns  # checks, drivers' states, modes
+        return out
+
+    def _gain_scale(self, now_ns: int, feedback_age_s: float) -> float:
+        """T / (the longest recent delay): the ceiling of the controller's feedback gain
+        was set for one period of delay; a loop woken late, or replies that came late,
+        give the loop a longer one for a while (a peak hold that decays back in ~0.1 s)."""
+        prev = self._prev_wake_ns
+        self._prev_wake_ns = now_ns
+        period = self.period_s
+        if prev is None:
+            return 1.0
+        dt = max((now_ns - prev) * 1e-9, feedback_age_s)
+        peak = self._interval_peak_s * GAIN_DECAY + period * (1.0 - GAIN_DECAY)
+        self._interval_peak_s = peak = dt if dt > peak else peak
+        self.gain_scale = scale = period / peak if peak > period else 1.0
+        return scale
+
+    def after_send(self, sent_nm: Pair, seq: int) -> None:
+        """What the drivers will decode of the torque sent this cycle (seq: its round)."""
+        self._sent = (self._sent[1], sent_nm)
+        if self.cfg.observer.torque_source == "sent":  # only that source reads it back by round
+            by_round = self._sent_by_round
+            by_round[seq] = sent_nm
+            by_round.pop(seq - 32, None)
+
+    # -- requests and actions ------------------------------------------------------------------
+    def _apply_set(self, req: Request, t_ctrl: float, d: Decision) -> None:
+        new = req.payload
+        if not isinstance(new, LiveParams):
+            d.answers.append((req.id, {"ok": False, "error": "a set carries validated parameters"}))
+            return
+        changed = self._apply_params(new, t_ctrl)
+        self.out.params_changed = True
+        d.events.append(("info", f"parameters set by {req.by}: {changed or 'no change'}"))
+        d.answers.append(
+            (req.id, {"ok": True, "mode": self.machine.mode.value, "params": new.as_dict(), "changed": changed})
+        )
+        d.changed = True
+
+    def _apply_params(self, new: LiveParams, t_s: float) -> dict[str, Any]:
+        """Switch to `new` through the smooth paths (quintic gait changes, states kept)."""
+        old = self.params
+        changed = {k: v for k, v in new.as_dict().items() if old.get(k) != v}
+        p = self.pipeline
+        if new.admittance != old.admittance:
+            p.admittance.set_params(new.admittance)
+        if new.asmc != old.asmc and isinstance(p.controller, Asmc):
+            p.controller.set_params(new.asmc)
+        if new.gait.speed != old.gait.speed:
+            p.gait.set_speed(t_s, new.gait.speed)
+        if new.gait.amplitude != old.gait.amplitude:
+            p.gait.set_amplitude(t_s, new.gait.amplitude)
+        if new.safety != old.safety:
+            self.safety.set_config(new.safety)
+        if new.mode != old.mode:
+            p.set_walk_mode(new.mode)
+            self._walk_mode = Mode(new.mode)
+            self.machine.set_walk_mode(self._walk_mode, "mode parameter changed")
+        self.params = new
+        return changed
+
+    def _act(self, actions: list[tuple[Action, Any]], t_ctrl: float, q: Pair, now_ns: int) -> bool:
+        """Carry out the machine's actions on the pipeline; True if motor mode is to be entered."""
+        enter = False
+        p = self.pipeline
+        for action, arg in actions:
+            if action == Action.START:
+                p.start(t_ctrl, q, arg.value)
+                self.limp.clear()
+            elif action == Action.STOP_GAIT:
+                p.stop(t_ctrl)
+            elif action == Action.HOLD:
+                p.hold(q)
+            elif action == Action.RESET_OBSERVER:
+                p.reset_observer()
+            elif action == Action.ENTER_MOTOR_MODE:
+                enter = True
+                self._enter_sent_ns = now_ns
+        actions.clear()
+        return enter
+
+    # -- the drivers -----------------------------------------------------------------------------
+    def _track_drivers(self, fb: Sequence[JointFeedback], silence_ms: Sequence[float], d: Decision) -> Verdict | None:
+        """Update what is known of each driver's motor mode; a position jump's verdict."""
+        timeout = self.cfg.safety.feedback_timeout_ms
+        jump: Verdict | None = None
+        for j, f in enumerate(fb):
+            prev = self._prev_pos[j]
+            if f.fresh:
+                self._prev_pos[j] = (f.sampled_ns, f.position_rad, f.velocity_radps)
+            if self.ready[j]:
+                why = None
+                if silence_ms[j] > timeout:
+                    why = f"silent {silence_ms[j]:.0f} ms (it may have restarted)"
+                elif f.error:
+                    why = f"reports {DriverError.describe(f.error)} (code {f.error})"
+                elif f.fresh and prev is not None:
+                    dt_s = max(1e-4, (f.sampled_ns - prev[0]) * 1e-9)
+                    allowed = (max(abs(f.velocity_radps), abs(prev[2])) + 2.0) * dt_s + 0.02
+                    step = abs(f.position_rad - prev[1])
+                    if step > allowed:
+                        why = f"position jumped {step:.3f} rad in {dt_s * 1e3:.1f} ms (a restarted driver?)"
+                        jump = Verdict(f"feedback jump: {JOINTS[j]} motor {self.motor_ids[j]} {why}", "feedback")
+                if why:
+                    self._mark_not_ready(j, why, d)
+            elif (
+                self._enter_sent_ns is not None
+                and f.fresh
+                and f.received_ns > self._enter_sent_ns
+                and not f.error
+                and silence_ms[j] <= timeout
+            ):
+                self.ready[j] = True
+                self.not_ready_why[j] = ""
+                self._not_ready_text = self._not_ready()
+                d.changed = True
+        return jump
+
+    def _mark_not_ready(self, j: int, why: str, d: Decision) -> None:
+        if not self.ready[j]:
+            return
+        self.ready[j] = False
+        self.not_ready_why[j] = why
+        self._not_ready_text = self._not_ready()
+        self._enter_sent_ns = None
+        d.events.append(
+            ("warning", f"{JOINTS[j]} motor {self.motor_ids[j]} {why}: taken as out of motor mode until `exoctl reset`")
+        )
+        d.changed = True
+
+    def _not_ready(self) -> str | None:
+        for j in (0, 1):
+            if not self.ready[j]:
+                return f"{JOINTS[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
+        return None
+
+    def _reset_blocker(self, fb: Sequence[JointFeedback], silence_ms: Sequence[float]) -> str | None:
+        timeout = self.cfg.safety.feedback_timeout_ms
+        for j, f in enumerate(fb):
+            if silence_ms[j] > timeout or not f.replies:
+                age = (
+                    "never answered" if math.isinf(silence_ms[j]) or not f.replies else f"silent {silence_ms[j]:.0f} ms"
+                )
+                return f"{JOINTS[j]} motor {self.motor_ids[j]} {age}"
+            if f.error and self.cfg.safety.driver_error_faults:
+                return f"{JOINTS[j]} motor {self.motor_ids[j]} reports {DriverError.describe(f.error)} (code {f.error})"
+        return None
+
+    def _within_encoder(self, q: Pair) -> bool:
+        for j in (0, 1):
+            lim = self.cfg.motor_limits.get(JOINTS[j])
+            if lim is None:
+                continue
+            if not (lim.p_min_rad + ENCODER_MARGIN_RAD < q[j] < lim.p_max_rad - ENCODER_MARGIN_RAD):
+                return False
+        return True
+
+    # -- what the status shows -----------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """The slow-changing part of the status (sent to the interface when it changes)."""
+        m = self.machine
+        return {
+            "mode": m.mode.value,
+            "walking": self.pipeline.walking,
+            "stop_phase": m.stop_phase,
+            "fault": {"cause": m.fault.cause, "kind": m.fault.kind} if m.fault else None,
+            "faults": list(m.faults),
+            "note": m.note,
+            "exiting": m.exiting,
+            "drivers": {
+                JOINTS[j]: {"id": self.motor_ids[j], "motor_mode": self.ready[j], "why": self.not_ready_why[j]}
+                for j in (0, 1)
+            },
+            "params": self.params.as_dict(),
+        }
+
+
+def run_cycle(
+    core: ControlCore, port: MotorPort, t_s: float, now_ns: int, requests: Iterable[Request], overrun_streak: int = 0
+) -> Output:
+    """read → update → write, on any MotorPort (the record is the caller's)."""
+    port.drain()
+    ages = port.feedback_age_ms(now_ns)
+    silence = port.silence_ms(now_ns)
+    fb = [ch.feedback for ch in port.ordered]
+    out = core.update(t_s, now_ns, fb, silence, ages, requests, overrun_streak, port.take_measurements())
+    port.clear_fresh()
+    if out.enter:
+        port.enter_motor_mode()
+        core.after_send((0.0, 0.0), port.seq)
+    else:
+        core.after_send(port.send_commands(out.tau_nm, out.kd_nms, out.live), port.seq)
+    return out

@@ -1,0 +1,178 @@
+"""The safety supervisor: limits, feedback freshness, driver errors, limp motors.
+
+It looks at each cycle's measurement and command and says whether to fault and why;
+it also saturates the torque command. It never clears a fault by itself: the latch
+is the mode machine's, cleared only by an operator reset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from exoctl.config.settings import SafetyConfig
+from exoctl.core.modes import Verdict
+from exoctl.core.vocabulary import JOINTS, Pair
+from exoctl.wire.protocol import DriverError
+
+
+class SafetySupervisor:
+    """Checks one cycle at a time; `saturate` clamps the torque command."""
+
+    # Demanding more than the torque limit this long means control is lost → fault.
+    SATURATION_FAULT_S = 0.2
+
+    def __init__(self, cfg: SafetyConfig, period_s: float) -> None:
+        self.set_config(cfg)
+        self.period_s = period_s
+        self._saturated_s = [0.0, 0.0]
+        self.saturated_cycles = 0
+        self.saturated = [False, False]  # this cycle's command was clamped, per joint
+
+    def set_config(self, cfg: SafetyConfig) -> None:
+        self.cfg = cfg
+        self._fast = (
+            cfg.feedback_timeout_ms,
+            cfg.driver_error_faults,
+            cfg.position_min_rad,
+            cfg.position_max_rad,
+            cfg.velocity_max_radps,
+        )
+
+    def check(self, q: Pair, dq: Pair, silence_ms: Sequence[float], errors: Sequence[int]) -> Verdict | None:
+        """check_feedback, then check_state, as one pass that builds nothing when all is
+        well (the usual cycle); NaN fails every comparison, so it takes the slow path."""
+        timeout, errors_fault, lo, hi, vmax = self._fast
+        if (
+            silence_ms[0] <= timeout
+            and silence_ms[1] <= timeout
+            and not (errors_fault and (errors[0] or errors[1]))
+            and lo[0] <= q[0] <= hi[0]
+            and lo[1] <= q[1] <= hi[1]
+            and -vmax[0] <= dq[0] <= vmax[0]
+            and -vmax[1] <= dq[1] <= vmax[1]
+        ):
+            return None
+        return self.check_feedback(silence_ms, errors) or self.check_state(q, dq)
+
+    def check_feedback(self, silence_ms: Sequence[float], errors: Sequence[int]) -> Verdict | None:
+        """silence_ms: how long each motor has left our commands unanswered."""
+        for j, name in enumerate(JOINTS):
+            if silence_ms[j] > self.cfg.feedback_timeout_ms:
+                age = "never answered" if math.isinf(silence_ms[j]) else f"silent {silence_ms[j]:.1f} ms"
+                return Verdict(
+                    f"feedback timeout: {name} motor {age} (limit {self.cfg.feedback_timeout_ms:g} ms)", "feedback"
+                )
+        if self.cfg.driver_error_faults:
+            for j, name in enumerate(JOINTS):
+                if errors[j]:
+                    return Verdict(
+                        f"driver error: {name} motor reports {DriverError.describe(errors[j])} (code {errors[j]})",
+                        "driver",
+                    )
+        return None
+
+    def check_state(self, q: Pair, dq: Pair) -> Verdict | None:
+        c = self.cfg
+        for j, name in enumerate(JOINTS):
+            if not (math.isfinite(q[j]) and math.isfinite(dq[j])):
+                return Verdict(f"non-finite feedback on {name}", "feedback")
+            if q[j] < c.position_min_rad[j]:
+                return Verdict(f"position limit: {name} {q[j]:.3f} rad < {c.position_min_rad[j]:.3f} rad", "position")
+            if q[j] > c.position_max_rad[j]:
+                return Verdict(f"position limit: {name} {q[j]:.3f} rad > {c.position_max_rad[j]:.3f} rad", "position")
+            if abs(dq[j]) > c.velocity_max_radps[j]:
+                return Verdict(
+                    f"velocity limit: {name} |{dq[j]:.2f}| rad/s > {c.velocity_max_radps[j]:.2f} rad/s", "velocity"
+                )
+        return None
+
+    def check_tracking(self, q_r: Pair, q: Pair) -> Verdict | None:
+        for j, name in enumerate(JOINTS):
+            err = q_r[j] - q[j]
+            if abs(err) > self.cfg.tracking_error_max_rad[j]:
+                return Verdict(
+                    f"tracking error: {name} |q_r − q| = {abs(err):.3f} rad > "
+                    f"{self.cfg.tracking_error_max_rad[j]:.3f} rad",
+                    "tracking",
+                )
+        return None
+
+    def start_blocker(self, q: Pair, dq: Pair) -> str | None:
+        """Why a walk cannot start from this state (the pose outside the limits, moving)."""
+        c = self.cfg
+        for j, name in enumerate(JOINTS):
+            if not c.position_min_rad[j] <= q[j] <= c.position_max_rad[j]:
+                return (
+                    f"{name} at {q[j]:.3f} rad, outside [{c.position_min_rad[j]:.2f}, {c.position_max_rad[j]:.2f}] rad"
+                )
+            if abs(dq[j]) > 0.5 * c.velocity_max_radps[j]:
+                return f"{name} moving at {dq[j]:+.2f} rad/s"
+        return None
+
+    def saturate(self, tau: Pair) -> tuple[Pair, Verdict | None]:
+        """Clamp to ±torque_max; a demand held beyond it for 0.2 s is a fault."""
+        out = []
+        verdict = None
+        self.saturated = [False, False]
+        for j, name in enumerate(JOINTS):
+            lim = self.cfg.torque_max_nm[j]
+            t = tau[j]
+            if not math.isfinite(t):
+                return (0.0, 0.0), Verdict(f"non-finite torque command on {name}", "torque")
+            if t > lim or t < -lim:
+                self.saturated_cycles += 1
+                self._saturated_s[j] += self.period_s
+                if self._saturated_s[j] >= self.SATURATION_FAULT_S and verdict is None:
+                    verdict = Verdict(
+                        f"torque limit: {name} demanded {t:.2f} N·m beyond ±{lim:.2f} N·m for "
+                        f"{self._saturated_s[j]:.2f} s",
+                        "torque",
+                    )
+                t = lim if t > 0 else -lim
+                self.saturated[j] = True
+            else:
+                self._saturated_s[j] = 0.0
+            out.append(t)
+        return (out[0], out[1]), verdict
+
+    def reset(self) -> None:
+        self._saturated_s = [0.0, 0.0]
+        self.saturated = [False, False]
+
+
+class LimpDetector:
+    """A motor that reports no torque while commanded some: out of motor mode (a
+    restarted driver), or not applying what it is told.
+
+    The reply is packed before the driver acts on the frame it answers, so a reply
+    reports the command of two cycles before: both of the last two commands must be
+    over the threshold for a cycle to count. `cycles` in a row → a verdict.
+    """
+
+    def __init__(self, min_command_nm: float, max_ratio: float, cycles: int) -> None:
+        self.min_command_nm = min_command_nm
+        self.max_ratio = max_ratio
+        self.cycles = cycles
+        self.count = [0, 0]
+
+    def update(self, j: int, sent_before_nm: float, sent_last_nm: float, reported_nm: float) -> bool:
+        """One fresh reply of joint j; True while it looks limp (counting)."""
+        cmd = min(abs(sent_before_nm), abs(sent_last_nm))
+        if cmd >= self.min_command_nm and abs(reported_nm) <= self.max_ratio * cmd:
+            self.count[j] += 1
+            return True
+        self.count[j] = 0
+        return False
+
+    def verdict(self, j: int, motor_id: int, sent_nm: float, reported_nm: float) -> Verdict | None:
+        if self.count[j] < self.cycles:
+            return None
+        return Verdict(
+            f"limp motor: {JOINTS[j]} motor {motor_id} applies no torque (commanded {sent_nm:+.2f} N·m, "
+            f"reported {reported_nm:+.2f} N·m for {self.count[j]} cycles): not in motor mode?",
+            "limp",
+        )
+
+    def clear(self) -> None:
+        self.count = [0, 0]

@@ -1,0 +1,443 @@
+"""What the daemon publishes and logs: one schema for Zenoh telemetry and MCAP alike.
+
+The loop packs one fixed-size row per cycle into shared memory (`ROW`, `pack_row`);
+the interface process turns it into the versioned JSON payload below
+(`row_to_dict`), for Zenoh and MCAP alike. Schema version: `v`.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from exoctl.core.modes import Mode as _Mode
+
+SCHEMA_VERSION = 2
+MODES = tuple(m.value for m in _Mode)
+MODE_CODE = {m: i for i, m in enumerate(MODES)}
+STOP_PHASES = ("", "blend", "hold", "release")
+PHASES = ("receive", "decode", "models", "safety", "encode", "send", "handoff")
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    code: str  # struct code: d float64, f float32, q int64, h int16, B uint8, ? bool
+    count: int = 1  # 2: [hip, knee]
+    doc: str = ""
+
+
+# The cycle row: what the loop hands over every cycle, in this order. Everything else
+# (the struct layout, the packer the loop calls with named arguments, the JSON
+# payload and its schema) is derived from this one table.
+ROW: tuple[Field, ...] = (
+    Field("seq", "q", 1, "cycle number; consecutive in an undecimated stream"),
+    Field("t_s", "d", 1, "loop time since the daemon's loop started"),
+    Field("stamp_ns", "q", 1, "wall clock (CLOCK_REALTIME) at the cycle"),
+    Field("mode", "B", 1, "index into MODES"),
+    Field("stop_phase", "B", 1, "index into STOP_PHASES"),
+    Field("q_d_rad", "d", 2, "the gait"),
+    Field("dq_d_radps", "d", 2),
+    Field("q_r_rad", "d", 2, "the reference reshaped by the admittance"),
+    Field("dq_r_radps", "d", 2),
+    Field("q_rad", "d", 2, "measured"),
+    Field("dq_radps", "d", 2),
+    Field("tau_cmd_nm", "d", 2, "controller demand before safety"),
+    Field("tau_sent_nm", "d", 2, "t_ff sent, as the drivers decode it"),
+    Field("kd_sent_nms", "d", 2, "the drivers' damping gain sent (MIT kd)"),
+    Field("tau_acted_nm", "d", 2, "the torque the observer was told acted since the last reply"),
+    Field("tau_ext_hat_nm", "d", 2, "observer's interaction-torque estimate"),
+    Field(
+        "estimate_valid",
+        "?",
+        1,
+        "the estimate means something (torque on and acting, fresh feedback, "
+        "observer settled, positions inside the encoder's range)",
+    ),
+    Field("k_hat_nm", "d", 2),
+    Field("s2", "d", 2),
+    Field("feedback_age_ms", "d", 2, "since the latest reply"),
+    Field("silence_ms", "d", 2, "since the first command the driver has left unanswered (0: it answered)"),
+    Field("stale", "?", 1, "no fresh reply: models waited, last command held"),
+    Field("t_ctrl_s", "d", 1, "control time (the gait's clock; stops on stale feedback)"),
+    Field("acting", "?", 2, "the joint's torque acts as commanded (else no adaptation)"),
+    Field("motor_mode", "B", 2, "1: the driver is taken to be in motor mode"),
+    Field("temperature_c", "h", 2, "-1: not reported"),
+    Field("driver_error", "B", 2),
+    Field("lateness_us", "f", 1),
+    Field("work_us", "f", 1),
+    Field(
+        "phase_us", "f", len(PHASES), "receive, decode, models, safety, encode, send, and the previous cycle's hand-off"
+    ),
+)
+ROW_STRUCT = struct.Struct("<" + "".join(f"{f.count}{f.code}" for f in ROW))
+ROW_BYTES = ROW_STRUCT.size
+_SLICES = []
+_i = 0
+for _f in ROW:
+    _SLICES.append((_f, _i))
+    _i += _f.count
+
+
+def _make_packer() -> Callable[..., None]:
+    names = ", ".join(f.name for f in ROW)
+    flat = ", ".join(f.name if f.count == 1 else ", ".join(f"{f.name}[{i}]" for i in range(f.count)) for f in ROW)
+    src = f"def pack_row(buf, offset, *, {names}):\n    _pack(buf, offset, {flat})\n"
+    scope: dict[str, Any] = {"_pack": ROW_STRUCT.pack_into}
+    exec(src, scope)  # one function with a named argument per field, flattening the pairs
+    return scope["pack_row"]
+
+
+pack_row = _make_packer()
+pack_row.__doc__ = "Pack one cycle row into buf at offset; every field of ROW by name."
+
+
+def unpack_row(raw: bytes) -> tuple[Any, ...]:
+    return ROW_STRUCT.unpack(raw)
+
+
+def row_to_dict(raw: bytes) -> dict[str, Any]:
+    """The telemetry / MCAP payload of one cycle (exoctl.Cycle, version 2)."""
+    return row_tuple_to_dict(ROW_STRUCT.unpack(raw))
+
+
+def row_tuple_to_dict(v: tuple[Any, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {"v": SCHEMA_VERSION}
+    for f, i in _SLICES:
+        out[f.name] = v[i] if f.count == 1 else list(v[i : i + f.count])
+    out["mode"] = MODES[out["mode"]]
+    out["stop_phase"] = STOP_PHASES[out["stop_phase"]] or None
+    out["temperature_c"] = [t if t >= 0 else None for t in out["temperature_c"]]
+    out["motor_mode"] = [bool(x) for x in out["motor_mode"]]
+    out["timing"] = {
+        "lateness_us": out.pop("lateness_us"),
+        "work_us": out.pop("work_us"),
+        "phase_us": dict(zip(PHASES, out.pop("phase_us"))),
+    }
+    return out
+
+
+# The same payloads from the unpacked row without building a dict: the interface encodes a
+# thousand rows a second, and the dict plus json.dumps cost it ~75 µs a row (~20 µs this way).
+# Byte for byte what json.dumps(row_to_dict(...)) gives (tests/test_units.py); a row holding a
+# non-finite number takes that slower path, for its NaN / Infinity.
+ROW_INDEX = {f.name: i for f, i in _SLICES}
+_JSON_BOOL = ("false", "true")
+_TIMING = ("lateness_us", "work_us", "phase_us")
+
+
+def _make_json_encoders() -> tuple[Callable[[tuple[Any, ...]], bytes], Callable[[tuple[Any, ...]], bytes]]:
+    import json
+
+    def value(f: Field, i: int) -> tuple[str, str]:  # (format, argument expression)
+        if f.name == "mode":
+            return "%s", f"_MODE[v[{i}]]"
+        if f.name == "stop_phase":
+            return "%s", f"_PHASE[v[{i}]]"
+        if f.name == "temperature_c":
+            return "%s", f"(str(v[{i}]) if v[{i}] >= 0 else 'null')"
+        if f.code in "df":
+            return "%r", f"v[{i}]"
+        if f.code == "?" or f.name == "motor_mode":
+            return "%s", f"_BOOL[v[{i}] != 0]"
+        return "%d", f"v[{i}]"
+
+    def member(f: Field, i: int, keys: tuple[str, ...] | None = None) -> tuple[str, list[str]]:
+        fmts, args = zip(*(value(f, i + k) for k in range(f.count)))
+        if keys is not None:
+            body = ",".join(f"{json.dumps(k)}:{fmt}" for k, fmt in zip(keys, fmts))
+            return f'"{f.name}":{{{body}}}', list(args)
+        return f'"{f.name}":' + (fmts[0] if f.count == 1 else "[" + ",".join(fmts) + "]"), list(args)
+
+    parts, args = [f'{{"v":{SCHEMA_VERSION}'], []
+    timing_parts: list[str] = []
+    timing_args: list[str] = []
+    for f, i in _SLICES:
+        text, a = member(f, i, PHASES if f.name == "phase_us" else None)
+        if f.name in _TIMING:
+            timing_parts.append(text)
+            timing_args += a
+        else:
+            parts.append(text)
+            args += a
+    template = ",".join(parts) + ',"timing":{' + ",".join(timing_parts) + "}}"
+    for word in ("nan", "inf"):  # the check below looks for them in the text
+        assert word not in (template + "".join(MODES) + "".join(STOP_PHASES)).lower(), word
+    ix = ROW_INDEX
+    q, dq, tau, st = ix["q_rad"], ix["dq_radps"], ix["tau_sent_nm"], ix["stamp_ns"]
+    js = (
+        '{"timestamp":{"sec":%d,"nsec":%d},"joints":['
+        '{"name":"hip","position":%r,"velocity":%r,"effort":%r},'
+        '{"name":"knee","position":%r,"velocity":%r,"effort":%r}]}'
+    )
+    src = (
+        "def cycle_json(v):\n"
+        f"    s = _T % ({', '.join(args + timing_args)},)\n"
+        "    if 'nan' in s or 'inf' in s:\n"
+        "        return _slow(v)\n"
+        "    return s.encode()\n"
+        "def joint_states_json(v):\n"
+        f"    sec, nsec = divmod(v[{st}], 1_000_000_000)\n"
+        f"    s = _J % (sec, nsec, v[{q}], v[{dq}], v[{tau}], v[{q + 1}], v[{dq + 1}], v[{tau + 1}])\n"
+        "    if 'nan' in s or 'inf' in s:\n"
+        "        return _slow_js(v)\n"
+        "    return s.encode()\n"
+    )
+    dumps = json.JSONEncoder(separators=(",", ":")).encode
+    scope: dict[str, Any] = {
+        "_T": template,
+        "_J": js,
+        "_MODE": tuple(json.dumps(m) for m in MODES),
+        "_PHASE": tuple(json.dumps(p or None) for p in STOP_PHASES),
+        "_BOOL": _JSON_BOOL,
+        "_slow": lambda v: dumps(row_tuple_to_dict(v)).encode(),
+        "_slow_js": lambda v: dumps(joint_states(row_tuple_to_dict(v))).encode(),
+    }
+    exec(src, scope)  # one %-template per payload, its arguments picked from the tuple by index
+    return scope["cycle_json"], scope["joint_states_json"]
+
+
+class SequenceGaps:
+    """Breaks in a stream of cycle numbers that steps by its decimation: the smallest
+    step seen is the stream's own, any other step is a gap."""
+
+    def __init__(self) -> None:
+        self.steps: dict[int, int] = {}
+        self.last: int | None = None
+
+    def add(self, seq: int) -> None:
+        if self.last is not None:
+            step = seq - self.last
+            self.steps[step] = self.steps.get(step, 0) + 1
+        self.last = seq
+
+    @property
+    def gaps(self) -> int:
+        usual = min((s for s in self.steps if s > 0), default=None)
+        return sum(n for s, n in self.steps.items() if s != usual)
+
+
+def joint_states(row: dict[str, Any]) -> dict[str, Any]:
+    """foxglove.JointStates of the measured joints (effort: the torque sent)."""
+    sec, nsec = divmod(row["stamp_ns"], 1_000_000_000)
+    q, dq, tau = row["q_rad"], row["dq_radps"], row["tau_sent_nm"]
+    return {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "joints": [
+            {"name": "hip", "position": q[0], "velocity": dq[0], "effort": tau[0]},
+            {"name": "knee", "position": q[1], "velocity": dq[1], "effort": tau[1]},
+        ],
+    }
+
+
+cycle_json, joint_states_json = _make_json_encoders()
+cycle_json.__doc__ = "json.dumps(row_to_dict(raw)), compact, from ROW_STRUCT.unpack(raw): the bytes sent and logged."
+joint_states_json.__doc__ = "json.dumps(joint_states(row_to_dict(raw))), compact, from ROW_STRUCT.unpack(raw)."
+
+LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+
+
+def log_record(stamp_ns: int, level: str, message: str, name: str = "exoctld") -> dict[str, Any]:
+    """foxglove.Log (events, mode transitions, faults, parameter changes)."""
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "level": LOG_LEVEL[level],
+        "message": message,
+        "name": name,
+        "file": "",
+        "line": 0,
+    }
+
+
+_PAIR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2, "description": "[hip, knee]"}
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+    "required": ["sec", "nsec"],
+}
+
+_JSON_TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
+
+
+def _cycle_schema() -> dict[str, Any]:
+    props: dict[str, Any] = {"v": {"type": "integer", "const": SCHEMA_VERSION}}
+    for f in ROW:
+        if f.name in ("lateness_us", "work_us", "phase_us"):
+            continue
+        item: dict[str, Any] = {"type": _JSON_TYPE[f.code]}
+        if f.count > 1:
+            item = {
+                "type": "array",
+                "items": item,
+                "minItems": f.count,
+                "maxItems": f.count,
+                "description": "[hip, knee]",
+            }
+        if f.doc:
+            item["description"] = (item.get("description", "") + " " + f.doc).strip()
+        props[f.name] = item
+    props["mode"] = {"type": "string", "enum": list(MODES)}
+    props["stop_phase"] = {"type": ["string", "null"], "enum": [p for p in STOP_PHASES if p] + [None]}
+    props["temperature_c"] = {"type": "array", "items": {"type": ["integer", "null"]}, "description": "°C"}
+    props["motor_mode"] = {
+        "type": "array",
+        "items": {"type": "boolean"},
+        "description": "the driver is taken to be in motor mode",
+    }
+    props["timing"] = {
+        "type": "object",
+        "properties": {
+            "lateness_us": {"type": "number"},
+            "work_us": {"type": "number"},
+            "phase_us": {"type": "object", "properties": {p: {"type": "number"} for p in PHASES}},
+        },
+    }
+    return {
+        "title": "exoctl.Cycle",
+        "description": "One control cycle of exoctld (angles rad, velocities rad/s, torques N·m, joint space).",
+        "type": "object",
+        "properties": props,
+        "required": [
+            "v",
+            "seq",
+            "t_s",
+            "stamp_ns",
+            "mode",
+            "q_d_rad",
+            "q_r_rad",
+            "q_rad",
+            "dq_radps",
+            "tau_sent_nm",
+            "tau_ext_hat_nm",
+            "estimate_valid",
+        ],
+    }
+
+
+CYCLE_SCHEMA: dict[str, Any] = _cycle_schema()
+
+JOINT_STATES_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.JointStates",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "joints": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "name": {"type": "string"},
+                    "position": {"type": "number"},
+                    "velocity": {"type": "number"},
+                    "acceleration": {"type": "number"},
+                    "effort": {"type": "number"},
+                },
+                "required": ["name"],
+            },
+        },
+    },
+    "required": ["timestamp", "joints"],
+}
+
+LOG_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Log",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"},
+        "name": {"type": "string"},
+        "file": {"type": "string"},
+        "line": {"type": "integer"},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
+STATUS_SCHEMA: dict[str, Any] = {
+    "title": "exoctl.Status",
+    "description": "exoctld status, a few times a second: mode, faults, loop statistics, motors, parameters.",
+    "type": "object",
+    "properties": {
+        "v": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "robot": {"type": "string"},
+        "mode": {"type": "string", "enum": list(MODES)},
+        "walking": {"type": "boolean"},
+        "stop_phase": {"type": ["string", "null"]},
+        "note": {"type": "string"},
+        "realtime": {"type": "object"},
+        "drivers": {"type": "object"},
+        "interface": {"type": "object"},
+        "fault": {"type": ["object", "null"]},
+        "faults": {"type": "array"},
+        "loop": {"type": "object"},
+        "motors": {"type": "object"},
+        "params": {"type": "object"},
+        "bus": {"type": "string"},
+        "telemetry": {"type": "object"},
+        "uptime_s": {"type": "number"},
+    },
+    "required": ["v", "stamp_ns", "mode", "loop", "motors"],
+}
+
+PARAMS_SCHEMA: dict[str, Any] = {
+    "title": "exoctl.Params",
+    "description": "The live parameters after an accepted change, with who changed what.",
+    "type": "object",
+    "properties": {
+        "v": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "by": {"type": "string"},
+        "changed": {"type": "object"},
+        "params": {"type": "object"},
+    },
+    "required": ["v", "stamp_ns", "params"],
+}
+
+TOPIC_CYCLE = "/exo/cycle"
+TOPIC_JOINTS = "/exo/joint_states"
+TOPIC_EVENTS = "/exo/events"
+TOPIC_STATUS = "/exo/status"
+TOPIC_PARAMS = "/exo/params"
+
+
+# -- exo-motorsim's ground truth (its --truth file, exo/<robot>/sim/truth) ------------------------
+TRUTH_TOPIC = "/sim/truth"
+_TRUTH_PAIR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+TRUTH_SCHEMA: dict[str, Any] = {
+    "title": "exoctl.SimTruth",
+    "description": "True state of the emulated leg and the patient's torque (joint space, hip then knee).",
+    "type": "object",
+    "properties": {
+        "v": {"type": "integer", "description": "schema version"},
+        "t_s": {"type": "number", "description": "session time, s since the host entered motor mode"},
+        "q_rad": _TRUTH_PAIR,
+        "dq_radps": _TRUTH_PAIR,
+        "tau_ext_nm": {**_TRUTH_PAIR, "description": "the patient's torque on each joint"},
+        "tau_motor_nm": {**_TRUTH_PAIR, "description": "what the drivers applied"},
+        "stuck": {"type": "array", "items": {"type": "boolean"}},
+        "stamp_ns": {"type": "integer", "description": "wall clock of the plant instant"},
+    },
+    "required": ["t_s", "q_rad", "dq_radps", "tau_ext_nm", "tau_motor_nm"],
+}
+
+
+def truth_record(
+    t_s: float,
+    x: tuple[float, float, float, float],
+    tau_ext: tuple[float, float],
+    tau_motor: tuple[float, float],
+    stuck: list[bool],
+) -> dict[str, Any]:
+    return {
+        "v": 1,
+        "t_s": t_s,
+        "q_rad": [x[0], x[1]],
+        "dq_radps": [x[2], x[3]],
+        "tau_ext_nm": [tau_ext[0], tau_ext[1]],
+        "tau_motor_nm": [tau_motor[0], tau_motor[1]],
+        "stuck": list(stuck),
+    }

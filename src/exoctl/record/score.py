@@ -1,0 +1,168 @@
+"""Scoring a session: the daemon's record against the emulator's ground truth.
+
+Both files are MCAP with wall-clock log times (one host), so the truth is
+interpolated at each cycle's stamp. Tracking error is q_r − q over the cycles whose
+torque the controller drove (passive, active, stopping, holding); the estimation
+error τ_ext − τ̂ over those of them whose estimate was valid. Works on truncated files (a killed
+daemon): what was written is scored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exoctl.core.metrics import max_abs, rmse
+from exoctl.core.modes import TORQUE_MODES
+from exoctl.record.mcaplog import read_messages
+from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS
+
+TRACKING_MODES = frozenset(m.value for m in TORQUE_MODES)  # the controller tracks a reference
+
+
+@dataclass
+class Session:
+    """The cycles of a daemon record as arrays (joint arrays are (N, 2))."""
+
+    stamp_ns: np.ndarray
+    t_s: np.ndarray
+    seq: np.ndarray
+    mode: list[str]
+    q_d: np.ndarray
+    q_r: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau_sent: np.ndarray
+    tau_hat: np.ndarray
+    k_hat: np.ndarray
+    lateness_us: np.ndarray
+    work_us: np.ndarray
+    events: list[dict[str, Any]] = field(default_factory=list)
+    stale: np.ndarray | None = None  # cycles without fresh feedback
+    valid: np.ndarray | None = None  # the estimate meant something (torque on and acting, ...)
+
+    @property
+    def walking(self) -> np.ndarray:
+        return np.array([m in TRACKING_MODES for m in self.mode], dtype=bool)
+
+    @property
+    def estimate_shown(self) -> np.ndarray:
+        """τ̂ for figures: NaN (a gap in the curve) where the estimate was not valid, so
+        that a released or faulted leg's numbers are never plotted as an estimate."""
+        if self.valid is None:
+            return self.tau_hat
+        out = self.tau_hat.copy()
+        out[~self.valid] = np.nan
+        return out
+
+
+def load_session(paths: Iterable[str | Path]) -> Session:
+    """The cycles (and events) of one or more consecutive MCAP files (rotation)."""
+    rows: list[dict[str, Any]] = []
+    events: list[dict[str, Any]] = []
+    for path in paths:
+        for topic, log_ns, msg in read_messages(path):
+            # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
+            if topic == TOPIC_CYCLE or topic.endswith("/telemetry"):
+                rows.append(msg)
+            elif topic == TOPIC_EVENTS or topic.endswith("/events"):
+                events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
+    if not rows:
+        raise ValueError("no cycle records in " + ", ".join(map(str, paths)))
+
+    def arr(key: str) -> np.ndarray:
+        return np.array([r[key] for r in rows], dtype=float)
+
+    return Session(
+        stamp_ns=np.array([r["stamp_ns"] for r in rows], dtype=np.int64),
+        t_s=arr("t_s"),
+        seq=np.array([r["seq"] for r in rows], dtype=np.int64),
+        mode=[r["mode"] for r in rows],
+        q_d=arr("q_d_rad"),
+        q_r=arr("q_r_rad"),
+        q=arr("q_rad"),
+        dq=arr("dq_radps"),
+        tau_sent=arr("tau_sent_nm"),
+        tau_hat=arr("tau_ext_hat_nm"),
+        k_hat=arr("k_hat_nm") if "k_hat_nm" in rows[0] else np.zeros((len(rows), 2)),
+        lateness_us=np.array([r["timing"]["lateness_us"] for r in rows]),
+        work_us=np.array([r["timing"]["work_us"] for r in rows]),
+        events=events,
+        stale=np.array([bool(r.get("stale", False)) for r in rows]),
+        valid=np.array([bool(r.get("estimate_valid", True)) for r in rows]),
+    )
+
+
+@dataclass
+class Truth:
+    stamp_ns: np.ndarray
+    t_s: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau_ext: np.ndarray
+    tau_motor: np.ndarray
+
+
+def load_truth(path: str | Path) -> Truth:
+    """exo-motorsim's --truth file, or the sim/truth channel of an `exoctl record` file."""
+    rows = [(m.get("stamp_ns", log_ns), m) for topic, log_ns, m in read_messages(path) if topic.endswith("/sim/truth")]
+    if not rows:
+        raise ValueError(f"no ground truth in {path}")
+    return Truth(
+        stamp_ns=np.array([t for t, _ in rows], dtype=np.int64),
+        t_s=np.array([m["t_s"] for _, m in rows]),
+        q=np.array([m["q_rad"] for _, m in rows]),
+        dq=np.array([m["dq_radps"] for _, m in rows]),
+        tau_ext=np.array([m["tau_ext_nm"] for _, m in rows]),
+        tau_motor=np.array([m["tau_motor_nm"] for _, m in rows]),
+    )
+
+
+def truth_window(session: Session, truth: Truth) -> np.ndarray:
+    """The session's cycles that fall inside the ground truth's time span."""
+    return (session.stamp_ns >= truth.stamp_ns[0]) & (session.stamp_ns <= truth.stamp_ns[-1])
+
+
+def truth_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
+    """The true τ_ext (N, 2) at the given wall-clock stamps (linear interpolation)."""
+    x = (truth.stamp_ns - truth.stamp_ns[0]).astype(float)
+    xi = (stamp_ns - truth.stamp_ns[0]).astype(float)
+    return np.stack([np.interp(xi, x, truth.tau_ext[:, j]) for j in (0, 1)], axis=1)
+
+
+def percentiles(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    return {
+        "p50": float(np.percentile(values, 50)),
+        "p99": float(np.percentile(values, 99)),
+        "max": float(np.max(values)),
+    }
+
+
+def score(session: Session, truth: Truth | None) -> dict[str, Any]:
+    """Tracking and estimation errors over the walking cycles, and loop timing."""
+    walk = session.walking
+    err = (session.q_r - session.q)[walk]
+    out: dict[str, Any] = {
+        "cycles": int(len(session.seq)),
+        "walking_cycles": int(walk.sum()),
+        "tracking_rmse_rad": [rmse(err[:, j]) for j in (0, 1)] if walk.any() else [None, None],
+        "tracking_max_rad": [max_abs(err[:, j]) for j in (0, 1)] if walk.any() else [None, None],
+        "lateness_us": percentiles(session.lateness_us[1:]),
+        "work_us": percentiles(session.work_us[1:]),
+    }
+    if truth is not None:
+        sel = walk & truth_window(session, truth) & (session.valid if session.valid is not None else True)
+        if sel.any():
+            true_tau = truth_at(truth, session.stamp_ns[sel])
+            est_err = true_tau - session.tau_hat[sel]
+            out["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in (0, 1)]
+            out["estimation_max_nm"] = [max_abs(est_err[:, j]) for j in (0, 1)]
+        else:
+            out["estimation_rmse_nm"] = [None, None]
+    return out

@@ -1,0 +1,1 @@
+"""Reaching the daemon: the Zenoh link, certificates for remote operation."""

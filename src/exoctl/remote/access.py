@@ -1,0 +1,191 @@
+"""Who may do what from afar: the daemon's Zenoh config for mutual TLS and its ACL.
+
+A remote client proves who it is with a certificate of the lab's CA; the ACL lets the
+certificate's common name (CN) query only under `exo/<robot>/as/<CN>/`, so the key a
+request arrives on names its sender and no client can speak for another. The role
+(viewer, operator) is then the daemon's to check, per request, with a one-line refusal.
+Loopback tools on the robot keep the plain TCP endpoint, minus the `as/` space.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from exoctl.config.settings import ExoConfig
+from exoctl.remote.certs import ROLES, CertError, read_roles
+
+#: what each role may ask of the daemon (status and telemetry are everyone's; anyone who
+#: can see the patient may stop the exoskeleton)
+ALLOWED = {
+    "viewer": frozenset({"status", "get", "estop"}),
+    "operator": frozenset({"status", "get", "set", "start", "stop", "estop", "reset"}),
+}
+WHAT = {
+    "set": "set parameters",
+    "start": "start a walk",
+    "stop": "stop a walk",
+    "reset": "reset a fault",
+    "get": "read parameters",
+    "status": "read the status",
+    "estop": "e-stop",
+}
+FEEDS = ("telemetry", "status", "events")  # what a remote client may subscribe to
+
+
+def refusal(role: str, name: str, action: str) -> str | None:
+    """None if `role` may do `action`, else the one-line reason."""
+    if action in ALLOWED.get(role, frozenset()):
+        return None
+    return f"{role} '{name}' may not {WHAT.get(action, action)}"
+
+
+def identity_of(key: str, robot: str) -> str | None:
+    """The CN in exo/<robot>/as/<CN>/..., or None for any other key."""
+    prefix = f"exo/{robot}/as/"
+    if not key.startswith(prefix):
+        return None
+    name = key[len(prefix) :].split("/", 1)[0]
+    return name or None
+
+
+def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
+    """The access_control section: default deny; loopback TCP as before (but never the
+    `as/` space); each client its own identity space, the feeds, nothing else."""
+    base = f"exo/{robot}"
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "local-all",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "key_exprs": ["exo/**"],
+            "messages": [
+                "put",
+                "delete",
+                "declare_subscriber",
+                "query",
+                "reply",
+                "declare_queryable",
+                "liveliness_token",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+            ],
+        },
+        {
+            "id": "local-no-identity",
+            "permission": "deny",
+            "flows": ["ingress"],
+            "messages": ["query"],
+            "key_exprs": [f"{base}/as/**"],
+        },
+        # peers route a query only to queryables declared to them: the daemon's go out to all
+        {
+            "id": "queryables",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["declare_queryable"],
+            "key_exprs": [f"{base}/**"],
+        },
+        {
+            "id": "feeds-subscribe",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["declare_subscriber"],
+            "key_exprs": [f"{base}/{f}" for f in FEEDS],
+        },
+        {
+            "id": "feeds-put",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": ["put"],
+            "key_exprs": [f"{base}/{f}" for f in FEEDS],
+        },
+    ]
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    if local:
+        subjects.append({"id": "loopback", "link_protocols": ["tcp"]})
+        policies.append({"rules": ["local-all", "local-no-identity"], "subjects": ["loopback"]})
+    for name in sorted(clients):
+        rules.append(
+            {
+                "id": f"as-{name}-query",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["query"],
+                "key_exprs": [f"{base}/as/{name}/**"],
+            }
+        )
+        rules.append(
+            {
+                "id": f"as-{name}-reply",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["reply"],
+                "key_exprs": [f"{base}/as/{name}/**"],
+            }
+        )
+        subjects.append({"id": f"cn-{name}", "cert_common_names": [name], "link_protocols": ["tls"]})
+        policies.append(
+            {
+                "rules": [f"as-{name}-query", f"as-{name}-reply", "queryables", "feeds-subscribe", "feeds-put"],
+                "subjects": [f"cn-{name}"],
+            }
+        )
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def load_roles(certs_dir: Path) -> dict[str, str]:
+    """CN → role from certs_dir/roles.toml."""
+    return {c.name: c.role for c in read_roles(certs_dir)}
+
+
+def daemon_settings(cfg: ExoConfig) -> tuple[dict[str, str], dict[str, str]]:
+    """(json5 insertions for the daemon's Zenoh config, CN → role) of cfg.remote; a
+    one-line CertError when the certificates are not there."""
+    r = cfg.remote
+    folder = cfg.resolve(r.certs_dir)
+    for f in ("ca.pem", "robot.pem", "robot.key"):
+        if not (folder / f).is_file():
+            raise CertError(f"remote: {folder / f} missing (exoctl certs init {folder})")
+    roles = load_roles(folder)
+    tls = {
+        "root_ca_certificate": str(folder / "ca.pem"),
+        "listen_private_key": str(folder / "robot.key"),
+        "listen_certificate": str(folder / "robot.pem"),
+        "enable_mtls": True,
+    }
+    inserts = {
+        "transport/link/tls": json.dumps(tls),
+        "access_control": json.dumps(acl(cfg.robot.name, roles, r.local)),
+        # gossip would let a remote peer learn of, and connect to, other peers: off on the secure side
+        "scouting/gossip/enabled": "false",
+    }
+    return inserts, roles
+
+
+def client_settings(cert: Path, endpoints: list[str]) -> tuple[dict[str, str], str]:
+    """(json5 insertions for a remote client's Zenoh config, its CN): the CA beside the
+    certificate (DIR/ca.pem for --cert DIR/NAME), mTLS, the name checked on connect."""
+    from exoctl.remote.certs import common_name
+
+    stem = cert.with_suffix("") if cert.suffix in (".pem", ".key") else cert
+    pem, key, ca = stem.with_suffix(".pem"), stem.with_suffix(".key"), stem.parent / "ca.pem"
+    for f in (pem, key, ca):
+        if not f.is_file():
+            raise CertError(f"--cert {cert}: {f} missing")
+    bad = [e for e in endpoints if not e.startswith("tls/")]
+    if bad:
+        raise CertError(f"--cert needs tls/HOST:PORT endpoints, got {', '.join(bad)}")
+    tls = {
+        "root_ca_certificate": str(ca),
+        "connect_private_key": str(key),
+        "connect_certificate": str(pem),
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+    }
+    return {"transport/link/tls": json.dumps(tls), "scouting/gossip/enabled": "false"}, common_name(pem)
+
+
+__all__ = ["ALLOWED", "FEEDS", "ROLES", "acl", "client_settings", "daemon_settings", "identity_of", "refusal"]

@@ -1,0 +1,213 @@
+"""Eclipse Zenoh: the daemon's outside interface, and the clients' side of it.
+
+Key space, under a robot name (`[robot] name`):
+  exo/<robot>/telemetry      every cycle (or every Nth): exoctl.Cycle JSON (records.py)
+  exo/<robot>/status         a few Hz, and queryable: exoctl.Status JSON
+  exo/<robot>/events         mode changes, faults, parameter changes: foxglove.Log JSON
+  exo/<robot>/params         queryable: no payload → all; ?key=K → one; payload
+                             {"set": {K: V, ...}, "by": "who"} → set (all or nothing)
+  exo/<robot>/cmd/<start|stop|estop|reset>   queryable; replies {"ok": bool, ...}
+  exo/<robot>/sim/truth      exo-motorsim's ground truth (exoctl.SimTruth JSON)
+  exo/<robot>/as/<CN>/{params,status,cmd/*}   the same queryables for a remote client
+                             over mTLS, whose certificate's CN the ACL binds to <CN>
+                             (remote/access.py; only with [remote] enabled)
+
+Sessions are peers with multicast scouting off; the daemon listens on
+`tcp/127.0.0.1:7447` (config/zenoh.json5), clients connect to it and listen on an
+ephemeral loopback port, and gossip (over those loopback sessions only) lets clients
+reach each other (a peer does not route between other peers: the emulator's truth
+reaches a monitor that way). Remote access is the [remote] section's (mTLS and an
+ACL, remote/access.py), never a default.
+
+The daemon's side runs in its interface process (interface.py), never in the loop's:
+its callbacks never block; reads (params, status) are answered from snapshots,
+requests are handed to the loop through shared memory and answered when it has.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+log = logging.getLogger("exoctl.zenoh")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+COMMANDS = ("start", "stop", "estop", "reset")
+
+
+class ZenohError(RuntimeError):
+    pass
+
+
+def keys(robot: str) -> dict[str, str]:
+    base = f"exo/{robot}"
+    return {
+        "telemetry": f"{base}/telemetry",
+        "status": f"{base}/status",
+        "events": f"{base}/events",
+        "params": f"{base}/params",
+        "cmd": f"{base}/cmd",
+        "truth": f"{base}/sim/truth",
+    }
+
+
+LOCAL_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+def make_config(
+    path: str | Path | None = None, listen: list[str] | None = None, connect: list[str] | None = None
+) -> zenoh.Config:
+    """A peer config: from the file if given, scouting off, endpoints as asked."""
+    try:
+        cfg = zenoh.Config.from_file(str(path)) if path else zenoh.Config()
+    except Exception as exc:  # zenoh raises its own error type for bad files
+        raise ZenohError(f"{path}: not a valid Zenoh config: {exc}") from None
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "true")
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for a daemon of one's own: tests, benchmarks)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_loopback_config(path: Path, port: int) -> Path:
+    """A daemon's Zenoh file listening on tcp/127.0.0.1:<port> only, scouting as shipped."""
+    path.write_text(
+        f'{{ mode: "peer", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }}, '
+        "scouting: { multicast: { enabled: false }, gossip: { enabled: true } } }"
+    )
+    return path
+
+
+def open_session(cfg: zenoh.Config) -> zenoh.Session:
+    try:
+        return zenoh.open(cfg)
+    except Exception as exc:
+        raise ZenohError(f"cannot open a Zenoh session: {exc}") from None
+
+
+def listen_endpoints(path: str | Path) -> list[str]:
+    """The endpoints a daemon config listens on (what clients should connect to)."""
+    try:
+        cfg = zenoh.Config.from_file(str(path))
+        value = cfg.get_json("listen/endpoints")
+    except Exception:
+        return [DEFAULT_ENDPOINT]
+    if isinstance(value, str):
+        value = json.loads(value)
+    if isinstance(value, dict):  # per-mode form {peer: [...], router: [...]}
+        value = value.get("peer") or next(iter(value.values()), [])
+    return list(value) or [DEFAULT_ENDPOINT]
+
+
+# -- the clients' side -------------------------------------------------------------------------
+class Client:
+    """What the CLI (and tests) use: queries with a timeout, subscriptions."""
+
+    def __init__(self, robot: str, connect: list[str], timeout_s: float = 2.0, cert: Path | None = None) -> None:
+        """A local client (loopback TCP), or with `cert` (DIR/NAME: NAME.pem, NAME.key and
+        the CA's ca.pem in DIR) a remote one over mutual TLS, speaking as the certificate's name."""
+        self.robot = robot
+        self.k = keys(robot)
+        self.timeout_s = timeout_s
+        self.identity: str | None = None
+        if cert is None:
+            cfg = make_config(listen=["tcp/127.0.0.1:0"], connect=connect)
+            # Loopback retries are cheap: a console or monitor is live again within ~0.5 s of
+            # a daemon's return, not after Zenoh's default backoff of up to 4 s.
+            cfg.insert_json5("connect/retry", json.dumps(LOCAL_RETRY))
+        else:
+            from exoctl.remote.access import client_settings
+
+            inserts, self.identity = client_settings(cert, connect)
+            cfg = make_config(listen=[], connect=connect)
+            # a refused handshake (another CA, an expired certificate) fails here, not forever
+            inserts.update({"connect/timeout_ms": str(int(timeout_s * 1000) + 2000), "connect/exit_on_failure": "true"})
+            for path, value in inserts.items():
+                cfg.insert_json5(path, value)
+            base = f"exo/{robot}/as/{self.identity}"  # the ACL lets this certificate ask here only
+            self.k.update({"params": f"{base}/params", "status": f"{base}/status", "cmd": f"{base}/cmd"})
+        try:
+            self.session = open_session(cfg)
+        except ZenohError as exc:
+            if cert is None:
+                raise
+            raise ZenohError(
+                f"no TLS session with {', '.join(connect)} as {self.identity!r}: the daemon refused "
+                f"the certificate (another CA, expired, or not its endpoint) or is not there"
+            ) from exc
+        self.tag = str(self.session.info.zid()).encode()  # the daemon bounds queries per tag
+
+    def feeds(self) -> list[str]:
+        """The keys that carry everything published: exo/<robot>/** locally; a remote
+        client may subscribe to the daemon's feeds by their exact keys only."""
+        if self.identity is None:
+            return [f"exo/{self.robot}/**"]
+        return [self.k["telemetry"], self.k["status"], self.k["events"]]
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def query(self, key: str, payload: bytes | None = None, timeout_s: float | None = None) -> dict[str, Any] | None:
+        """The first reply's JSON, or None if nothing answered within the timeout."""
+        deadline = time.monotonic() + (timeout_s or self.timeout_s)
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            replies = (
+                self.session.get(key, payload=payload, timeout=left, attachment=self.tag)
+                if payload is not None
+                else self.session.get(key, timeout=left, attachment=self.tag)
+            )
+            for reply in replies:
+                sample = reply.ok
+                if sample is None:
+                    err = reply.err
+                    return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
+                try:
+                    return json.loads(sample.payload.to_bytes())
+                except json.JSONDecodeError:
+                    return {"ok": False, "error": "the daemon sent malformed JSON"}
+            # No queryable yet (a session still connecting): try again until the deadline.
+            time.sleep(0.05)
+
+    def status(self) -> dict[str, Any] | None:
+        return self.query(self.k["status"])
+
+    def params(self, key: str | None = None) -> dict[str, Any] | None:
+        return self.query(f"{self.k['params']}?key={key}" if key else self.k["params"])
+
+    def set(self, changes: dict[str, Any], by: str) -> dict[str, Any] | None:
+        return self.query(self.k["params"], json.dumps({"set": changes, "by": by}).encode())
+
+    def set_raw(self, payload: bytes) -> dict[str, Any] | None:
+        return self.query(self.k["params"], payload)
+
+    def command(self, cmd: str, body: dict[str, Any] | None = None) -> dict[str, Any] | None:
+        return self.query(f"{self.k['cmd']}/{cmd}", json.dumps(body or {}).encode())
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Any:
+        return self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes()))

@@ -1,0 +1,1 @@
+"""The processes: the fixed-rate loop, shared memory, the daemon and its interface."""

@@ -1,0 +1,619 @@
+"""`exoctld`: the fixed-rate control daemon. This process is the loop; its outside
+interface runs beside it, in a process of its own.
+
+    exoctld --config config/exo.toml [--autostart] [--duration S] [--log-dir DIR] [--mcap FILE]
+
+This process has one thread: it owns the CAN bus and runs, every period, read →
+update (pipeline, safety, mode machine) → write → record. It never waits on a lock,
+the disk, the network or another thread: what it records goes into shared memory
+(ipc.py), which the interface process (interface.py: Zenoh, status, parameter
+checks, MCAP) reads; requests come back the same way. The loop restarts a dead or
+stuck interface and walks on meanwhile; after [interface] max_outage_s without one,
+it stops the walk safely (the operator has lost the controls and the record).
+
+systemd Type=notify: READY=1 once every motor answered, WATCHDOG=1 from the loop
+(while it is healthy), STATUS= lines, STOPPING=1. SIGTERM / SIGINT: a safe stop
+(blend to standing if walking, hold while the patient pushes, up to
+[stop] shutdown_hold_s, release into damping, exit motor mode, close the record,
+exit 0). SIGHUP: reload the live parameters (the interface reads the files).
+
+Exit codes: 0 clean stop; 1 runtime failure (no motors, bus lost); 2 bad config or bus.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # no BLAS thread pool beside the loop
+
+import argparse  # noqa: E402
+import gc  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections import deque  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any
+
+from exoctl import __version__  # noqa: E402
+from exoctl.config.settings import ExoConfig, default_config_path, load_config  # noqa: E402
+from exoctl.core.errors import ExoError
+from exoctl.core.modes import TORQUE_MODES, Request  # noqa: E402
+from exoctl.core.spec import ConfigError  # noqa: E402
+from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
+from exoctl.record.records import PHASES, STOP_PHASES, pack_row  # noqa: E402
+from exoctl.runtime.ipc import H, Region, pack, unpack  # noqa: E402
+from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
+from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
+from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
+from exoctl.wire.bus import BusError, CanLink, open_bus, resolve  # noqa: E402
+from exoctl.wire.motors import HandshakeError, MotorClient  # noqa: E402
+
+log = logging.getLogger("exoctld")
+
+REQUESTS_PER_CYCLE = 4
+HOUSEKEEPING_S = 0.1
+# At the end, the interface may be behind (a starved CPU): it is waited for while it records,
+# killed after this long without progress (its record then ends at its last chunk), or this long in all.
+INTERFACE_STALL_S = 15.0
+INTERFACE_FINISH_MAX_S = 180.0
+STARTUP_S = 60.0  # an interface process not up after this is killed and started again
+
+
+class LoopProcess:
+    def __init__(self, cfg: ExoConfig, args: argparse.Namespace) -> None:
+        self.cfg = cfg
+        self.args = args
+        self.period_s = cfg.loop.period_us * 1e-6
+        self.core = ControlCore(cfg, self.period_s)
+        self.notifier = Notifier()
+        self.watchdog_s = watchdog_interval_s()
+        # set by setup(), before any cycle; None until then (the shutdown paths check)
+        self.link: CanLink = None  # type: ignore[assignment]
+        self.motors: MotorClient = None  # type: ignore[assignment]
+        self.exit_code = 0
+        self.region: Region = None  # type: ignore[assignment]
+        self.iface: subprocess.Popen | None = None
+        self.iface_wanted = cfg.telemetry.zenoh or cfg.telemetry.mcap
+        self.realtime: dict[str, Any] = {}
+        self.shutdown_by: str | None = None
+        self.reload_pending = False
+        self._shutdown_sent = False
+        self._events_kept: deque[tuple[int, str, str]] = deque(maxlen=2000)  # when no interface runs
+        self._next_housekeeping = 0.0
+        self._next_watchdog = 0.0
+        self._next_status = 0.0
+        self._iface_down_since: float | None = None
+        self._iface_restart_at = 0.0
+        self._stop_asked_for_outage = False
+        self._handoff_ns = 0
+        self._generation = 0
+        self._iface_spawned_ns = 0
+        self._t_wall0 = time.monotonic()
+
+    # -- life cycle -------------------------------------------------------------------------
+    def open_bus(self) -> None:
+        """Bus and handshake; raises BusError / HandshakeError / OSError."""
+        settings = resolve(self.cfg.bus)
+        log.info("exoctld %s: bus %s (%s)", __version__, settings.describe(), settings.reason)
+        self.link = open_bus(settings, tag="exoctld")
+        self.motors = MotorClient(self.link, self.cfg.motors, self.cfg.motor_limits)
+        self.notifier.notify(f"STATUS=handshake with {self.motors.describe()}")
+        self.motors.handshake(self.cfg.safety.start_timeout_s)
+        self.core.handshake_done()
+        log.info("motors answered: %s", self.motors.describe())
+
+    def share(self) -> None:
+        """The shared memory, its counters, histograms and rings."""
+        self.region = r = Region.create(shared_layout(self.cfg))
+        r.header[H["loop_pid"]] = os.getpid()
+        self.counters = Counters(COUNTERS, r.counters())
+        hists = [Histogram(*r.histogram_buffers(i)) for i in range(len(HISTOGRAMS))]
+        self.hist = dict(zip(HISTOGRAMS, hists))
+        self._phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
+        self.rows = r.rows()
+        self.out = r.out_ring()
+        self.inbox = r.in_ring()
+        self.loop = FixedRateLoop(
+            self.cfg.loop.period_us,
+            self.cfg.loop.spin_us,
+            stats=self.counters,
+            lateness=self.hist["lateness_us"],
+            work=self.hist["work_us"],
+        )
+
+    def hello(self) -> dict[str, Any]:
+        assert self.motors is not None and self.link is not None
+        return {
+            "version": __version__,
+            "robot": self.cfg.robot.name,
+            "pid": os.getpid(),
+            "bus": self.link.describe(),
+            "period_us": self.cfg.loop.period_us,
+            "realtime": self.realtime,
+            "motors": {ch.cfg.joint: {"id": ch.cfg.id, "model": ch.cfg.model} for ch in self.motors.ordered},
+            "config": list(self.cfg.paths),
+            "started_ns": time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9),
+        }
+
+    def spawn_interface(self) -> None:
+        """Start the interface process on the shared memory (it inherits the fd)."""
+        assert self.region is not None
+        self._generation += 1
+        self.region.header[H["interface_generation"]] = self._generation
+        self.region.header[H["interface_heartbeat_ns"]] = 0  # it beats once it is up
+        self._iface_spawned_ns = time.monotonic_ns()
+        cmd = [
+            sys.executable,
+            "-m",
+            "exoctl.runtime.interface",
+            "--fd",
+            str(self.region.fd),
+            "--parent",
+            str(os.getpid()),
+            "--generation",
+            str(self._generation),
+        ]
+        for p in self.cfg.paths:
+            cmd += ["--config", p]
+        a = self.args
+        if a.mcap:
+            cmd += ["--mcap", a.mcap]
+        if a.log_dir:
+            cmd += ["--log-dir", a.log_dir]
+        if not self.cfg.telemetry.mcap:
+            cmd.append("--no-mcap")
+        if not self.cfg.telemetry.zenoh:
+            cmd.append("--no-zenoh")
+        if a.verbose:
+            cmd.append("-v")
+        os.set_inheritable(self.region.fd, True)
+        self.iface = subprocess.Popen(cmd, pass_fds=(self.region.fd,), stdin=subprocess.DEVNULL, close_fds=True)
+        if self.motors is not None:  # the first one is told once the motors answered
+            self._greet_interface()
+
+    def _greet_interface(self) -> None:
+        self._send(("hello", self.hello()))
+        self._send(("state", self.core.state(), self.core.params))
+        while self._events_kept:  # what happened while none ran goes into the new one's record
+            stamp, level, message = self._events_kept[0]
+            if not self._send(("event", stamp, level, message)):
+                break
+            self._events_kept.popleft()
+
+    def run(self) -> int:
+        self.share()
+        self.realtime, warnings = apply_realtime(
+            self.cfg.loop.sched_fifo, self.cfg.loop.priority, self.cfg.loop.cpu_affinity, self.cfg.loop.mlockall
+        )
+        for w in warnings:
+            log.warning("%s", w)
+        log.info(
+            "loop: %s priority %s, mlockall %s, CPUs %s",
+            self.realtime["policy"],
+            self.realtime["priority"],
+            self.realtime["mlockall"],
+            self.realtime["cpu_affinity"],
+        )
+        if self.iface_wanted:
+            # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
+            # takes seconds on a small or loaded computer, and once the loop runs it gets
+            # only what the loop leaves (measured in vcan-vm's one CPU: 20 s and more).
+            self.spawn_interface()
+            self._wait_interface_up()
+        if self.shutdown_by:
+            self._end_interface()
+            return 0
+        try:
+            self.open_bus()
+        except HandshakeError as exc:
+            log.error("%s", exc)
+            self.notifier.notify(f"STATUS=no motors: {exc}")
+            self._event("error", f"no motors: {exc}")
+            self._end_interface()
+            self._close_bus()
+            return 1
+        except (BusError, OSError):
+            self._end_interface()
+            self._close_bus()
+            raise
+        if self.iface is not None:
+            self._greet_interface()
+        for w in warnings:
+            self._event("warning", w)
+        self._event(
+            "info",
+            f"exoctld {__version__} up: {self.motors.describe()} on {self.link.describe()}; "
+            f"loop {self.realtime['policy']}",
+        )
+        gc.collect()
+        gc.freeze()  # what setup made is never scanned again by the collector
+        # Fresh feedback for the first cycle (setup took a while): zero torque, replies.
+        self.motors.clear_fresh()
+        self.motors.send_commands((0.0, 0.0), (0.0, 0.0))
+        self.motors.wait_replies(self.cfg.safety.feedback_timeout_ms * 1e-3)
+        self.motors.forget_unanswered()
+        self.notifier.notify("READY=1", f"STATUS=idle, {self.motors.describe()}")
+        self._pending: list[Request] = [Request("start", by="--autostart")] if self.args.autostart else []
+        self.loop.run(self._cycle, idle=self.motors.wait_and_take)
+        self._shutdown()
+        return self.exit_code
+
+    # -- the cycle ----------------------------------------------------------------------------
+    def _cycle(self, k: int, t_s: float) -> bool:
+        now = time.monotonic_ns()
+        requests = self._requests(t_s)
+        out = run_cycle(self.core, self.motors, t_s, now, requests, self.counters.consecutive_overruns)
+        t0 = time.perf_counter_ns()
+        self._record(k, t_s, out)
+        d = out.decision
+        for level, message in d.events:
+            self._event(level, message)
+        if d.changed or out.params_changed:  # before the answers: a client that asks next sees it
+            self._send(("state", self.core.state(), self.core.params if out.params_changed else None))
+        for rid, body in d.answers:
+            if rid:
+                self._send(("answer", rid, body))
+            elif not body["ok"]:  # nobody waits for this answer (--autostart, a signal): say it
+                self._event("warning", f"request refused: {body.get('error')}")
+        self._handoff_ns = time.perf_counter_ns() - t0
+        self._housekeeping(t_s, now, out)
+        return not d.finished
+
+    def _requests(self, t_s: float) -> list[Request]:
+        reqs, self._pending = self._pending, []
+        inbox = self.inbox
+        for _ in range(REQUESTS_PER_CYCLE):
+            data = inbox.get()
+            if data is None:
+                break
+            try:
+                req = unpack(data)
+            except Exception as exc:  # a bad message must not take the loop down
+                self._event("error", f"dropped a malformed request: {exc}")
+                continue
+            if isinstance(req, Request):
+                reqs.append(req)
+                self.counters.requests += 1
+        if self.shutdown_by is not None and not self._shutdown_sent:
+            self._shutdown_sent = True
+            self.notifier.notify("STOPPING=1", f"STATUS=stopping ({self.shutdown_by})")
+            reqs.append(Request("shutdown", by=self.shutdown_by))
+        elif self.args.duration is not None and t_s >= self.args.duration and not self._shutdown_sent:
+            self._shutdown_sent = True
+            self.notifier.notify("STOPPING=1", f"STATUS=stopping (--duration {self.args.duration:g} s)")
+            reqs.append(Request("shutdown", by=f"--duration {self.args.duration:g} s reached"))
+        return reqs
+
+    def _record(self, k: int, t_s: float, out: Output) -> None:
+        rows = self.rows
+        off = rows.reserve()
+        if off < 0:
+            return  # counted by the ring: the interface is behind or gone
+        res = out.result
+        assert res is not None
+        m = self.motors
+        fb0, fb1 = m.ordered[0].feedback, m.ordered[1].feedback
+        sent = self.core._sent[1]
+        loop = self.loop
+        phases = (
+            m.recv_ns * 1e-3,
+            m.decode_ns * 1e-3,
+            out.models_ns * 1e-3,
+            out.safety_ns * 1e-3,
+            m.encode_ns * 1e-3,
+            m.send_ns * 1e-3,
+            self._handoff_ns * 1e-3,
+        )
+        if self.iface is None:  # else the interface builds these histograms from the rows
+            for hist, value in zip(self._phase_hists, phases):
+                hist.add(value)
+        phase = self.core.machine.stop_phase
+        pack_row(
+            rows.buf,
+            off,
+            seq=self.counters.cycles,
+            t_s=t_s,
+            stamp_ns=time.time_ns(),
+            mode=out.mode.code,
+            stop_phase=STOP_PHASES.index(phase) if phase else 0,
+            q_d_rad=res.q_d,
+            dq_d_radps=res.q_d[2:4],
+            q_r_rad=res.q_r,
+            dq_r_radps=res.q_r[2:4],
+            q_rad=out.q,
+            dq_radps=out.dq,
+            tau_cmd_nm=res.tau_nm,
+            tau_sent_nm=sent,
+            kd_sent_nms=out.kd_nms,
+            tau_acted_nm=out.acted_nm,
+            tau_ext_hat_nm=res.tau_ext_nm,
+            estimate_valid=out.estimate_valid,
+            k_hat_nm=res.k_hat_nm,
+            s2=res.s2,
+            feedback_age_ms=out.ages_ms,
+            silence_ms=out.silence_ms,
+            stale=out.stale,
+            t_ctrl_s=out.t_ctrl_s,
+            acting=out.acting,
+            motor_mode=out.ready,
+            temperature_c=(
+                fb0.temperature_c if fb0.temperature_c is not None else -1,
+                fb1.temperature_c if fb1.temperature_c is not None else -1,
+            ),
+            driver_error=(fb0.error & 0xFF, fb1.error & 0xFF),
+            lateness_us=loop.last_lateness_us,
+            work_us=loop.last_work_us,
+            phase_us=phases,
+        )
+        rows.commit(off)
+
+    def _housekeeping(self, t_s: float, now_ns: int, out: Output) -> None:
+        r = self.region
+        assert r is not None
+        r.header[H["loop_heartbeat_ns"]] = now_ns
+        if self.watchdog_s is not None and t_s >= self._next_watchdog:
+            if self.counters.consecutive_overruns < self.cfg.loop.max_consecutive_overruns:
+                self.notifier.notify("WATCHDOG=1")
+            self._next_watchdog = t_s + self.watchdog_s
+        if self.reload_pending:
+            self.reload_pending = False
+            if not self._send(("reload", "SIGHUP")):
+                self._event("warning", "reload (SIGHUP) needs the interface process, which is not running")
+        if t_s < self._next_housekeeping:
+            return
+        self._next_housekeeping = t_s + HOUSEKEEPING_S
+        c = self.counters
+        c.stale_cycles = self.core.stale_cycles
+        link = self.link
+        assert link is not None
+        c.bus_sent, c.bus_received, c.bus_echoes_dropped = link.sent, link.received, link.echoes_dropped
+        c.bus_undecodable, c.bus_send_errors = link.undecodable, link.send_errors
+        c.replies = self.motors.counts["replies"]
+        if self.iface_wanted:
+            self._supervise(time.monotonic(), out)
+        if t_s >= self._next_status and self.notifier.enabled:
+            self._next_status = t_s + 1.0
+            m = self.core.machine
+            fault = f" ({m.fault.cause})" if m.fault else ""
+            self.notifier.notify(f"STATUS={m.mode.value}{fault}; cycles {c.cycles}, overruns {c.overruns}")
+
+    def _supervise(self, now_s: float, out: Output) -> None:
+        """Restart a dead or stuck interface; stop a walk after too long without one."""
+        r = self.region
+        cfg = self.cfg.interface
+        p = self.iface
+        if p is not None:
+            code = p.poll()
+            if code is None:
+                beat = r.header[H["interface_heartbeat_ns"]]
+                if beat:
+                    silent_s, limit_s, what = (time.monotonic_ns() - beat) * 1e-9, cfg.stuck_after_s, "silent"
+                else:  # still starting (imports, Zenoh, the record): a loaded host takes seconds
+                    silent_s, limit_s, what = (time.monotonic_ns() - self._iface_spawned_ns) * 1e-9, STARTUP_S, "not up"
+                if silent_s > limit_s:
+                    self._event("error", f"interface process {p.pid} {what} after {silent_s:.1f} s: killed, restarting")
+                    p.kill()
+                return
+            self.iface = None
+            self._iface_down_since = now_s
+            self._iface_restart_at = now_s + cfg.restart_after_s
+            self._event(
+                "error",
+                f"interface process {p.pid} exited (code {code}); restarting in "
+                f"{cfg.restart_after_s:g} s (the loop walks on)",
+            )
+            return
+        if self._shutdown_sent:
+            return
+        down = now_s - (self._iface_down_since or now_s)
+        if down >= cfg.max_outage_s and out.mode in TORQUE_MODES and not self._stop_asked_for_outage:
+            self._stop_asked_for_outage = True
+            self._pending.append(
+                Request("stop", {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
+            )
+        if now_s >= self._iface_restart_at:
+            self.counters.interface_restarts += 1
+            self.spawn_interface()
+            self._iface_down_since = None
+            self._stop_asked_for_outage = False
+            self._event("info", f"interface process restarted (generation {self._generation})")
+
+    def _send(self, msg: tuple[Any, ...]) -> bool:
+        if self.iface is None:
+            return False
+        return self.out.put(pack(msg))
+
+    def _event(self, level: str, message: str) -> None:
+        stamp = time.time_ns()
+        if not self._send(("event", stamp, level, message)):
+            self._events_kept.append((stamp, level, message))
+
+    def _wait_interface_up(self) -> None:
+        """Until the interface's first heartbeat, its exit, a signal or [interface] ready_wait_s."""
+        assert self.region is not None and self.iface is not None
+        self.notifier.notify("STATUS=starting the interface process")
+        t0 = time.monotonic()
+        deadline = t0 + self.cfg.interface.ready_wait_s
+        while not self.region.header[H["interface_heartbeat_ns"]]:
+            if self.iface.poll() is not None or self.shutdown_by:
+                return  # exited: supervised (restarted) once the loop runs
+            if time.monotonic() >= deadline:
+                log.warning(
+                    "interface process not up after %.0f s: going on (the loop runs without it meanwhile)",
+                    time.monotonic() - t0,
+                )
+                return
+            time.sleep(0.02)
+        log.debug("interface process up after %.2f s", time.monotonic() - t0)
+
+    def _end_interface(self, summary: dict[str, Any] | None = None) -> None:
+        """Tell the interface the session ended (it closes the record) and wait for it."""
+        if self.iface is not None and self.iface.poll() is None:
+            self._send(("bye", summary if summary is not None else self.summary(), self.core.state()))
+            self._await_interface()
+        for _stamp, level, message in self._events_kept:  # no interface ran: say them now
+            getattr(log, level if level != "fatal" else "critical")("%s", message)
+        self._events_kept.clear()
+
+    def _await_interface(self) -> None:
+        """Wait for the interface to record what it has yet to, as long as it gets on with it:
+        a starved one may be seconds behind, and killing it then truncates the record."""
+        assert self.iface is not None
+        t0 = last_progress = time.monotonic()
+        behind = self.rows.backlog
+        while True:
+            try:
+                self.iface.wait(0.5)
+                return
+            except subprocess.TimeoutExpired:
+                pass
+            now = time.monotonic()
+            if self.rows.backlog < behind:
+                behind, last_progress = self.rows.backlog, now
+                # systemd's TimeoutStopSec would kill it mid-record: the stop is extended while it writes
+                self.notifier.notify(
+                    f"EXTEND_TIMEOUT_USEC={int(INTERFACE_STALL_S * 1e6)}",
+                    "WATCHDOG=1",
+                    f"STATUS=finishing the record: {behind} cycles to write",
+                )
+            if now - last_progress >= INTERFACE_STALL_S or now - t0 >= INTERFACE_FINISH_MAX_S:
+                log.warning(
+                    "interface process did not finish in %.0f s (%d cycles unrecorded, no progress for %.0f s): killed",
+                    now - t0,
+                    self.rows.backlog,
+                    now - last_progress,
+                )
+                self.iface.kill()
+                self.iface.wait()
+                return
+
+    # -- shutdown ------------------------------------------------------------------------------
+    def _shutdown(self) -> None:
+        if self.motors is not None:
+            self.motors.release()
+        summary = self.summary()
+        self._event("info", f"stopped after {summary['cycles']} cycles; overruns {summary['overruns']}")
+        self._end_interface(summary)
+        self._close_bus()
+        lat, work = summary["lateness_us"], summary["work_us"]
+        if self.args.stats:
+            Path(self.args.stats).write_text(json.dumps(summary, indent=2) + "\n")
+        log.info(
+            "loop: %d cycles, %d overruns, %d skipped; lateness p50 %.0f / p99 %.0f / max %.0f µs; "
+            "work p50 %.0f / p99 %.0f / max %.0f µs (%s)",
+            summary["cycles"],
+            summary["overruns"],
+            summary["skipped"],
+            lat["p50"],
+            lat["p99"],
+            lat["max"],
+            work["p50"],
+            work["p99"],
+            work["max"],
+            self.realtime.get("policy"),
+        )
+        self.notifier.close()
+
+    def summary(self) -> dict[str, Any]:
+        c = self.counters.as_dict()
+        out = self.loop.summary()
+        out.update(
+            {
+                "phase_us": {p: self.hist[f"{p}_us"].summary() for p in PHASES},
+                "stale_cycles": self.core.stale_cycles,
+                "exit_code": self.exit_code,
+                "realtime": self.realtime,
+                "rows_dropped": self.rows.dropped,
+                "messages_dropped": self.out.dropped,
+                "interface_restarts": c["interface_restarts"],
+                "faults": list(self.core.machine.faults),
+                "interface": {k[6:]: v for k, v in c.items() if k.startswith("iface_")},
+            }
+        )
+        return out
+
+    def _close_bus(self) -> None:
+        if self.link is not None:
+            self.link.close()
+            self.link = None  # type: ignore[assignment]
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="exoctld", description="exoctl control daemon (1 kHz, CAN, SHESO + ASMC).")
+    ap.add_argument(
+        "--config",
+        action="append",
+        help="config file (default: $EXOCTL_CONFIG or config/exo.toml); repeat to layer "
+        "overrides on top (e.g. --config config/exo.toml --config config/site.toml)",
+    )
+    ap.add_argument("--autostart", action="store_true", help="start walking once the motors answer")
+    ap.add_argument("--duration", type=float, help="stop safely after this many seconds of loop time")
+    ap.add_argument("--log-dir", help="MCAP folder (default: [telemetry] log_dir)")
+    ap.add_argument("--mcap", help="record to exactly this MCAP file")
+    ap.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (MCAP only)")
+    ap.add_argument("--no-mcap", action="store_true", help="no MCAP record")
+    ap.add_argument("--stats", help="write the loop's final timing statistics to this JSON file")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    ap.add_argument("--version", action="version", version=f"exoctld {__version__}")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="exoctld: %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    paths = [Path(p) for p in args.config] if args.config else [default_config_path()]
+    try:
+        cfg = load_config(paths)
+    except ConfigError as exc:
+        print(f"exoctld: {exc}", file=sys.stderr)
+        return 2
+    if cfg.remote.enabled and cfg.telemetry.zenoh and not args.no_zenoh:
+        from exoctl.remote.access import daemon_settings  # the certificates, before any motor moves
+
+        try:
+            daemon_settings(cfg)
+        except ExoError as exc:
+            print(f"exoctld: {exc}", file=sys.stderr)
+            return 2
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print("exoctld: --duration must be a positive number of seconds", file=sys.stderr)
+        return 2
+    tel = cfg.telemetry
+    cfg = replace(
+        cfg, telemetry=replace(tel, mcap=tel.mcap and not args.no_mcap, zenoh=tel.zenoh and not args.no_zenoh)
+    )
+    gc.set_threshold(50_000, 50, 100)  # rare collections: the loop allocates no cycles
+    daemon = LoopProcess(cfg, args)
+
+    def on_term(signum: int, frame: Any) -> None:
+        daemon.shutdown_by = daemon.shutdown_by or signal.Signals(signum).name
+
+    def on_hup(signum: int, frame: Any) -> None:
+        daemon.reload_pending = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)
+    signal.signal(signal.SIGHUP, on_hup)
+    try:
+        return daemon.run()
+    except BusError as exc:
+        print(f"exoctld: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"exoctld: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

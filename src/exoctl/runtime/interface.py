@@ -1,0 +1,623 @@
+"""exoctld's interface process: everything the loop must not wait for.
+
+Started by the loop process (`python -m exoctl.runtime.interface --fd N ...`) on the shared
+memory of ipc.py, it:
+  - reads the cycle rows and turns them into exoctl.Cycle JSON for Zenoh (decimated)
+    and the MCAP record (every cycle);
+  - logs the loop's events (stderr, MCAP, Zenoh) and keeps its state;
+  - serves the Zenoh queryables: status (from a snapshot rebuilt a few times a second
+    and on every change, never per query), params (get; set: checked here, one at a
+    time, and applied by the loop all or nothing), commands; each client is bounded
+    (queries per second, then a "busy" answer), and so is what waits for the loop;
+  - on SIGHUP (or the loop's "reload"), reads the config files and hands the loop the
+    new live parameters.
+It ends when the loop says so (its MCAP then complete), or when the loop process is
+gone (it finishes the record first). It ignores SIGINT and SIGTERM: the loop decides
+when the session ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from exoctl import __version__
+from exoctl.config.params import LiveParams, ParamError, apply_changes
+from exoctl.config.settings import ExoConfig, load_config
+from exoctl.core.modes import Request
+from exoctl.core.spec import ConfigError
+from exoctl.record.mcaplog import ChannelSpec, McapLogger
+from exoctl.record.records import (
+    CYCLE_SCHEMA,
+    JOINT_STATES_SCHEMA,
+    LOG_SCHEMA,
+    PARAMS_SCHEMA,
+    PHASES,
+    ROW_INDEX,
+    ROW_STRUCT,
+    STATUS_SCHEMA,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_JOINTS,
+    TOPIC_PARAMS,
+    TOPIC_STATUS,
+    cycle_json,
+    joint_states_json,
+    log_record,
+    row_tuple_to_dict,
+)
+from exoctl.runtime.ipc import H, Region, pack, unpack
+from exoctl.runtime.loop import Counters, Histogram
+from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
+
+log = logging.getLogger("exoctld")
+# How long the pump sleeps when the rings are empty. The rows wait in shared memory
+# (telemetry.ring_rows: 16 s at 1 kHz) and requests go to the loop from Zenoh's thread,
+# so this only delays answers; each pass costs a few syscalls, and where there is no vDSO
+# a clock read alone is one (16 µs in vcan-vm, measured).
+POLL_S = 0.005
+CHANNELS = {
+    TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", CYCLE_SCHEMA),
+    TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
+    TOPIC_EVENTS: ChannelSpec(TOPIC_EVENTS, "foxglove.Log", LOG_SCHEMA),
+    TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", STATUS_SCHEMA),
+    TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", PARAMS_SCHEMA),
+}
+RESTART_NEEDED = (
+    "bus",
+    "motors",
+    "loop",
+    "model",
+    "observer",
+    "controller",
+    "robot",
+    "motor_limits",
+    "sheso",
+    "eso",
+    "smc",
+    "telemetry",
+    "interface",
+    "stop",
+    "friction",
+    "remote",  # the ACL is built when the session opens: a revoked client stays out only after a restart
+)
+
+
+class TokenBucket:
+    __slots__ = ("rate", "burst", "tokens", "t")
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate, self.burst, self.tokens, self.t = rate, burst, float(burst), time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+@dataclass
+class Pending:
+    deadline: float
+    on_answer: Callable[[dict[str, Any]], None]
+
+
+class Interface:
+    def __init__(self, args: argparse.Namespace, cfg: ExoConfig, region: Region) -> None:
+        self.args = args
+        self.cfg = cfg
+        self.envelope = cfg.safety
+        self.region = region
+        self.header = region.header
+        self.counters = Counters(COUNTERS, region.counters())
+        self.hist = {name: Histogram(*region.histogram_buffers(i)) for i, name in enumerate(HISTOGRAMS)}
+        self._phase_hists = [self.hist[f"{p}_us"] for p in PHASES]  # filled here, from the rows
+        self.rows = region.rows()
+        self.out = region.out_ring()
+        self.inbox = region.in_ring()
+        self.generation = args.generation
+        self.hello: dict[str, Any] = {}
+        self.state: dict[str, Any] = {}
+        self.params: LiveParams = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
+        self._row: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
+        self._row_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
+        self._last_estimate: tuple[float, list[float]] = (-1e9, [0.0, 0.0])  # (when seen, the last valid one)
+        self.pending: dict[int, Pending] = {}
+        self._in_lock = threading.Lock()
+        self._next_id = (self.generation << 24) + 1
+        self._buckets: dict[str, TokenBucket] = {}
+        self._status_json = b"{}"
+        self._status_dirty = True
+        self._next_status = 0.0
+        self._setter_q: queue.Queue[tuple[str, Any, Any, str]] = queue.Queue(maxsize=cfg.interface.max_pending)
+        self._stop = False
+        self._bye: tuple[dict[str, Any], dict[str, Any]] | None = None
+        self.mcap = self._open_mcap() if not args.no_mcap else None
+        self.zenoh = None
+        if not args.no_zenoh:
+            from exoctl.runtime.zenoh_front import DaemonZenoh
+
+            try:
+                self.zenoh = DaemonZenoh(self, cfg)
+            except Exception as exc:  # no Zenoh: the record still runs
+                self.event("error", f"zenoh: {exc}; going on without it (MCAP only)")
+        self._setter = threading.Thread(target=self._set_worker, name="params", daemon=True)
+        self._setter.start()
+
+    def _open_mcap(self) -> McapLogger:
+        t = self.cfg.telemetry
+        path = self.args.mcap
+        if path and self.generation > 1:  # a restarted interface never overwrites its predecessor's record
+            p = Path(path)
+            path = str(p.with_name(f"{p.stem}-r{self.generation - 1}{p.suffix}"))
+        mcap = McapLogger(
+            self.args.log_dir or t.log_dir,
+            f"exoctld-{self.cfg.robot.name}",
+            CHANNELS,
+            chunk_kib=t.chunk_kib,
+            flush_s=t.flush_s,
+            rotate_mib=t.rotate_mib,
+            rotate_s=t.rotate_s,
+            queue_len=t.queue_len,
+            path=path,
+            metadata={
+                "robot": self.cfg.robot.name,
+                "config": self.cfg.path,
+                "version": __version__,
+                "period_us": str(self.cfg.loop.period_us),
+                "interface_generation": str(self.generation),
+            },
+        )
+        log.info("recording to %s", mcap.path)
+        return mcap
+
+    # -- the pump (main thread) ----------------------------------------------------------------
+    def run(self) -> int:
+        parent = self.args.parent
+        next_parent_check = 0.0
+        while not self._stop:
+            answers: list[tuple[Pending, dict[str, Any]]] = []
+            busy = self._pump_rows(512) + self._pump_messages(256, answers)
+            now = time.monotonic()
+            if answers:  # the status a client asks for next already shows what it did
+                self._publish_status(now)
+                for pending, body in answers:
+                    pending.on_answer(body)
+            self.header[H["interface_heartbeat_ns"]] = time.monotonic_ns()
+            if self._bye is not None:
+                break
+            if now >= next_parent_check:
+                next_parent_check = now + 0.2
+                if os.getppid() != parent:
+                    self.event("error", "the loop process is gone: closing the record")
+                    break
+            self._expire(now)
+            if self._status_dirty or now >= self._next_status:
+                self._publish_status(now)
+            if not busy:
+                time.sleep(POLL_S)
+        self.finish()
+        return 0
+
+    def _pump_rows(self, n: int) -> int:
+        mcap, z = self.mcap, self.zenoh
+        if mcap is not None and mcap.error is None:  # rows the writer has no room for wait in the ring
+            n = min(n, mcap.room // 2)
+        rows = self.rows.read(n)
+        if not rows:
+            return 0
+        decim = self.cfg.telemetry.decimation
+        live_ns = int(self.cfg.telemetry.live_within_ms * 1e6)
+        # A cycle this old is history: recorded in full, but a live feed that shows it now
+        # would show the past (an interface starved of CPU catches up faster without it).
+        stale_before_ns = time.time_ns() - live_ns if live_ns and z is not None else -1
+        unpack = ROW_STRUCT.unpack
+        seq_i, stamp_i, valid_i, tau_i = (ROW_INDEX[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
+        ph = ROW_INDEX["phase_us"]
+        phase_hists = tuple(enumerate(self._phase_hists, ph))
+        shed = 0
+        v: tuple[Any, ...] = ()
+        header, beat = self.header, H["interface_heartbeat_ns"]
+        for k, raw in enumerate(rows):
+            if not k % 64:  # alive while it catches up: a batch takes a second on a starved CPU
+                header[beat] = time.monotonic_ns()
+            v = unpack(raw)
+            for i, hist in phase_hists:
+                hist.add(v[i])
+            payload = cycle_json(v)
+            stamp = v[stamp_i]
+            if mcap is not None:
+                mcap.log(TOPIC_CYCLE, payload, stamp)
+                mcap.log(TOPIC_JOINTS, joint_states_json(v), stamp)
+            if z is not None and v[seq_i] % decim == 0:
+                if stamp >= stale_before_ns:
+                    z.publish("telemetry", payload)
+                else:
+                    shed += 1
+            if v[valid_i]:
+                self._last_estimate = (time.monotonic(), [v[tau_i], v[tau_i + 1]])
+        self._row = v
+        c = self.counters
+        c.iface_rows += len(rows)
+        if shed:
+            c.iface_shed += shed
+        if mcap is not None:
+            c.iface_mcap_written, c.iface_mcap_dropped = mcap.written, mcap.dropped
+        if z is not None:
+            c.iface_published, c.iface_publish_errors = z.published, z.publish_errors
+        return len(rows)
+
+    @property
+    def row(self) -> dict[str, Any] | None:
+        """The latest cycle as its payload's dict (decoded when asked: status, not every row)."""
+        v = self._row
+        seen, d = self._row_dict
+        if v is not seen:
+            d = None if v is None else row_tuple_to_dict(v)
+            self._row_dict = (v, d)
+        return d
+
+    def _pump_messages(self, n: int, answers: list[tuple[Pending, dict[str, Any]]] | None = None) -> int:
+        done = 0
+        for _ in range(n):
+            data = self.out.get()
+            if data is None:
+                break
+            done += 1
+            try:
+                msg = unpack(data)
+            except Exception as exc:
+                log.error("dropped a malformed message from the loop: %s", exc)
+                continue
+            kind = msg[0]
+            if kind == "event":
+                _, stamp, level, text = msg
+                self.event(level, text, stamp)
+            elif kind == "answer":
+                _, rid, body = msg
+                p = self.pending.pop(rid, None)
+                if p is not None:
+                    if answers is None:
+                        p.on_answer(body)
+                    else:
+                        answers.append((p, body))
+            elif kind == "state":
+                _, state, params = msg
+                self.state = state
+                if params is not None:
+                    self.params = params
+                self._status_dirty = True
+            elif kind == "hello":
+                self.hello = msg[1]
+                self._status_dirty = True
+            elif kind == "reload":
+                self.reload(msg[1])
+            elif kind == "bye":
+                self._bye = (msg[1], msg[2])
+                self.state = msg[2]
+        return done
+
+    def _expire(self, now: float) -> None:
+        if not self.pending:
+            return
+        late = [rid for rid, p in self.pending.items() if p.deadline < now]
+        for rid in late:
+            p = self.pending.pop(rid, None)
+            if p is not None:
+                p.on_answer({"ok": False, "error": "the control loop did not answer in time"})
+
+    def finish(self) -> None:
+        """What the loop wrote is all recorded; the record gets its summary."""
+        quiet = 0
+        while quiet < 50:  # the last rows (a weakly ordered CPU may show them a moment later)
+            if self._pump_rows(100_000):
+                quiet = 0
+                continue
+            if self.rows.backlog <= 0:
+                break
+            writing = self.mcap is not None and self.mcap.room <= 2 and self.mcap.error is None
+            quiet += not writing  # a writer still busy with the last rows is not quiet
+            time.sleep(0.002)
+        self._pump_messages(100_000)
+        self._publish_status(time.monotonic(), final=True)
+        for p in list(self.pending.values()):
+            p.on_answer({"ok": False, "error": "exoctld is shutting down"})
+        self.pending.clear()
+        if self.zenoh is not None:
+            self.zenoh.close()
+        if self.mcap is not None:
+            self.mcap.close()
+
+    # -- events and status -----------------------------------------------------------------------
+    def event(self, level: str, message: str, stamp_ns: int | None = None) -> None:
+        stamp = stamp_ns or time.time_ns()
+        getattr(log, level if level != "fatal" else "critical")("%s", message)
+        payload = json.dumps(log_record(stamp, level, message)).encode()
+        if self.mcap is not None:
+            self.mcap.log(TOPIC_EVENTS, payload, stamp)
+        if self.zenoh is not None:
+            self.zenoh.publish("event", payload)
+
+    def _publish_status(self, now: float, final: bool = False) -> None:
+        self._status_dirty = False
+        self._next_status = now + 1.0 / self.cfg.telemetry.status_hz
+        st = self.status(final)
+        payload = json.dumps(st).encode()
+        self._status_json = payload
+        if self.mcap is not None:
+            self.mcap.log(TOPIC_STATUS, payload, st["stamp_ns"])
+        if self.zenoh is not None:
+            self.zenoh.publish("status", payload)
+
+    @property
+    def status_json(self) -> bytes:
+        return self._status_json
+
+    def loop_summary(self) -> dict[str, Any]:
+        c = self.counters.as_dict()
+        return {
+            "cycles": c["cycles"],
+            "overruns": c["overruns"],
+            "skipped": c["skipped"],
+            "late_starts": c["late_starts"],
+            "period_us": float(self.cfg.loop.period_us),
+            "lateness_us": self.hist["lateness_us"].summary(),
+            "work_us": self.hist["work_us"].summary(),
+            "phase_us": {p: self.hist[f"{p}_us"].summary() for p in PHASES},
+            "stale_cycles": c["stale_cycles"],
+            "rows_dropped": self.rows.dropped,
+            "messages_dropped": self.out.dropped,
+            "interface_restarts": c["interface_restarts"],
+        }
+
+    def status(self, final: bool = False) -> dict[str, Any]:
+        st = self.state
+        row = self.row or {}
+        motors: dict[str, Any] = {}
+        for j, (joint, m) in enumerate(self.hello.get("motors", {}).items()):
+            drv = st.get("drivers", {}).get(joint, {})
+            motors[joint] = {
+                "id": m["id"],
+                "model": m["model"],
+                "position_rad": row.get("q_rad", [None, None])[j],
+                "velocity_radps": row.get("dq_radps", [None, None])[j],
+                "torque_nm": row.get("tau_acted_nm", [None, None])[j],
+                "temperature_c": row.get("temperature_c", [None, None])[j],
+                "error": row.get("driver_error", [0, 0])[j],
+                "feedback_age_ms": row.get("feedback_age_ms", [None, None])[j],
+                "motor_mode": drv.get("motor_mode"),
+                "not_ready": drv.get("why") or None,
+            }
+        note = st.get("note", "")
+        if st.get("stop_phase") == "hold":
+            seen, est = self._last_estimate
+            note = (
+                f"holding: patient torque {max(abs(est[0]), abs(est[1])):.1f} N·m"
+                if time.monotonic() - seen < 0.5
+                else "holding: waiting for a valid torque estimate"
+            )
+        c = self.counters.as_dict()
+        z = self.zenoh
+        return {
+            "v": 2,
+            "stamp_ns": time.time_ns(),
+            "robot": self.cfg.robot.name,
+            "mode": st.get("mode", "idle"),
+            "walking": st.get("walking", False),
+            "stop_phase": st.get("stop_phase"),
+            "note": note,
+            "t_s": row.get("t_s", 0.0),
+            "fault": st.get("fault"),
+            "faults": st.get("faults", []),
+            "loop": self.loop_summary(),
+            "realtime": self.hello.get("realtime", {}),
+            "motors": motors,
+            "params": st.get("params", self.params.as_dict()),
+            "bus": self.hello.get("bus", ""),
+            "bus_stats": {k[4:]: c[k] for k in c if k.startswith("bus_")},
+            "telemetry": {
+                "published": c["iface_published"],
+                "publish_errors": c["iface_publish_errors"],
+                "dropped": self.rows.dropped + (self.mcap.dropped if self.mcap else 0),
+                "mcap": self.mcap.stats() if self.mcap else None,
+                "queries": z.queries if z else 0,
+                "busy": z.busy if z else 0,
+                "behind_rows": self.rows.backlog,  # cycles the interface has yet to record
+                "shed": c["iface_shed"],  # recorded but not published: too late to be live
+            },
+            "interface": {"pid": os.getpid(), "generation": self.generation, "restarts": c["interface_restarts"]},
+            "uptime_s": (time.time_ns() - self.hello.get("started_ns", time.time_ns())) * 1e-9,
+            "final": final,
+        }
+
+    # -- requests ------------------------------------------------------------------------------------
+    def admit(self, client: str) -> bool:
+        """A query from this client may be served now (its token bucket has one)."""
+        b = self._buckets.get(client)
+        if b is None:
+            if len(self._buckets) > 1000:
+                self._buckets.clear()
+            b = self._buckets[client] = TokenBucket(self.cfg.interface.client_rate_hz, self.cfg.interface.client_burst)
+        return b.take()
+
+    def forward(self, kind: str, payload: Any, by: str, on_answer: Callable[[dict[str, Any]], None]) -> str | None:
+        """Hand a request to the loop; on_answer gets its answer (on the pump thread). A
+        reason is returned instead when it cannot be taken now (busy)."""
+        with self._in_lock:
+            if len(self.pending) >= self.cfg.interface.max_pending and kind != "estop":
+                return f"busy: {len(self.pending)} requests are waiting for the control loop"
+            rid = self._next_id
+            self._next_id += 1
+            self.pending[rid] = Pending(time.monotonic() + self.cfg.interface.answer_timeout_s, on_answer)
+            if not self.inbox.put(pack(Request(kind, payload, by, rid))):
+                del self.pending[rid]
+                return "busy: the control loop's request queue is full"
+        return None
+
+    def submit_set(self, changes: Any, by: str, reply: Callable[[dict[str, Any]], None]) -> str | None:
+        try:
+            self._setter_q.put_nowait(("set", changes, reply, by))
+        except queue.Full:
+            return "busy: parameter changes are queued; retry in a moment"
+        return None
+
+    def reload(self, by: str) -> None:
+        try:
+            self._setter_q.put_nowait(("reload", None, None, by))
+        except queue.Full:
+            self.event("warning", "reload refused: parameter changes are queued; send SIGHUP again")
+
+    def _set_worker(self) -> None:
+        """Parameter sets and reloads, one at a time: each is checked against the
+        parameters the previous one left, so none is lost between two."""
+        while True:
+            kind, changes, reply, by = self._setter_q.get()
+            if kind == "reload":
+                self._reload(by)
+                continue
+            try:
+                new = apply_changes(self.params, changes, self.envelope)
+            except ParamError as exc:
+                self.counters.iface_refused += 1
+                reply({"ok": False, "error": str(exc)})
+                continue
+            self._apply(new, by, reply)
+
+    def _apply(
+        self,
+        new: LiveParams,
+        by: str,
+        reply: Callable[[dict[str, Any]], None] | None,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        done = threading.Event()
+        result: dict[str, Any] = {}
+
+        def on_answer(body: dict[str, Any]) -> None:
+            result.update(body)
+            if body.get("ok"):
+                self.params = new
+                record = {
+                    "v": 1,
+                    "stamp_ns": time.time_ns(),
+                    "by": by,
+                    "changed": body.get("changed", {}),
+                    "params": body.get("params", new.as_dict()),
+                }
+                if self.mcap is not None:
+                    self.mcap.log(TOPIC_PARAMS, json.dumps(record).encode(), record["stamp_ns"])
+                if self.zenoh is not None:
+                    self.zenoh.publish("params", json.dumps(record).encode())
+            done.set()
+
+        busy = self.forward("set", new, by, on_answer)
+        if busy:
+            if reply:
+                reply({"ok": False, "busy": True, "error": busy})
+            return
+        done.wait(self.cfg.interface.answer_timeout_s + 1.0)
+        if reply:
+            reply({**result, **(extra or {})} if result else {"ok": False, "error": "the control loop did not answer"})
+
+    def _reload(self, by: str) -> None:
+        try:
+            fresh = load_config(list(self.cfg.paths) or self.cfg.path)
+        except ConfigError as exc:
+            self.event("error", f"reload refused, parameters unchanged: {exc}")
+            return
+        needs = [name for name in RESTART_NEEDED if getattr(fresh, name) != getattr(self.cfg, name)]
+        if needs:
+            self.event("warning", f"reload: {', '.join(needs)} changed; those need a restart")
+        self.envelope = fresh.safety
+        live = LiveParams.from_config(fresh, mode=self.params.mode)
+
+        def done(body: dict[str, Any]) -> None:
+            if body.get("ok"):
+                self.event(
+                    "info", f"parameters reloaded from {self.cfg.path} ({by}): {body.get('changed') or 'no change'}"
+                )
+
+        self._apply(live, f"{by} (reload)", done)
+
+
+def keep_off_loop_cpus(share: bool = False) -> None:
+    """Normal scheduling (SCHED_RESET_ON_FORK gave it already), on every CPU but the
+    ones the loop was pinned to (this process inherited that pinning), if any remain;
+    with `share`, on every CPU."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        every = set(range(os.cpu_count() or 1))
+        loop_cpus = os.sched_getaffinity(0)
+        others = every - loop_cpus if loop_cpus != every and not share else every
+        os.sched_setaffinity(0, others or every)
+    except (OSError, AttributeError):
+        pass
+
+
+def take_precedence(nice: int) -> None:
+    """This process's nice value (the CFS weight of nice -10 is ~9x that of nice 0): measured
+    on a loaded host, the interface shared its CPU with the emulator and the clients, and
+    status and sets went unanswered for seconds."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError as exc:
+        log.warning("interface: nice %d refused (%s): it shares the CPU equally with ordinary programs", nice, exc)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="exoctld-interface", description="exoctld's interface process (started by exoctld)"
+    )
+    ap.add_argument("--fd", type=int, required=True, help="the loop's shared memory")
+    ap.add_argument("--parent", type=int, required=True, help="the loop process's pid")
+    ap.add_argument("--generation", type=int, default=1)
+    ap.add_argument("--config", action="append", required=True)
+    ap.add_argument("--mcap")
+    ap.add_argument("--log-dir")
+    ap.add_argument("--no-mcap", action="store_true")
+    ap.add_argument("--no-zenoh", action="store_true")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="exoctld: %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the loop process decides when the session ends
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    keep_off_loop_cpus()
+    try:
+        cfg = load_config([Path(p) for p in args.config])
+        region = Region.attach(args.fd)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"exoctld-interface: {exc}", file=sys.stderr)
+        return 2
+    if cfg.interface.share_loop_cpu:
+        keep_off_loop_cpus(share=True)
+    take_precedence(cfg.interface.nice)
+    region.header[H["interface_pid"]] = os.getpid()
+    iface = Interface(args, cfg, region)
+    signal.signal(signal.SIGHUP, lambda *_: iface.reload("SIGHUP"))
+    return iface.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""What exoctld's loop process and its interface process share: the names of the
+counters and histograms in their shared memory, and its layout."""
+
+from __future__ import annotations
+
+from exoctl.config.settings import ExoConfig
+from exoctl.record.records import PHASES, ROW_BYTES
+from exoctl.runtime.ipc import Layout
+from exoctl.runtime.loop import HIST_BUCKETS, LOOP_COUNTERS
+
+# The loop's counters, then the interface's own (each side writes only its own).
+COUNTERS = LOOP_COUNTERS + (
+    "stale_cycles",
+    "requests",
+    "bus_sent",
+    "bus_received",
+    "bus_echoes_dropped",
+    "bus_undecodable",
+    "bus_send_errors",
+    "replies",
+    "interface_restarts",
+    "iface_rows",
+    "iface_published",
+    "iface_publish_errors",
+    "iface_mcap_written",
+    "iface_mcap_dropped",
+    "iface_queries",
+    "iface_busy",
+    "iface_refused",
+    "iface_shed",
+)
+HISTOGRAMS = ("lateness_us", "work_us") + tuple(f"{p}_us" for p in PHASES)
+
+
+def shared_layout(cfg: ExoConfig) -> Layout:
+    return Layout(
+        counters_n=len(COUNTERS),
+        hist_n=len(HISTOGRAMS),
+        hist_buckets=HIST_BUCKETS,
+        row_bytes=ROW_BYTES,
+        row_slots=cfg.telemetry.ring_rows,
+        out_bytes=1 << 20,
+        in_bytes=1 << 18,
+    )

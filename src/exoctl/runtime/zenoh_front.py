@@ -1,0 +1,252 @@
+"""The daemon's Zenoh front, in its interface process: publishers and queryables.
+
+Callbacks run on Zenoh's threads; none waits for the loop (see DaemonZenoh).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import zenoh
+
+from exoctl.config.params import KEYS, MAX_SET_BYTES
+from exoctl.config.settings import ExoConfig
+from exoctl.remote.access import daemon_settings, identity_of, refusal
+from exoctl.remote.zenoh_link import COMMANDS, keys, listen_endpoints, make_config, open_session
+
+log = logging.getLogger("exoctl.zenoh")
+
+Reply = Callable[[dict[str, Any]], None]
+
+
+class Host(Protocol):
+    """What the front needs of the interface process that serves it."""
+
+    cfg: ExoConfig
+    counters: Any
+    params: Any
+
+    @property
+    def status_json(self) -> bytes: ...
+
+    def admit(self, client: str) -> bool: ...
+
+    def submit_set(self, changes: dict[str, Any], who: str, reply: Reply) -> str | None: ...
+
+    def forward(self, cmd: str, arg: Any, who: str, reply: Reply) -> str | None: ...
+
+
+class DaemonZenoh:
+    """Publishers and queryables of one daemon, served by its interface process.
+
+    Callbacks run on Zenoh's threads; none waits for the loop: reads come from the
+    interface's snapshot, requests are handed over and answered when the loop's answer
+    comes back (on another thread). Each client (the tag a Client attaches to its
+    queries) is bounded; an e-stop is never refused as busy.
+    """
+
+    def __init__(self, iface: Host, cfg: ExoConfig) -> None:
+        self.iface = iface
+        self.robot = cfg.robot.name
+        self.k = keys(cfg.robot.name)
+        zcfg_path = cfg.resolve(cfg.telemetry.zenoh_config)
+        listen = listen_endpoints(zcfg_path)
+        self.roles: dict[str, str] = {}
+        zcfg = make_config(zcfg_path)
+        if cfg.remote.enabled:
+            inserts, self.roles = daemon_settings(cfg)
+            listen = (listen if cfg.remote.local else []) + list(cfg.remote.listen)
+            inserts["listen/endpoints"] = json.dumps(listen)
+            for path, value in inserts.items():
+                zcfg.insert_json5(path, value)
+        self.session = open_session(zcfg)
+        js = zenoh.Encoding.APPLICATION_JSON
+        self.pub = {
+            name: self.session.declare_publisher(
+                self.k[name], encoding=js, congestion_control=zenoh.CongestionControl.DROP
+            )
+            for name in ("telemetry", "status", "events")
+        }
+        self.published = self.publish_errors = self.queries = self.busy = 0
+        self.queryables = [
+            self.session.declare_queryable(self.k["params"], self._on_params),
+            self.session.declare_queryable(self.k["status"], self._on_status),
+        ]
+        for c in COMMANDS:
+            self.queryables.append(self.session.declare_queryable(f"{self.k['cmd']}/{c}", self._cmd_handler(c)))
+        if cfg.remote.enabled:  # each certificate speaks under its own name (the ACL sees to it)
+            base = f"exo/{self.robot}/as/*"
+            self.queryables += [
+                self.session.declare_queryable(f"{base}/params", self._on_params),
+                self.session.declare_queryable(f"{base}/status", self._on_status),
+            ]
+            for c in COMMANDS:
+                self.queryables.append(self.session.declare_queryable(f"{base}/cmd/{c}", self._cmd_handler(c)))
+        log.info(
+            "zenoh: %s/** (listening on %s)%s",
+            f"exo/{cfg.robot.name}",
+            ", ".join(listen),
+            f"; remote: mTLS, {len(self.roles)} certificates in roles.toml" if cfg.remote.enabled else "",
+        )
+
+    def _cmd_handler(self, cmd: str) -> Callable[[Any], None]:
+        return lambda query: self._on_cmd(query, cmd)
+
+    def publish(self, kind: str, payload: bytes) -> None:
+        try:
+            self.pub["events" if kind in ("event", "params") else kind].put(payload)
+            self.published += 1
+        except Exception as exc:  # a network hiccup must not stop the record
+            self.publish_errors += 1
+            if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
+                log.warning("publish failed (%d so far): %s", self.publish_errors, exc)
+
+    @staticmethod
+    def _reply(query: Any, obj: dict[str, Any] | bytes) -> None:
+        try:
+            payload = obj if isinstance(obj, bytes) else json.dumps(obj)
+            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:
+            log.warning("zenoh reply failed: %s", exc)
+        finally:
+            try:
+                query.drop()
+            except Exception:
+                pass
+
+    @staticmethod
+    def client_of(query: Any) -> str:
+        """The tag the client attached (its session id), else 'anonymous'."""
+        try:
+            att = query.attachment
+            tag = att.to_bytes().decode("utf-8", "replace") if att is not None else ""
+        except Exception:
+            tag = ""
+        return tag[:64] or "anonymous"
+
+    def _admit(self, query: Any, client: str) -> bool:
+        self.queries += 1
+        self.iface.counters.iface_queries += 1
+        if self.iface.admit(client):
+            return True
+        self._busy(
+            query,
+            f"busy: client {client} is over {self.iface.cfg.interface.client_rate_hz:g} queries/s; retry in a moment",
+        )
+        return False
+
+    def _busy(self, query: Any, why: str) -> None:
+        self.busy += 1
+        self.iface.counters.iface_busy += 1
+        self._reply(query, {"ok": False, "busy": True, "error": why})
+
+    def identity(self, query: Any) -> tuple[str, str] | None:
+        """(CN, role) of a query on a remote identity's key, else None (a local tool)."""
+        name = identity_of(str(query.key_expr), self.robot)
+        if name is None:
+            return None
+        return name, self.roles.get(name, "none")
+
+    def _denied(self, query: Any, action: str) -> bool:
+        """Refuse (one line, nothing done) what the sender's role may not do."""
+        ident = self.identity(query)
+        if ident is None:
+            return False
+        why = refusal(ident[1], ident[0], action)
+        if why is None:
+            return False
+        self.iface.counters.iface_refused += 1
+        self._reply(query, {"ok": False, "denied": True, "error": why})
+        return True
+
+    def _client(self, query: Any) -> str:
+        ident = self.identity(query)
+        return f"cert:{ident[0]}" if ident else self.client_of(query)
+
+    def _who(self, client: str, stated: Any = None, query: Any = None) -> str:
+        ident = self.identity(query) if query is not None else None
+        if ident is not None:  # the certificate's name and role, never what the client typed
+            return f"{ident[0]} ({ident[1]})"
+        name = stated if isinstance(stated, str) and 0 < len(stated) <= 100 else None
+        return " ".join(x for x in (name, f"[{client}]" if client != "anonymous" else None) if x) or "zenoh"
+
+    def _body(self, query: Any) -> tuple[dict[str, Any] | None, str | None]:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        if not payload:
+            return {}, None
+        if len(payload) > MAX_SET_BYTES:
+            return None, f"payload of {len(payload)} bytes refused (at most {MAX_SET_BYTES})"
+        try:
+            body = json.loads(payload)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            return None, f"malformed JSON: {exc}"
+        if not isinstance(body, dict):
+            return None, "expected a JSON object"
+        return body, None
+
+    def _on_status(self, query: Any) -> None:
+        if self._admit(query, self._client(query)) and not self._denied(query, "status"):
+            self._reply(query, self.iface.status_json)
+
+    def _on_params(self, query: Any) -> None:
+        client = self._client(query)
+        if not self._admit(query, client):
+            return
+        body, error = self._body(query)
+        if error is not None or body is None:
+            return self._reply(query, {"ok": False, "error": error})
+        if self._denied(query, "set" if body else "get"):
+            return
+        if not body:
+            key = query.parameters.get("key") if query.parameters is not None else None
+            params = self.iface.params.as_dict()
+            if key:
+                if key not in params:
+                    return self._reply(
+                        query, {"ok": False, "error": f"{key}: unknown parameter (known: {', '.join(KEYS)})"}
+                    )
+                return self._reply(query, {"ok": True, "params": {key: params[key]}})
+            return self._reply(query, {"ok": True, "params": params})
+        if not isinstance(body.get("set"), dict) or set(body) - {"set", "by"}:
+            return self._reply(query, {"ok": False, "error": 'expected {"set": {key: value, ...}, "by": "who"}'})
+        busy = self.iface.submit_set(
+            body["set"], self._who(client, body.get("by"), query), lambda r: self._reply(query, r)
+        )
+        if busy:
+            self._busy(query, busy)
+
+    def _on_cmd(self, query: Any, cmd: str) -> None:
+        client = self._client(query)
+        if cmd != "estop" and not self._admit(query, client):
+            return
+        if self._denied(query, cmd):
+            return
+        body, error = self._body(query)
+        if error is not None or body is None:
+            return self._reply(query, {"ok": False, "error": error})
+        arg: Any = None
+        if cmd == "start":
+            arg = body.get("mode")
+            if arg is not None and arg not in ("active", "passive"):
+                return self._reply(query, {"ok": False, "error": f"mode: must be active or passive, got {arg!r}"})
+        elif cmd == "stop" and body.get("release"):
+            arg = {"release": True}
+        busy = self.iface.forward(cmd, arg, self._who(client, body.get("by"), query), lambda r: self._reply(query, r))
+        if busy:
+            self._busy(query, busy)
+
+    def close(self) -> None:
+        for q in self.queryables:
+            try:
+                q.undeclare()
+            except Exception:
+                pass
+        for p in self.pub.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        self.session.close()

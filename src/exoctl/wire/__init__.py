@@ -1,0 +1,1 @@
+"""The CAN side: the MIT-mode codec, the DBC, the bus and the motor channels."""

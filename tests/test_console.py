@@ -1,0 +1,162 @@
+"""The therapist's console in a real browser (Debian's chromium, driven by Playwright)
+against the real daemon and emulator on this host's bus."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIG, exe
+
+from exoctl.record.mcaplog import read_messages
+
+CHROMIUM = "/usr/bin/chromium"
+_install_lock = threading.Lock()
+
+
+def chromium() -> str:
+    """The system browser; installed with apt-get here when it is missing and we may."""
+    with _install_lock:
+        if not os.path.exists(CHROMIUM) and os.geteuid() == 0 and shutil.which("apt-get"):
+            for cmd in (["apt-get", "update", "-qq"], ["apt-get", "install", "-y", "-qq", "chromium"]):
+                subprocess.run(
+                    cmd, capture_output=True, timeout=900, env=dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+                )
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"no {CHROMIUM} (apt-get install chromium) and it could not be installed here")
+    return CHROMIUM
+
+
+@pytest.fixture
+def page():
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (pip install playwright) is missing")
+    path = chromium()
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=path, headless=True, args=["--no-sandbox"])
+        pg = browser.new_page(viewport={"width": 1400, "height": 900})
+        yield pg
+        browser.close()
+
+
+class ConsoleProc:
+    def __init__(self, rig) -> None:
+        self.p = subprocess.Popen(
+            [exe("exoctl"), "--config", str(CONFIG), "console", "--connect", rig.endpoint, "--port", "0"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=rig.bus.child_env(),
+        )
+        rig.extra_procs.append(self.p)
+        line = self.p.stdout.readline()
+        m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
+        assert m, (line, self.p.stderr.read() if self.p.poll() is not None else "")
+        self.url = m.group(0)
+
+
+def wait_for(page, selector: str, timeout_ms: int) -> None:
+    """Wait for a selector; on timeout, fail with what the page showed (reply, fault, events)."""
+    try:
+        page.wait_for_selector(selector, timeout=timeout_ms)
+    except Exception as e:  # playwright's TimeoutError
+        shown = page.evaluate(
+            "() => ({mode: document.getElementById('mode').dataset.mode,"
+            " link: document.getElementById('link').dataset.state,"
+            " reply: document.getElementById('reply').textContent,"
+            " fault: document.getElementById('fault').textContent,"
+            " events: [...document.querySelectorAll('#events li')].slice(0, 8).map((li) => li.textContent)})"
+        )
+        raise AssertionError(f"{selector} not shown in {timeout_ms} ms; the page showed {shown}") from e
+
+
+def series(page, name: str) -> list:
+    return page.evaluate(f"() => data.{name}.map((s) => s.slice())")
+
+
+@pytest.mark.slow
+def test_the_console_walks_stops_refuses_and_survives_the_daemon(rig, page, tmp_path: Path) -> None:
+    rig.require_steady_loop()
+    # The console and its page first, the daemon after them: the page's first load (a fresh
+    # machine's first chromium, first imports) costs no time of the patient's clock below.
+    console = ConsoleProc(rig)
+    page.goto(console.url)
+    wait_for(page, '#link[data-state="unreachable"]', 30000)
+    # The patient pushes from 8 s of the session on (motor mode at the handshake): earlier, an
+    # idle (damped) leg could be pushed onto its end stop before the page and its click.
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 8.0}')
+    daemon = rig.start_daemon()
+    wait_for(page, '#link[data-state="live"]', 6000)
+    wait_for(page, '#mode[data-mode="idle"]', 2000)
+
+    page.click("#start-active")
+    wait_for(page, '#mode[data-mode="active"]', 15000)
+    assert page.inner_text("#mode").strip().lower() == "active"
+    time.sleep(4.0)  # into the gait
+    hip0, knee0, t0 = series(page, "hip"), series(page, "knee"), page.evaluate("() => data.t.slice()")
+    time.sleep(2.0)
+    hip1, knee1, t1 = series(page, "hip"), series(page, "knee"), page.evaluate("() => data.t.slice()")
+    # ~60 points a second (10 s kept): a slowed host's interface sheds some (CI: 285 in 6.4 s)
+    assert t1[-1] - t0[-1] > 1.5 and t1[-1] - t1[0] > 3.0 and len(t1) > 25 * (t1[-1] - t1[0]), (len(t1), t1[0], t1[-1])
+    for before, after in ((hip0, hip1), (knee0, knee1)):
+        q_then, q_now = np.array(before[2][-30:], float), np.array(after[2][-30:], float)
+        assert np.ptp(np.concatenate([q_then, q_now])) > 0.02  # the measured trace moves
+        assert abs(float(np.mean(q_now) - np.mean(q_then))) > 1e-3 or np.ptp(q_now) > 0.02
+
+    with rig.client() as c:
+        before = c.params()["params"]
+        page.fill('tr[data-key="admittance.kd"] input[data-j="0"]', "-5")
+        page.click("#apply")
+        page.wait_for_function("() => document.getElementById('param-error').textContent.length > 0", timeout=5000)
+        err = page.inner_text("#param-error")
+        assert err.startswith("refused, nothing changed") and "admittance.kd" in err, err
+        assert page.get_attribute('tr[data-key="admittance.kd"]', "class") == "refused"
+        assert c.params()["params"] == before
+        page.fill('tr[data-key="admittance.kd"] input[data-j="0"]', "90")
+        page.click("#apply")
+        page.wait_for_function("() => document.getElementById('reply').textContent.includes('applied')", timeout=5000)
+        assert c.params()["params"]["admittance.kd"][0] == 90.0
+        page.wait_for_function(
+            "() => document.querySelector('tr[data-key=\"admittance.kd\"] input[data-j=\"0\"]').value === '90'",
+            timeout=5000,
+        )
+        time.sleep(2.0)
+        shot = tmp_path / "console-walking.png"
+        page.screenshot(path=str(shot), full_page=True)
+        assert shot.stat().st_size > 20_000
+        if os.environ.get("EXOCTL_SCREENSHOT_DIR"):  # docs/stop_figures.py's way: refresh the README's copy
+            shutil.copy(shot, Path(os.environ["EXOCTL_SCREENSHOT_DIR"]) / "console.png")
+
+        page.click("#estop")
+        wait_for(page, '#mode[data-mode="estop"]', 3000)
+        pressed_ns = int(page.evaluate("() => window.estopPressedMs") * 1e6)
+        assert c.status()["mode"] == "estop"
+        assert "E-STOP" in page.inner_text("#fault")
+
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait_exit(30) == 0
+    wait_for(page, '#link[data-state="unreachable"]', 5000)
+    assert "UNREACHABLE" in page.inner_text("#link")
+    events = [m for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    stopped = next(e for e in events if "→ estop" in e["message"])
+    took_ms = (stopped["timestamp"]["sec"] * 10**9 + stopped["timestamp"]["nsec"] - pressed_ns) * 1e-6
+    assert 0 < took_ms < 200, f"e-stop {took_ms:.0f} ms after the press"  # press → the loop's transition
+    rows = [m for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})]
+    est = [r for r in rows if r["mode"] == "estop"]
+    # torque off from the first e-stop cycle: t_ff is the zero code, which the drivers decode as
+    # -0.0044 N·m (12 bits over ±18 N·m have no exact zero)
+    assert est and max(abs(x) for r in est for x in r["tau_sent_nm"]) < 0.005, [r["tau_sent_nm"] for r in est[:3]]
+
+    rig.mcap = tmp_path / "second.mcap"
+    rig.start_daemon(notify=False)  # the first one's notify socket is still the rig's
+    wait_for(page, '#link[data-state="live"]', 20000)
+    wait_for(page, '#mode[data-mode="idle"]', 10000)
+    console.p.send_signal(signal.SIGTERM)
+    assert console.p.wait(10) == 0

@@ -1,0 +1,152 @@
+"""Drivers that restart, with the real processes: the daemon never walks on a limp
+motor, no gain winds up while no torque acts, and a reset brings the drivers back."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from busutil import Client as CanClient
+
+from exoctl.record.mcaplog import read_messages
+from exoctl.record.score import load_session
+from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, TorqueEncoder
+
+pytestmark = pytest.mark.slow
+
+
+def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    st: dict = {}
+    while time.monotonic() < deadline:
+        st = c.status() or {}
+        if st.get("mode") == mode:
+            return st
+        time.sleep(0.1)
+    raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('fault')})")
+
+
+def test_the_emulator_restarted_while_walking_faults_then_reset_and_start_walk_again(rig) -> None:
+    rig.require_steady_loop()
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+        time.sleep(3.0)
+        sim.kill()
+        st = wait_mode(c, "fault", 10)
+        assert "feedback timeout" in st["fault"]["cause"]
+        rig.start_motorsim("patient.scenario=none")  # back in its power-on state: not in motor mode
+        time.sleep(1.0)
+        r = c.command("start")
+        assert not r["ok"] and "reset first" in r["error"]
+        r = c.command("reset", {"by": "test"})
+        assert r["ok"] and r["mode"] == "idle" and r.get("note") == "motor mode entered", r
+        st = c.status()
+        assert all(m["motor_mode"] for m in st["motors"].values()), st["motors"]
+        assert c.command("start")["ok"]
+        wait_mode(c, "active")
+        t_walk = time.time_ns()
+        time.sleep(6.0)
+        assert c.status()["fault"] is None
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    s = load_session([rig.mcap])
+    w = s.walking & (s.stamp_ns > t_walk + int(4e9))  # past the blend of the new start
+    err = s.q_r[w] - s.q[w]
+    assert w.sum() > 1000 and np.sqrt(np.mean(err**2, axis=0)).max() < 0.006  # the usual tracking
+    mode = np.array(s.mode)
+    second = np.flatnonzero((mode[1:] == "active") & (mode[:-1] == "idle"))[-1] + 1
+    assert s.k_hat[second].max() <= 1e-3  # the new start began from k-hat_0, nothing wound up before
+
+
+def test_a_driver_dropping_out_of_motor_mode_faults_within_20_cycles_without_wind_up(rig) -> None:
+    rig.require_steady_loop()
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+        time.sleep(5.0)  # past the blend: the knee commanded well over the limp threshold
+        sim.signal(signal.SIGRTMIN)  # the knee's driver restarts, answering on, applying nothing
+        st = wait_mode(c, "fault", 10)
+        assert "limp motor: knee motor 2" in st["fault"]["cause"], st["fault"]
+        assert st["motors"]["knee"]["motor_mode"] is False and st["motors"]["hip"]["motor_mode"] is True
+        r = c.command("start")
+        assert not r["ok"]
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    rows = [m for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})]
+    mode = np.array([r["mode"] for r in rows])
+    first = int(np.flatnonzero(mode == "fault")[0])
+    acted = np.array([r["tau_acted_nm"][1] for r in rows[:first]])
+    sent = np.array([r["tau_sent_nm"][1] for r in rows[:first]])
+    # the first cycle whose reply shows the knee applying (near) nothing while commanded
+    limp = np.flatnonzero((np.abs(acted) < 0.05) & (np.abs(sent) > 0.5))
+    drop = int(limp[0])
+    assert 0 < first - drop <= 20, first - drop
+    k_hat = np.array([r["k_hat_nm"][1] for r in rows])
+    assert abs(k_hat[first] - k_hat[drop]) < 0.01  # the adaptive gain did not integrate meanwhile
+    acting = np.array([r["acting"][1] for r in rows])
+    assert not acting[drop + 1 : first + 1].any()
+
+
+def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_torque(rig) -> None:
+    sim = rig.start_motorsim("patient.scenario=none", "faults.signal_restart_gap_ms=400.0")
+    timeout = rig.overlay("timeout.toml", "[safety]\nfeedback_timeout_ms = 100.0\n")
+    d = rig.start_daemon(overlays=(timeout,))
+    frames: list = []
+    stop = threading.Event()
+
+    def listen() -> None:
+        client = CanClient(rig.bus)
+        try:
+            while not stop.is_set():
+                msg = client.link.recv(0.05)
+                if msg is not None and msg.arbitration_id == 2:
+                    frames.append(bytes(msg.data))
+        finally:
+            client.close()
+
+    with rig.client() as c:
+        wait_mode(c, "idle")
+        sim.signal(signal.SIGRTMIN)  # the knee's driver reboots: silent 400 ms, then its power-on state
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            st = c.status()
+            if st["motors"]["knee"]["motor_mode"] is False:
+                break
+            time.sleep(0.1)
+        assert st["motors"]["knee"]["motor_mode"] is False and st["mode"] == "idle", st["motors"]
+        listener = threading.Thread(target=listen)
+        listener.start()
+        time.sleep(0.5)
+        r = c.command("start")
+        time.sleep(0.5)
+        stop.set()
+        listener.join()
+        # (a host pause over the 100 ms timeout may take the hip out too: it is named first then)
+        assert not r["ok"] and r["error"].endswith("is not in motor mode: run exoctl reset"), r
+        assert r["error"].startswith(("knee motor 2", "hip motor 1")), r
+        zero = TorqueEncoder(AK80_9).zero
+        assert len(frames) > 0.3 * rig.cycle_hz and all(
+            f == zero for f in frames
+        )  # no torque, no damping: only zero frames
+        frames.clear()
+        stop.clear()
+        listener = threading.Thread(target=listen)
+        listener.start()
+        deadline = time.monotonic() + 5.0
+        while not frames and time.monotonic() < deadline:  # listening (its socket open) before the reset
+            time.sleep(0.01)
+        r = c.command("reset", {"by": "test"})
+        time.sleep(0.3)
+        stop.set()
+        listener.join()
+        assert r["ok"] and ENTER_MOTOR_MODE in frames, r
+        assert c.command("start")["ok"]
+        wait_mode(c, "active")
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0

@@ -1,0 +1,169 @@
+"""Ending a session safely, with the real processes: a stop holds while the patient
+pushes, releases into the drivers' damping when it is safe or when told, and never
+ends in a fault; a fault is a damped fall with its estimate marked invalid."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from exoctl.config.settings import load_config
+from exoctl.record.mcaplog import read_messages
+from exoctl.record.score import load_session, load_truth
+
+pytestmark = pytest.mark.slow
+VMAX = np.array([4.0, 6.0])
+
+
+def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    st: dict = {}
+    while time.monotonic() < deadline:
+        st = c.status() or {}
+        if st.get("mode") == mode:
+            return st
+        time.sleep(0.1)
+    raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('note')})")
+
+
+def events(rig) -> list[str]:
+    return [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+
+
+def truth_between(rig, t0_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The leg's true q, q̇ from t0_ns until the daemon's last cycle (after it, the
+    drivers are out of motor mode and the leg is free)."""
+    truth = load_truth(rig.truth)  # once: the emulator may still be appending to it
+    t1_ns = load_session([rig.mcap]).stamp_ns[-1]
+    inside = (truth.stamp_ns > t0_ns) & (truth.stamp_ns < t1_ns)
+    return truth.q[inside], truth.dq[inside]
+
+
+@pytest.mark.parametrize("patient", ["constant", "eq33"])
+def test_a_stop_while_the_patient_pushes_holds_standing_without_a_fault(rig, patient) -> None:
+    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
+    sets = (
+        ("patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0}')
+        if patient == "constant"
+        else ("patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
+    )
+    rig.start_motorsim(*sets)
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+        time.sleep(3.0)
+        assert c.command("stop", {"by": "test"})["ok"]
+        st = wait_mode(c, "holding", 15)
+        time.sleep(4.0)
+        st = c.status()
+        assert st["mode"] == "holding" and st["fault"] is None, st.get("fault")
+        assert st["note"].startswith("holding: patient torque") and "N·m" in st["note"], st["note"]
+        pushed = float(st["note"].split("torque ")[1].split(" ")[0])
+        assert pushed > 1.0  # what it waits for, in the operator's words
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    session = load_session([rig.mcap])
+    hold = np.array(session.mode) == "holding"
+    assert hold.sum() > 3.0 * rig.cycle_hz and np.abs(session.q[hold]).max() < 0.12  # standing, reshaped a little
+    assert not any("→ fault" in e for e in events(rig))
+
+
+def test_the_push_ends_then_it_releases_within_the_configured_time(rig) -> None:
+    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
+    rig.start_motorsim(
+        "patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0, "end_s": 10.0}'
+    )
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+        time.sleep(2.0)
+        c.command("stop", {"by": "test"})
+        wait_mode(c, "holding", 15)
+        st = wait_mode(c, "idle", 30)
+        assert st["fault"] is None
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    session = load_session([rig.mcap])
+    mode = np.array(session.mode)
+    truth = load_truth(rig.truth)
+    t_end_ns = truth.stamp_ns[np.flatnonzero(np.abs(truth.tau_ext).max(axis=1) > 0.1)[-1]]  # the push ended
+    i_idle = np.flatnonzero((mode[:-1] == "holding") & (mode[1:] == "idle"))[0] + 1
+    took = (session.stamp_ns[i_idle] - t_end_ns) / 1e9
+    c = load_config(rig.config_paths())
+    # the estimate falls under the threshold (SHESO, after a step: under 1 s), stays there
+    # release_after_s, then the ramp
+    assert 0.0 < took < 1.0 + c.stop.release_after_s + c.safety.ramp_down_s + 0.3, took
+    assert any("the patient relaxed" in e for e in events(rig))
+
+
+def test_stop_release_damps_the_leg_under_its_velocity_limit(rig) -> None:
+    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+        time.sleep(2.0)
+        r = rig.cli("stop", "--release")
+        assert r.returncode == 0 and "releasing once standing" in r.stdout, r.stderr
+        st = wait_mode(c, "idle", 15)
+        t_idle = time.time_ns()
+        time.sleep(5.0)
+        st = c.status()
+        assert st["mode"] == "idle" and st["fault"] is None
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    q, dq = truth_between(rig, t_idle)
+    assert len(dq) > 3.0 * rig.truth_hz and np.abs(dq).max() > 0.05  # pushed, and moving: damped, not held
+    assert (np.abs(dq).max(axis=0) < 0.6 * VMAX).all(), np.abs(dq).max(axis=0)
+    session = load_session([rig.mcap])
+    idle = np.flatnonzero(np.array(session.mode) == "idle")
+    idle = idle[session.stamp_ns[idle] > t_idle]
+    kd = np.array([m["kd_sent_nms"] for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})])
+    assert (kd[idle] == load_config(rig.config_paths()).safety.damping_nms_per_rad).all()
+
+
+def test_sigterm_with_a_patient_who_never_relaxes_exits_0_within_its_bound(rig) -> None:
+    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
+    rig.start_motorsim("patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0}')
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+    time.sleep(2.0)
+    t_term = time.monotonic()
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(40) == 0, d.stderr
+    took = time.monotonic() - t_term
+    c = load_config(rig.config_paths())
+    bound = c.gait.stop_s + c.stop.shutdown_hold_s + c.safety.ramp_down_s
+    assert bound - 0.5 < took < bound + 4.0, took  # the blend, the bounded hold, the release, the exit
+    ev = events(rig)
+    assert any("shutdown: held" in e and "still pushing" in e for e in ev) and not any("→ fault" in e for e in ev)
+    stats = json.loads(rig.stats.read_text()) if rig.stats.exists() else None
+    assert stats is None or not stats["drivers"]["knee"]["enabled"]
+
+
+def test_a_fault_is_a_damped_fall_with_the_estimate_invalid_from_its_first_cycle(rig) -> None:
+    limit = rig.overlay("limit.toml", "[safety]\nposition_max_rad = [0.9, 0.5]\n")
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
+    d = rig.start_daemon("--autostart", overlays=(limit,))
+    with rig.client() as c:
+        st = wait_mode(c, "fault", 30)
+        assert "position limit: knee" in st["fault"]["cause"]
+        time.sleep(3.0)
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(30) == 0
+    rows = [m for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})]
+    mode = np.array([r["mode"] for r in rows])
+    valid = np.array([r["estimate_valid"] for r in rows])
+    first = int(np.flatnonzero(mode == "fault")[0])
+    assert valid[:first].any() and not valid[first:].any()
+    kd = np.array([r["kd_sent_nms"] for r in rows])[first:]
+    assert (kd == load_config(rig.config_paths()).safety.damping_nms_per_rad).all()
+    t_fault = rows[first]["stamp_ns"]
+    q, dq = truth_between(rig, t_fault)
+    assert (np.abs(dq).max(axis=0) < VMAX).all(), np.abs(dq).max(axis=0)  # damped: under the limits
+    assert np.abs(q).max() < 2.1  # the end stops at most, never the encoder's ±12.5 rad
