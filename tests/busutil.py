@@ -305,6 +305,38 @@ OVERLOAD_WORK_OF_PERIOD = 0.75
 # (1 kHz, measured here) 0.1-0.5 % of the time on a healthy day; 1.2 % and 6.5 % beside
 # SCHED_FIFO spinners that took ~10 % and ~30 % of each CPU (the demo's loop then overran 23 %).
 OVERLOAD_PROBE_LATE = 0.02
+# A host computing at about half speed: the loop's median work (SCHED_FIFO, so preempted by
+# nothing of ours) was 263-307 µs of 1 000 on good days here, 520-612 µs on slow spells
+# here and 545-638 µs in CI. The rig (loop, interface, emulator, ground truth, the test's
+# clients) takes most of two such CPUs on a good day; at half speed it no longer fits, and
+# what then fails (a CLI unstarted for 30 s, a subscriber of an interface seconds behind)
+# says nothing of the code.
+SLOW_HOST_WORK_OF_PERIOD = 0.45
+# ...and, so that a cycle of ours grown slow still fails, a fixed pure-Python workload that
+# knows nothing of ours confirms it: best of 5 took 11.0-14.1 ms on a good spell here.
+COMPUTE_PROBE_MS = 12.0
+SLOW_HOST_PROBE_RATIO = 1.5
+
+
+def compute_probe_ms() -> float:
+    """The best of five timings of a fixed pure-Python workload, in ms."""
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        x = 0
+        for i in range(100_000):
+            x += i * i % 7
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+def cpu_times() -> tuple[int, int]:
+    """(all CPUs' time, the part the hypervisor took: steal), in clock ticks since boot."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return sum(fields[:8]), fields[7] if len(fields) > 7 else 0
 
 _PROBE = """
 import os, sys, time
@@ -379,6 +411,7 @@ class Rig:
         self.clients: list = []
         self.extra_procs: list[subprocess.Popen] = []  # clients a test starts: killed at the end
         self.notify: NotifyListener | None = None
+        self.cpu_at_start = cpu_times()
 
     @property
     def cycle_hz(self) -> float:
@@ -476,13 +509,15 @@ class Rig:
 
     def host_check(self) -> tuple[bool, str]:
         """Whether this test could not judge the loop, and the figures that say so: the rig's
-        processes stopped, a daemon of it overran OVERLOAD_OVERRUN_FRACTION of its cycles
-        though its median work fit OVERLOAD_WORK_OF_PERIOD of a period (the overruns were
-        pauses, not the cycle's cost), and the bare host, nothing of ours running, then still wakes a sleeper
-        at the loop's rate over half a period late OVERLOAD_PROBE_LATE of the time."""
+        processes stopped, either a daemon of it worked SLOW_HOST_WORK_OF_PERIOD of a period
+        or more at the median (a host at about half speed), or it overran
+        OVERLOAD_OVERRUN_FRACTION of its cycles though its median work fit
+        OVERLOAD_WORK_OF_PERIOD of a period (the overruns were pauses, not the cycle's cost),
+        and the bare host, nothing of ours running, then still wakes a sleeper at the loop's
+        rate over half a period late OVERLOAD_PROBE_LATE of the time."""
         period_us = round(1e6 / self.cycle_hz)
         seen: list[str] = []
-        starved = False
+        starved = slow = False
         for p in self.procs:
             if Path(p.args[0]).name != "exoctld":
                 continue
@@ -494,17 +529,29 @@ class Rig:
             cycles, overruns, work_us = figures
             share = overruns / cycles if cycles else 0.0
             starved |= share >= OVERLOAD_OVERRUN_FRACTION and work_us < OVERLOAD_WORK_OF_PERIOD * period_us
+            slow |= work_us >= SLOW_HOST_WORK_OF_PERIOD * period_us
             seen.append(
                 f"exoctld overran {overruns} of {cycles} cycles ({100 * share:.0f} %) "
                 f"with a median work of {work_us:.0f} of {period_us} µs"
             )
+        total, steal = (b - a for a, b in zip(self.cpu_at_start, cpu_times()))
+        if total > 0:
+            seen.append(f"the hypervisor took {100 * steal / total:.0f} % of the CPUs' time meanwhile (steal)")
         self.close()
+        if slow:
+            probe_ms = compute_probe_ms()
+            slow = probe_ms >= SLOW_HOST_PROBE_RATIO * COMPUTE_PROBE_MS
+            seen.append(
+                f"a median work over {SLOW_HOST_WORK_OF_PERIOD:.0%} of a period, and a fixed workload took "
+                f"{probe_ms:.1f} ms ({COMPUTE_PROBE_MS:.0f} on a good day): "
+                + ("the host computed at about half speed" if slow else "the host computes at speed, the cycle is slow")
+            )
         late, worst_ms = probe_host(period_us)
         seen.append(
             f"then a bare sleeper at the loop's rate woke over half a period late {100 * late:.1f} % "
             f"of the time (worst {worst_ms:.1f} ms)"
         )
-        return starved and late >= OVERLOAD_PROBE_LATE, "; ".join(seen)
+        return slow or (starved and late >= OVERLOAD_PROBE_LATE), "; ".join(seen)
 
     def recorded_events(self, last: int = 15) -> str:
         """The record's last events (mode changes, faults, refusals), one a line, in seconds

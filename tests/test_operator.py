@@ -289,6 +289,19 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     d = rig.start_daemon("--autostart")
     wait_mode(rig, "active")
     time.sleep(5.0)
+    period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
+    # What the interface had yet to record (ring and writer's queue) is lost with it in a kill
+    # of the whole service: a recovery is judged on a live one (CI: one 3.6 s behind on a host
+    # computing at half speed lost 3.6 s). Its status is up to 1/status_hz old.
+    with rig.client() as c:
+        deadline = time.monotonic() + 20.0
+        while True:
+            tel = c.status()["telemetry"]
+            behind_s = (tel["behind_rows"] + tel["mcap"]["queued"] / 2) * period_s
+            if behind_s < 0.3 or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
+    assert behind_s < 0.3, f"the interface stayed {behind_s:.1f} s behind the loop"
     t_kill = time.time_ns()
     d.kill()
     # the record as it was at the kill: the interface process, left alone, goes on to close it
@@ -306,8 +319,7 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     m = json.loads(r.stdout)
     session = load_session([killed])
     lost_s = (t_kill - session.stamp_ns[-1]) / 1e9
-    assert lost_s <= 1.2, lost_s  # flush_s 0.5 plus the chunk being written
-    period_s = load_config(rig.config_paths()).loop.period_us * 1e-6
+    assert lost_s <= 1.2 + behind_s + 0.25, (lost_s, behind_s)  # flush_s 0.5, the chunk being written, the lag
     # every recovered row is counted, and they span the walk: on a host that made the loop skip
     # deadlines (counted, not lost) there are fewer rows than 5 s of periods (CI: 3 664)
     assert m["cycles"] == len(session.t_s) and session.t_s[-1] - session.t_s[0] > 0.8 * 5.0

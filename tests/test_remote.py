@@ -127,6 +127,10 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
             r = remote_cli(rig, remote, bob, *args)
             assert r.returncode == 1 and r.stderr.strip() == f"exoctl: refused: viewer 'bob' may not {what}", r.stderr
         assert local.params()["params"] == after_set and local.status()["mode"] == "active"
+        # a live interface (one over telemetry.live_within_ms behind publishes nothing: CI, at half speed)
+        deadline = time.monotonic() + 30
+        while local.status()["telemetry"]["behind_rows"] > 0.2 * rig.cycle_hz and time.monotonic() < deadline:
+            time.sleep(0.1)
         with Client("leg1", [remote["endpoint"]], timeout_s=3.0, cert=bob) as viewer:
             seqs: list[int] = []
             sub = viewer.subscribe(viewer.k["telemetry"], lambda k, p: seqs.append(json.loads(p)["seq"]))

@@ -142,7 +142,11 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
         while not frames and time.monotonic() < deadline:  # listening (its socket open) before the reset
             time.sleep(0.01)
         r = c.command("reset", {"by": "test"})
-        time.sleep(0.3)
+        # until the enter frame is seen: a listener starved of CPU reads the bus late (in CI it
+        # had not reached it 0.3 s after the reply, its later frames left unread in the socket)
+        deadline = time.monotonic() + 10.0
+        while ENTER_MOTOR_MODE not in frames and time.monotonic() < deadline:
+            time.sleep(0.02)
         stop.set()
         listener.join()
         assert r["ok"] and ENTER_MOTOR_MODE in frames, r
