@@ -338,6 +338,7 @@ def cpu_times() -> tuple[int, int]:
         return 0, 0
     return sum(fields[:8]), fields[7] if len(fields) > 7 else 0
 
+
 _PROBE = """
 import os, sys, time
 try:

@@ -652,7 +652,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     region.header[H["interface_pid"]] = os.getpid()
     iface = Interface(args, cfg, region)
     if precedence:
-        iface.priority = CatchUpPriority(cfg.interface.nice, [threading.current_thread(), iface.mcap.thread if iface.mcap else None])
+        iface.priority = CatchUpPriority(
+            cfg.interface.nice, [threading.current_thread(), iface.mcap.thread if iface.mcap else None]
+        )
     signal.signal(signal.SIGHUP, lambda *_: iface.reload("SIGHUP"))
     return iface.run()
 
