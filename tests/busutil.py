@@ -330,6 +330,12 @@ def compute_probe_ms() -> float:
     return best * 1e3
 
 
+# The hypervisor's steal time, as a share of all CPUs' time over the test: 0 % on healthy
+# runs here; 14-25 % in three runs of a bad spell here, whose loops overran 11-21 % of their
+# cycles (a SCHED_FIFO process stolen from mid-cycle).
+OVERLOAD_STEAL = 0.05
+
+
 def cpu_times() -> tuple[int, int]:
     """(all CPUs' time, the part the hypervisor took: steal), in clock ticks since boot."""
     try:
@@ -510,7 +516,8 @@ class Rig:
 
     def host_check(self) -> tuple[bool, str]:
         """Whether this test could not judge the loop, and the figures that say so: the rig's
-        processes stopped, either a daemon of it worked SLOW_HOST_WORK_OF_PERIOD of a period
+        processes stopped, either the hypervisor took OVERLOAD_STEAL of the CPUs' time over
+        the test, or a daemon of it worked SLOW_HOST_WORK_OF_PERIOD of a period
         or more at the median (a host at about half speed), or it overran
         OVERLOAD_OVERRUN_FRACTION of its cycles though its median work fit
         OVERLOAD_WORK_OF_PERIOD of a period (the overruns were pauses, not the cycle's cost),
@@ -536,8 +543,9 @@ class Rig:
                 f"with a median work of {work_us:.0f} of {period_us} µs"
             )
         total, steal = (b - a for a, b in zip(self.cpu_at_start, cpu_times()))
+        stolen = steal / total if total > 0 else 0.0
         if total > 0:
-            seen.append(f"the hypervisor took {100 * steal / total:.0f} % of the CPUs' time meanwhile (steal)")
+            seen.append(f"the hypervisor took {100 * stolen:.0f} % of the CPUs' time meanwhile (steal)")
         self.close()
         if slow:
             probe_ms = compute_probe_ms()
@@ -552,7 +560,7 @@ class Rig:
             f"then a bare sleeper at the loop's rate woke over half a period late {100 * late:.1f} % "
             f"of the time (worst {worst_ms:.1f} ms)"
         )
-        return slow or (starved and late >= OVERLOAD_PROBE_LATE), "; ".join(seen)
+        return stolen >= OVERLOAD_STEAL or slow or (starved and late >= OVERLOAD_PROBE_LATE), "; ".join(seen)
 
     def recorded_events(self, last: int = 15) -> str:
         """The record's last events (mode changes, faults, refusals), one a line, in seconds

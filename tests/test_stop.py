@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from exoctl.config.settings import load_config
+from exoctl.core.modes import ModeMachine
 from exoctl.record.mcaplog import read_messages
 from exoctl.record.score import load_session, load_truth
 
@@ -94,9 +95,26 @@ def test_the_push_ends_then_it_releases_within_the_configured_time(rig) -> None:
     i_idle = np.flatnonzero((mode[:-1] == "holding") & (mode[1:] == "idle"))[0] + 1
     took = (session.stamp_ns[i_idle] - t_end_ns) / 1e9
     c = load_config(rig.config_paths())
-    # the estimate falls under the threshold (SHESO, after a step: under 1 s), stays there
-    # release_after_s, then the ramp
-    assert 0.0 < took < 1.0 + c.stop.release_after_s + c.safety.ramp_down_s + 0.3, took
+    thr = np.asarray(c.stop.release_below_nm)
+    after = np.flatnonzero(session.stamp_ns > t_end_ns)
+    after = after[after < i_idle]
+    tau, valid, t_s = np.abs(session.tau_hat[after]), np.asarray(session.valid)[after], session.t_s[after]
+    # the estimate falls under the threshold (SHESO, after a step: under 1 s)
+    below = np.flatnonzero(valid & (tau < thr).all(axis=1))
+    assert len(below) and t_s[below[0]] - t_s[0] < 1.0, took
+    # then the calm must last release_after_s, restarted where the estimate went invalid longer
+    # than the mode's INVALID_RESETS_S (late replies: 54-274 such cycles in that second, here)
+    calm_since, valid_at = None, t_s[0]
+    for k in range(len(after)):
+        if valid[k]:
+            valid_at = t_s[k]
+            calm_since = None if (tau[k] >= thr).any() else (t_s[k] if calm_since is None else calm_since)
+        elif t_s[k] - valid_at > ModeMachine.INVALID_RESETS_S:
+            calm_since = None
+    assert calm_since is not None, took
+    released_after = session.t_s[i_idle] - calm_since
+    expected = c.stop.release_after_s + c.safety.ramp_down_s
+    assert expected - 0.01 < released_after < expected + 0.1, (released_after, took)
     assert any("the patient relaxed" in e for e in events(rig))
 
 
