@@ -99,12 +99,21 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
     d = rig.start_daemon(overlays=(timeout,))
     frames: list = []
     stop = threading.Event()
+    stopped_at = [0.0]  # time.time() of the stop: frames received later are not this window's
+
+    def halt() -> None:
+        stopped_at[0] = time.time()
+        stop.set()
 
     def listen() -> None:
         client = CanClient(rig.bus)
         try:
-            while not stop.is_set():
+            while True:
                 msg = client.link.recv(0.05)
+                # up to the stop, what the socket still holds too: a listener starved of CPU
+                # (vcan-vm's one CPU) reads late, and the bus is never quiet
+                if stop.is_set() and (msg is None or msg.timestamp > stopped_at[0]):
+                    break
                 if msg is not None and msg.arbitration_id == 2:
                     frames.append(bytes(msg.data))
         finally:
@@ -125,8 +134,8 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
         time.sleep(0.5)
         r = c.command("start")
         time.sleep(0.5)
-        stop.set()
-        listener.join()
+        halt()
+        listener.join(30)
         # (a host pause over the 100 ms timeout may take the hip out too: it is named first then)
         assert not r["ok"] and r["error"].endswith("is not in motor mode: run exoctl reset"), r
         assert r["error"].startswith(("knee motor 2", "hip motor 1")), r
@@ -147,8 +156,8 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
         deadline = time.monotonic() + 10.0
         while ENTER_MOTOR_MODE not in frames and time.monotonic() < deadline:
             time.sleep(0.02)
-        stop.set()
-        listener.join()
+        halt()
+        listener.join(30)
         assert r["ok"] and ENTER_MOTOR_MODE in frames, r
         assert c.command("start")["ok"]
         wait_mode(c, "active")

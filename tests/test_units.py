@@ -281,39 +281,3 @@ def test_a_demo_reads_every_file_a_restarted_interface_continued_its_record_in(t
         (tmp_path / name).write_bytes(b"")
     names = [f.name for f in record_files(tmp_path / "exoctld.mcap")]
     assert names == ["exoctld.mcap", "exoctld-r1.mcap", "exoctld-r2.mcap", "exoctld-r10.mcap"]
-
-
-def test_an_interface_catching_up_yields_its_pump_and_writer_threads_and_takes_precedence_again_when_live() -> None:
-    import threading
-
-    from exoctl.runtime.interface import CatchUpPriority
-
-    ready, done = threading.Event(), threading.Event()
-
-    def worker() -> None:  # a thread started at nice -10 inherits it (as the interface's do)
-        ready.set()
-        done.wait(10)
-
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, -10)  # this test thread only (Linux: nice is per thread)
-    except OSError:
-        pytest.skip("no right to lower a nice value here (CAP_SYS_NICE)")
-    zenoh_like, pump = threading.Thread(target=worker), threading.Thread(target=worker)
-    try:
-        zenoh_like.start(), pump.start()
-        ready.wait(5)
-        p = CatchUpPriority(-10, [pump])
-        live_ns = 1_000_000_000
-        p.update(200_000_000, live_ns)  # 0.2 s behind: live
-        assert os.getpriority(os.PRIO_PROCESS, pump.native_id) == -10 and not p.catching_up
-        p.update(1_500_000_000, live_ns)  # 1.5 s behind: catching up, at ordinary weight
-        assert os.getpriority(os.PRIO_PROCESS, pump.native_id) == 0 and p.catching_up
-        assert os.getpriority(os.PRIO_PROCESS, zenoh_like.native_id) == -10  # answers keep precedence
-        p.update(800_000_000, live_ns)  # still over half the window behind: no flapping
-        assert os.getpriority(os.PRIO_PROCESS, pump.native_id) == 0 and p.switches == 1
-        p.update(100_000_000, live_ns)
-        assert os.getpriority(os.PRIO_PROCESS, pump.native_id) == -10 and not p.catching_up and p.switches == 2
-    finally:
-        done.set()
-        zenoh_like.join(), pump.join()
-        os.setpriority(os.PRIO_PROCESS, 0, 0)

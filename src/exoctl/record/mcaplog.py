@@ -171,11 +171,6 @@ class McapLogger:
         return self.files[-1] if self.files else None
 
     @property
-    def thread(self) -> threading.Thread:
-        """The writer's thread (its nice value is the interface's to change)."""
-        return self._thread
-
-    @property
     def room(self) -> int:
         """Messages the queue takes now before it drops."""
         return self._queue.maxsize - self._queue.qsize()

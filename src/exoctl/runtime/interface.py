@@ -157,7 +157,6 @@ class Interface:
                 self.event("error", f"zenoh: {exc}; going on without it (MCAP only)")
         self._setter = threading.Thread(target=self._set_worker, name="params", daemon=True)
         self._setter.start()
-        self.priority: CatchUpPriority | None = None  # main() sets it where the nice value was granted
 
     def _open_mcap(self) -> McapLogger:
         t = self.cfg.telemetry
@@ -252,8 +251,6 @@ class Interface:
             if v[valid_i]:
                 self._last_estimate = (time.monotonic(), [v[tau_i], v[tau_i + 1]])
         self._row = v
-        if self.priority is not None:
-            self.priority.update(time.time_ns() - v[stamp_i], int(self.cfg.telemetry.live_within_ms * 1e6) or 10**9)
         c = self.counters
         c.iface_rows += len(rows)
         if shed:
@@ -441,7 +438,6 @@ class Interface:
                 "busy": z.busy if z else 0,
                 "behind_rows": self.rows.backlog,  # cycles the interface has yet to record
                 "shed": c["iface_shed"],  # recorded but not published: too late to be live
-                "catching_up": bool(self.priority and self.priority.catching_up),  # at nice 0 meanwhile
             },
             "interface": {"pid": os.getpid(), "generation": self.generation, "restarts": c["interface_restarts"]},
             "uptime_s": (time.time_ns() - self.hello.get("started_ns", time.time_ns())) * 1e-9,
@@ -572,46 +568,14 @@ def keep_off_loop_cpus(share: bool = False) -> None:
         pass
 
 
-def take_precedence(nice: int) -> bool:
+def take_precedence(nice: int) -> None:
     """This process's nice value (the CFS weight of nice -10 is ~9x that of nice 0): measured
     on a loaded host, the interface shared its CPU with the emulator and the clients, and
-    status and sets went unanswered for seconds. Set before any thread starts: they inherit it."""
+    status and sets went unanswered for seconds."""
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
-        return True
     except OSError as exc:
         log.warning("interface: nice %d refused (%s): it shares the CPU equally with ordinary programs", nice, exc)
-        return False
-
-
-class CatchUpPriority:
-    """The pump's and the MCAP writer's threads at nice 0 while they work through a backlog,
-    at `nice` again once live; Zenoh's threads (status, sets, e-stop) keep `nice` throughout.
-
-    Linux keeps a nice value per thread. Measured in CI on a host computing at half speed:
-    an interface seconds behind, busy catching up at nice -10 beside two SCHED_FIFO processes,
-    left an operator's `exoctl estop` unstarted for 30 s. History may wait; the operator may not.
-    """
-
-    def __init__(self, nice: int, threads: Sequence[threading.Thread | None]) -> None:
-        self.nice = nice
-        self.tids = [t.native_id for t in threads if t is not None and t.native_id is not None]
-        self.catching_up = False
-        self.switches = 0
-
-    def update(self, lag_ns: int, live_ns: int) -> None:
-        """`lag_ns`: how old the newest row just handled is; over `live_ns` it catches up,
-        under half of it it is live again."""
-        behind = lag_ns > live_ns if not self.catching_up else lag_ns > live_ns // 2
-        if behind == self.catching_up or self.nice >= 0:
-            return
-        self.catching_up = behind
-        self.switches += 1
-        for tid in self.tids:
-            try:
-                os.setpriority(os.PRIO_PROCESS, tid, 0 if behind else self.nice)
-            except OSError:  # a thread gone (the writer at close), or the right lost
-                pass
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -648,13 +612,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if cfg.interface.share_loop_cpu:
         keep_off_loop_cpus(share=True)
-    precedence = take_precedence(cfg.interface.nice)
+    take_precedence(cfg.interface.nice)
     region.header[H["interface_pid"]] = os.getpid()
     iface = Interface(args, cfg, region)
-    if precedence:
-        iface.priority = CatchUpPriority(
-            cfg.interface.nice, [threading.current_thread(), iface.mcap.thread if iface.mcap else None]
-        )
     signal.signal(signal.SIGHUP, lambda *_: iface.reload("SIGHUP"))
     return iface.run()
 
