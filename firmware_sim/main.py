@@ -75,6 +75,8 @@ class Emulator:
             "pauses_skipped": 0,
             "paused_s_skipped": 0.0,
             "pauses_frozen_with_frames": 0,
+            "backlog_frames_frozen": 0,
+            "backlog_s_frozen": 0.0,
             "late_replies_dropped": 0,
             "host_gaps_held": 0,
             "host_gap_s_held": 0.0,
@@ -169,8 +171,9 @@ class Emulator:
                 return
 
     # -- frames -------------------------------------------------------------------------------
-    def handle(self, msg, t_s: float, mono: float | None = None) -> None:
-        """mono: time.monotonic() as the caller last read it (read here if not given)."""
+    def handle(self, msg, t_s: float, mono: float | None = None, backlog: bool = False) -> None:
+        """mono: time.monotonic() as the caller last read it (read here if not given);
+        backlog: a frame left over from a frozen pause (acted on, its reply not sent)."""
         if mono is None:
             mono = time.monotonic()
         self.counts["frames"] += 1
@@ -204,7 +207,7 @@ class Emulator:
         if self.faults.drop_reply():
             return
         late = self.cfg.driver.drop_late_replies_ms
-        if late and (mono - self.t0 - t_s) * 1e3 > late:
+        if backlog or (late and (mono - self.t0 - t_s) * 1e3 > late):
             self.counts["late_replies_dropped"] += 1
             return
         self.pending.append((t_s + self.faults.reply_delay_s(), reply))
@@ -222,6 +225,10 @@ class Emulator:
         last = mono - self.t0
         idle_s = self.cfg.realtime.idle_wake_ms * 1e-3
         asked_s = IDLE_S  # what the last pass waited for, at least IDLE_S: the rest of a gap is a pause
+        # frozen pauses (replay_own_pauses_max_ms) freeze the backlog they leave too, from this age
+        freeze_backlog_s = (
+            self.cfg.driver.drop_late_replies_ms * 1e-3 if self.cfg.driver.replay_own_pauses_max_ms else 0.0
+        )
         while not self.stop_requested:
             t_s = mono - self.t0  # nothing ran since mono was read, at the end of the last pass
             gap_ms = (t_s - last) * 1e3
@@ -243,6 +250,7 @@ class Emulator:
                     continue
             if duration_s is not None and t_s >= duration_s:
                 break
+            backlog = False
             timeout = idle_s
             if self.pending:
                 timeout = max(0.0, min(timeout, self.pending[0][0] - t_s))
@@ -260,7 +268,18 @@ class Emulator:
                 # Act at the frame's kernel arrival time: when this process was not
                 # scheduled for a while (a busy host), the frames that queued up meanwhile
                 # still move the leg when they really arrived, as a driver's would.
-                t_frame = min(max(self.arrival_s(msg, woke), self.plant.t_s), now)
+                t_arrival = self.arrival_s(msg, woke)
+                t_frame = min(max(t_arrival, self.plant.t_s), now)
+                # A frame from before a frozen pause's end, still queued: reading that backlog
+                # takes tens of ms, and the host, given no replies to those frames, stays blind
+                # meanwhile. That time is frozen too: measured (tests/test_isolation.py), the
+                # leg ran 37 ms under the held 3.3 N·m after a 150 ms pause, the knee to 4 rad/s.
+                backlog = freeze_backlog_s > 0.0 and t_arrival < self.plant.t_s - freeze_backlog_s
+                if backlog:
+                    self.t0 += now - self.plant.t_s
+                    self.counts["backlog_frames_frozen"] += 1
+                    self.counts["backlog_s_frozen"] = round(self.counts["backlog_s_frozen"] + now - self.plant.t_s, 4)
+                    now = self.plant.t_s
                 self.advance(t_frame)
             mono = time.monotonic()
             step_ms = (mono - woke) * 1e3  # integrating the leg
@@ -272,7 +291,7 @@ class Emulator:
                 sys.stderr.flush()
                 os._exit(3)
             if msg is not None:
-                self.handle(msg, self.plant.t_s, mono)
+                self.handle(msg, self.plant.t_s, mono, backlog=backlog)
             self.send_due(mono - self.t0)
         return 0
 

@@ -210,9 +210,11 @@ def test_without_an_interface_for_too_long_the_loop_stops_the_walk_safely(rig) -
     err = d.stderr
     assert "stop requested by exoctld (no interface for" in err, err[-2000:]
     assert "→ fault" not in err
-    # nobody can release it: the hold has the shutdown bound, then the damping
+    # no operator can release it: the hold ends by its shutdown bound, or earlier where the
+    # patient relaxed (the eq33 push rises and falls: once in 7 runs this session), then the damping
     said = err[err.find("stop requested by exoctld") :]
-    assert "mode stopping → holding" in said and "no interface: held" in said and "mode holding → idle" in said, said
+    ended = "no interface: held" in said or "releasing: the patient relaxed" in said
+    assert "mode stopping → holding" in said and ended and "mode holding → idle" in said, said
     stats = json.loads(rig.daemon_stats.read_text())
     assert stats["interface_restarts"] == 0 and not stats["faults"]
     del t_kill
@@ -301,6 +303,7 @@ def test_a_paused_emulator_does_not_replay_the_blind_commands_into_a_kick(rig) -
     sim.stop()
     counts = json.loads(rig.stats.read_text())["counts"]
     assert counts["pauses_frozen_with_frames"] >= 3, counts
+    assert counts["backlog_frames_frozen"] > 0, counts  # the frames it read late after each, frozen too
     session = load_session([rig.mcap])
     walk = np.array([m == "active" for m in session.mode])
     assert (np.abs(session.dq[walk]).max(axis=0) < 0.5 * np.array([4.0, 6.0])).all(), np.abs(session.dq).max(axis=0)
