@@ -86,6 +86,7 @@ class Emulator:
         self.stop_requested = False
         self._last_host_frame: tuple[float, float] | None = None  # the host's last frame: (our clock, real)
         self._holding = False
+        self._backlog_before_s: float | None = None  # after a frozen pause: frames that arrived before this
         self.t0 = time.monotonic()
         self._t0_initial = self.t0
         self.wall_t0_ns = time.time_ns()
@@ -225,10 +226,6 @@ class Emulator:
         last = mono - self.t0
         idle_s = self.cfg.realtime.idle_wake_ms * 1e-3
         asked_s = IDLE_S  # what the last pass waited for, at least IDLE_S: the rest of a gap is a pause
-        # frozen pauses (replay_own_pauses_max_ms) freeze the backlog they leave too, from this age
-        freeze_backlog_s = (
-            self.cfg.driver.drop_late_replies_ms * 1e-3 if self.cfg.driver.replay_own_pauses_max_ms else 0.0
-        )
         while not self.stop_requested:
             t_s = mono - self.t0  # nothing ran since mono was read, at the end of the last pass
             gap_ms = (t_s - last) * 1e3
@@ -245,7 +242,7 @@ class Emulator:
                 if held is not None:
                     self.advance(min(max(self.arrival_s(held, mono), self.plant.t_s), t_s))
                     mono = time.monotonic()
-                    self.handle(held, self.plant.t_s, mono)
+                    self.handle(held, self.plant.t_s, mono, backlog=self._backlog_before_s is not None)
                     self.send_due(mono - self.t0)
                     continue
             if duration_s is not None and t_s >= duration_s:
@@ -262,6 +259,7 @@ class Emulator:
             if waited_ms > self.counts["max_wake_late_ms"]:
                 self.counts["max_wake_late_ms"] = round(waited_ms, 3)
             if msg is None:
+                self._backlog_before_s = None
                 now = self._hold_through_host_gap(now, woke)
                 self.advance(now)
             else:
@@ -274,8 +272,10 @@ class Emulator:
                 # takes tens of ms, and the host, given no replies to those frames, stays blind
                 # meanwhile. That time is frozen too: measured (tests/test_isolation.py), the
                 # leg ran 37 ms under the held 3.3 N·m after a 150 ms pause, the knee to 4 rad/s.
-                backlog = freeze_backlog_s > 0.0 and t_arrival < self.plant.t_s - freeze_backlog_s
-                if backlog:
+                backlog = self._backlog_before_s is not None and t_arrival < self._backlog_before_s
+                if not backlog:
+                    self._backlog_before_s = None  # read through: the host's frames are current again
+                else:
                     self.t0 += now - self.plant.t_s
                     self.counts["backlog_frames_frozen"] += 1
                     self.counts["backlog_s_frozen"] = round(self.counts["backlog_s_frozen"] + now - self.plant.t_s, 4)
@@ -331,6 +331,11 @@ class Emulator:
             # A long pause with frames in it: replaying them would move the leg for the whole
             # pause under commands the host held blind (it had no replies); frozen instead.
             self.counts["pauses_frozen_with_frames"] += 1
+            self.t0 += gap_s - asked_s
+            self._backlog_before_s = self.now_s()  # what arrived before this is that pause's backlog
+            self.counts["pauses_skipped"] += 1
+            self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)
+            return msg
         self.t0 += gap_s - asked_s
         self.counts["pauses_skipped"] += 1
         self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)

@@ -509,7 +509,9 @@ class Rig:
         """exoctl COMMAND --connect <this rig's daemon> ARGS..."""
         return [exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint, *args[1:]]
 
-    def cli(self, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+    def cli(self, *args: str, timeout_s: float | None = None) -> subprocess.CompletedProcess:
+        if timeout_s is None:  # one CPU: a CLI's start alone takes 2.65 s of CPU (vcan-vm, idle)
+            timeout_s = 120.0 if self.single_cpu else 30.0
         return subprocess.run(
             self.cli_args(*args), capture_output=True, text=True, timeout=timeout_s, env=self.bus.child_env()
         )
