@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,7 +39,12 @@ def events(rig) -> list[str]:
 def truth_between(rig, t0_ns: int) -> tuple[np.ndarray, np.ndarray]:
     """The leg's true q, q̇ from t0_ns until the daemon's last cycle (after it, the
     drivers are out of motor mode and the leg is free)."""
-    truth = load_truth(rig.truth)  # once: the emulator may still be appending to it
+    # the emulator stopped first: its truth file is complete then (at vcan-vm's 50 Hz one chunk
+    # held the 4 s after a fault, unflushed: no samples at all)
+    for proc in rig.procs:
+        if Path(proc.args[0]).name == "exo-motorsim":
+            proc.stop()
+    truth = load_truth(rig.truth)
     t1_ns = load_session([rig.mcap]).stamp_ns[-1]
     inside = (truth.stamp_ns > t0_ns) & (truth.stamp_ns < t1_ns)
     return truth.q[inside], truth.dq[inside]
