@@ -501,7 +501,9 @@ class Rig:
     def client(self):
         from exoctl.remote.zenoh_link import Client
 
-        c = Client("leg1", [self.endpoint], timeout_s=3.0)
+        # one CPU (vcan-vm): the interface, starved by the two SCHED_FIFO processes, answered
+        # status in over 3 s (zenoh "Timeout" replies: KeyErrors in 3 tests of one run)
+        c = Client("leg1", [self.endpoint], timeout_s=10.0 if self.single_cpu else 3.0)
         self.clients.append(c)  # closed at the end even when a test fails before it does
         return c
 

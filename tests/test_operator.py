@@ -298,7 +298,7 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     # of the whole service: a recovery is judged on a live one (CI: one 3.6 s behind on a host
     # computing at half speed lost 3.6 s). Its status is up to 1/status_hz old.
     with rig.client() as c:
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + (90.0 if rig.single_cpu else 20.0)  # vcan-vm: 8.9 s behind after 20 s
         while True:
             tel = c.status()["telemetry"]
             behind_s = (tel["behind_rows"] + tel["mcap"]["queued"] / 2) * period_s
