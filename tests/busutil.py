@@ -617,3 +617,16 @@ class Rig:
                 p.kill()
         if self.notify is not None:
             self.notify.close()
+
+
+def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
+    """The daemon's status once it is in `mode` (asked through client `c`), or an error naming
+    the mode, fault and note it was in instead."""
+    deadline = time.monotonic() + timeout_s
+    st: dict = {}
+    while time.monotonic() < deadline:
+        st = c.status() or {}
+        if st.get("mode") == mode:
+            return st
+        time.sleep(0.1)
+    raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('fault')}; {st.get('note')})")

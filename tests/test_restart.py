@@ -10,23 +10,13 @@ import time
 import numpy as np
 import pytest
 from busutil import Client as CanClient
+from busutil import wait_mode
 
 from exoctl.record.mcaplog import read_messages
 from exoctl.record.score import load_session
 from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, TorqueEncoder
 
 pytestmark = pytest.mark.slow
-
-
-def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    st: dict = {}
-    while time.monotonic() < deadline:
-        st = c.status() or {}
-        if st.get("mode") == mode:
-            return st
-        time.sleep(0.1)
-    raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('fault')})")
 
 
 def test_the_emulator_restarted_while_walking_faults_then_reset_and_start_walk_again(rig) -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from busutil import wait_mode
 
 from exoctl.config.settings import load_config
 from exoctl.core.modes import ModeMachine
@@ -19,17 +20,6 @@ from exoctl.record.score import load_session, load_truth
 
 pytestmark = pytest.mark.slow
 VMAX = np.array([4.0, 6.0])
-
-
-def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    st: dict = {}
-    while time.monotonic() < deadline:
-        st = c.status() or {}
-        if st.get("mode") == mode:
-            return st
-        time.sleep(0.1)
-    raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('note')})")
 
 
 def events(rig) -> list[str]:
