@@ -13,8 +13,8 @@ from exoctl.core.model import NAMED_PARAMS, LinkParams
 from exoctl.core.patient import SCENARIOS
 from exoctl.core.spec import ConfigError, build, spec
 from exoctl.core.vocabulary import Pair
-from exoctl.wire.bus import BusConfig
 from exoctl.wire.protocol import MotorConfig, MotorLimits, check_motors
+from exoctl.wire.selection import BusConfig
 
 from .plant import EndStops
 

@@ -149,12 +149,14 @@ def _run(args: argparse.Namespace) -> int:
     dumps = json.JSONEncoder(separators=(",", ":")).encode
     while True:
         batch = rows.read(4096)
+        records = []
         for raw in batch:
             stamp, rec = _row_to_record(raw)
-            if mcap is not None:
-                mcap.log(TRUTH_TOPIC, rec, stamp)
+            records.append((TRUTH_TOPIC, stamp, rec))
             if pub is not None:
                 pub.put(dumps(rec))
+        if mcap is not None:
+            mcap.log_many(records)  # one hand-over per pass: a wake-up per record is dear
         msg = control.get()
         if msg is not None and unpack(msg)[0] == "bye":
             done = True

@@ -284,9 +284,12 @@ SINGLE_CPU_OVERLAY = f'[model]\nparams = "winter"\n[loop]\nperiod_us = {SINGLE_C
 SINGLE_CPU_TELEMETRY = "decimation = 5\n"
 # vcan-vm's one CPU (user-mode Linux: every syscall and wake-up is expensive) was saturated
 # by the loop and the emulator alone, both SCHED_FIFO, and the interface and clients starved
-# (status unanswered for minutes). The 10 kHz plant is cut to 2 kHz (RK4 at 0.5 ms agrees
-# with 0.05 ms, tests/test_sim.py) and the emulator's idle wake-ups from 1 kHz to 250 Hz.
-SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.0005\n[realtime]\nidle_wake_ms = 4.0\n'
+# (status unanswered for minutes). The 10 kHz plant is cut to 1 kHz (Winter's leg under the
+# 200 Hz loop: RK4 at 1 ms is within 2.6e-6 rad of 0.05 ms over 8 s, measured offline) and the
+# emulator's idle wake-ups from 1 kHz to 250 Hz. At 2 kHz the emulator took ~60 % of the CPU
+# and the two SCHED_FIFO processes together ran into the kernel's 95 % limit: a CLI's start
+# took 20-54 s there (measured, vcan-vm).
+SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n[realtime]\nidle_wake_ms = 4.0\n'
 SINGLE_CPU_TRUTH_HZ = 50.0
 # On two CPUs the ground truth at 250 Hz, not the emulator's default 1 kHz: its process took
 # 13-14 % of a CPU at 1 kHz (the demo, measured), beside an emulator and an interface that
@@ -506,6 +509,11 @@ class Rig:
         c = Client("leg1", [self.endpoint], timeout_s=10.0 if self.single_cpu else 3.0)
         self.clients.append(c)  # closed at the end even when a test fails before it does
         return c
+
+    def patience_s(self, host_s: float) -> float:
+        """How long to wait for what needs an ordinary process's CPU (a start, a reload): on one
+        CPU beside a walking rig (vcan-vm) a Python start took 4.5x its idle time, measured."""
+        return host_s * 5 if self.single_cpu else host_s
 
     def cli_args(self, *args: str) -> list[str]:
         """exoctl COMMAND --connect <this rig's daemon> ARGS..."""

@@ -269,7 +269,7 @@ def test_sighup_reloads_the_live_parameters(rig) -> None:
     live.write_text("[gait]\nspeed = 1.5\n[admittance]\nkd = [80.0, 90.0]\n")
     d.signal(signal.SIGHUP)
     with rig.client() as c:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + rig.patience_s(10)
         while time.monotonic() < deadline:
             p = c.params()["params"]
             if p["gait.speed"] == 1.5:
@@ -283,7 +283,7 @@ def test_sighup_reloads_the_live_parameters(rig) -> None:
     with rig.client() as c:
         assert c.params("gait.speed")["params"]["gait.speed"] == 1.5
     d.signal(signal.SIGTERM)
-    assert d.wait_exit(20) == 0
+    assert d.wait_exit(rig.patience_s(20)) == 0
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert any("reloaded" in e for e in events) and any("reload refused" in e and "gait.speed" in e for e in events)
 

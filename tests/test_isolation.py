@@ -136,7 +136,8 @@ def test_a_stuck_interface_is_killed_and_replaced(rig) -> None:
     pid = c.status()["interface"]["pid"]
     os.kill(pid, signal.SIGSTOP)
     try:
-        wait_for(lambda: (c.status() or {}).get("interface", {}).get("pid") not in (None, pid), 20, "a replacement")
+        replaced = lambda: (c.status() or {}).get("interface", {}).get("pid") not in (None, pid)  # noqa: E731
+        wait_for(replaced, rig.patience_s(20), "a replacement")
     finally:
         try:
             os.kill(pid, signal.SIGCONT)

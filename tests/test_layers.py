@@ -112,3 +112,17 @@ def test_the_graph_sees_the_imports_it_judges() -> None:
     assert "exoctl.core.spec" in g["exoctl.wire.protocol"]
     assert "exoctl.engine.cycle" in g["exoctl.runtime.daemon"]
     assert len(g) > 40
+
+
+def test_the_operators_commands_load_neither_numpy_nor_python_can() -> None:
+    """`exoctl status / set / estop` start in what the computer beside the leg leaves them
+    (vcan-vm, one CPU, a walking rig: 20-34 s for a CLI that loaded both; measured). A
+    command that talks to the daemon needs its config and Zenoh, not the maths' arrays or the bus."""
+    code = (
+        "import sys, exoctl.app.cli, exoctl.app.operator\n"
+        "from exoctl.config.settings import load_config\n"
+        f"load_config({str(ROOT / 'config' / 'exo.toml')!r})\n"
+        "print(','.join(n for n in ('numpy', 'can', 'matplotlib', 'mcap') if n in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"the CLI's command path loaded {out}"

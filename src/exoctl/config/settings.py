@@ -20,8 +20,8 @@ from exoctl.core.model import NAMED_PARAMS, LegModel, LinkParams
 from exoctl.core.observer import EsoGains, ShesoGains
 from exoctl.core.spec import ConfigError, build, check_value, spec
 from exoctl.core.vocabulary import JOINTS, Pair
-from exoctl.wire.bus import BusConfig
 from exoctl.wire.protocol import MotorConfig, MotorLimits, check_motors
+from exoctl.wire.selection import BusConfig
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from exoctl.core.gait import JointTrajectory
 from exoctl.core.spec import spec
 from exoctl.core.vocabulary import Pair
@@ -33,30 +31,41 @@ class AdmittanceParams:
                     raise ValueError(f"admittance {name} must be finite and positive, got {v!r}")
 
 
-def _expm(a: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring with a Taylor series (small matrices)."""
-    norm = float(np.max(np.sum(np.abs(a), axis=1)))
-    squarings = max(0, int(math.ceil(math.log2(norm / 0.25)))) if norm > 0.25 else 0
-    scaled = a / (2.0**squarings)
-    result = np.eye(a.shape[0])
-    term = np.eye(a.shape[0])
-    for k in range(1, 20):
-        term = term @ scaled / k
-        result = result + term
-    for _ in range(squarings):
-        result = result @ result
-    return result
-
-
 def zoh_discretise(md: float, bd: float, kd: float, dt_s: float) -> tuple[float, ...]:
-    """(φ11, φ12, φ21, φ22, γ1, γ2): x⁺ = Φx + Γu for x = (e_f, ė_f), u = τ (held)."""
-    aug = np.zeros((3, 3))
-    aug[0, 1] = 1.0
-    aug[1, 0] = -kd / md
-    aug[1, 1] = -bd / md
-    aug[1, 2] = -1.0 / md
-    e = _expm(aug * dt_s)
-    return (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]), float(e[0, 2]), float(e[1, 2]))
+    """(φ11, φ12, φ21, φ22, γ1, γ2): x⁺ = Φx + Γu for x = (e_f, ė_f), u = τ (held).
+
+    exp([[A, b], [0, 0]]·dt) = [[Φ, Γ], [0, 1]], by scaling and squaring with a Taylor series,
+    unrolled for this block form (plain Python: the CLI's config needs no numpy, and a live
+    parameter change pays a few µs, not a numpy call per element)."""
+    a11, a12, a21, a22 = 0.0, dt_s, -kd / md * dt_s, -bd / md * dt_s
+    b1, b2 = 0.0, -dt_s / md
+    norm = max(abs(a11) + abs(a12) + abs(b1), abs(a21) + abs(a22) + abs(b2))
+    squarings = max(0, int(math.ceil(math.log2(norm / 0.25)))) if norm > 0.25 else 0
+    scale = 2.0**squarings
+    a11, a12, a21, a22, b1, b2 = (x / scale for x in (a11, a12, a21, a22, b1, b2))
+    # term_k = [[Q, h], [0, 0]] = aug^k / k!; the sum starts at the identity
+    q11, q12, q21, q22, h1, h2 = a11, a12, a21, a22, b1, b2
+    p11, p12, p21, p22, g1, g2 = 1.0 + q11, q12, q21, 1.0 + q22, h1, h2
+    for k in range(2, 20):
+        q11, q12, q21, q22, h1, h2 = (
+            (q11 * a11 + q12 * a21) / k,
+            (q11 * a12 + q12 * a22) / k,
+            (q21 * a11 + q22 * a21) / k,
+            (q21 * a12 + q22 * a22) / k,
+            (q11 * b1 + q12 * b2) / k,
+            (q21 * b1 + q22 * b2) / k,
+        )
+        p11, p12, p21, p22, g1, g2 = p11 + q11, p12 + q12, p21 + q21, p22 + q22, g1 + h1, g2 + h2
+    for _ in range(squarings):  # [[P, g], [0, 1]]² = [[P², P g + g], [0, 1]]
+        p11, p12, p21, p22, g1, g2 = (
+            p11 * p11 + p12 * p21,
+            p11 * p12 + p12 * p22,
+            p21 * p11 + p22 * p21,
+            p21 * p12 + p22 * p22,
+            p11 * g1 + p12 * g2 + g1,
+            p21 * g1 + p22 * g2 + g2,
+        )
+    return (p11, p12, p21, p22, g1, g2)
 
 
 class Admittance:

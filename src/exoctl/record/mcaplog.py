@@ -1,8 +1,9 @@
 """MCAP logs: JSON messages with JSON Schemas (Foxglove reads them), written by a
 background thread from a bounded queue, and a reader that survives a truncated file.
 
-The producer (the control loop) never waits on the disk: `log()` puts a record on a
-queue and returns; when the queue is full the record is dropped and counted. The
+The producer never waits on the disk: `log()` (one record) or `log_many()` (a batch:
+one hand-over, one wake-up of the writer) queues and returns; what the queue has no room
+for is dropped and counted. The
 writer closes a zstd chunk at least every `flush_s`, so a killed process loses at most
 about that much; a clean `close()` writes the summary. Files rotate by size or age.
 """
@@ -142,7 +143,12 @@ class McapLogger:
         self.rotate_s = rotate_s
         self.metadata = dict(metadata or {})
         self._fixed_path = Path(path) if path else None
-        self._queue: queue.Queue[tuple[str, int, Any] | None] = queue.Queue(maxsize=queue_len)
+        # Batches, not records: a thread wake-up per record cost the interface most of its CPU
+        # where a switch is dear (vcan-vm: ~40 % of the one CPU at 200 Hz, measured).
+        self._queue: queue.SimpleQueue[list[tuple[str, int, Any]] | None] = queue.SimpleQueue()
+        self.queue_len = queue_len
+        self._queued = 0  # records handed over, not yet written (under _count_lock)
+        self._count_lock = threading.Lock()
         self.dropped = 0
         self.written = 0
         self.files: list[Path] = []
@@ -173,16 +179,35 @@ class McapLogger:
     @property
     def room(self) -> int:
         """Messages the queue takes now before it drops."""
-        return self._queue.maxsize - self._queue.qsize()
+        return self.queue_len - self._queued
+
+    @property
+    def queued(self) -> int:
+        """Messages handed over and not yet written."""
+        return self._queued
 
     def log(self, topic: str, obj: Any, log_time_ns: int | None = None) -> bool:
         """Queue one message (never blocks); False if it was dropped (queue full)."""
-        try:
-            self._queue.put_nowait((topic, time.time_ns() if log_time_ns is None else log_time_ns, obj))
-            return True
-        except queue.Full:
-            self.dropped += 1
-            return False
+        return self.log_many([(topic, time.time_ns() if log_time_ns is None else log_time_ns, obj)]) == 1
+
+    def log_many(self, records: list[tuple[str, int, Any]]) -> int:
+        """Queue (topic, log_time_ns, payload) records in one hand-over (never blocks); returns
+        how many were taken, the rest (no room) are dropped and counted."""
+        if not records:
+            return 0
+        with self._count_lock:  # producers are the interface's own threads, never the loop
+            room = self.queue_len - self._queued
+            if room < len(records):
+                self.dropped += len(records) - max(room, 0)
+                records = records[: max(room, 0)]
+            self._queued += len(records)
+        if records:
+            self._queue.put(records)
+        return len(records)
+
+    def _written(self, n: int) -> None:
+        with self._count_lock:
+            self._queued -= n
 
     def _run(self) -> None:
         last_flush = time.monotonic()
@@ -190,15 +215,14 @@ class McapLogger:
         try:
             while True:
                 try:
-                    item = self._queue.get(timeout=min(0.1, self.flush_s))
+                    batch = self._queue.get(timeout=min(0.1, self.flush_s))
                 except queue.Empty:
-                    item = ()  # type: ignore[assignment]
-                if item is None:
+                    batch = []
+                if batch is None:
                     break
                 f = self._file
                 assert f is not None
-                if item:
-                    topic, t_ns, obj = item
+                for topic, t_ns, obj in batch:
                     try:
                         payload = obj if isinstance(obj, bytes) else encode(obj).encode()
                     except (TypeError, ValueError) as exc:
@@ -207,6 +231,8 @@ class McapLogger:
                         continue
                     f.write(topic, t_ns, payload)
                     self.written += 1
+                if batch:
+                    self._written(len(batch))
                 now = time.monotonic()
                 if now - last_flush >= self.flush_s:
                     f.flush()
@@ -217,13 +243,15 @@ class McapLogger:
         except Exception as exc:  # the loop must go on without its log
             self.error = f"{type(exc).__name__}: {exc}"
             log.error("MCAP writer stopped: %s", self.error)
-            while True:  # keep draining so producers never block
+            while True:  # keep draining so that what is queued is counted, never held
                 try:
-                    if self._queue.get(timeout=0.5) is None:
-                        break
+                    batch = self._queue.get(timeout=0.5)
                 except queue.Empty:
                     continue
-                self.dropped += 1
+                if batch is None:
+                    break
+                self.dropped += len(batch)
+                self._written(len(batch))
         finally:
             if self._file is not None:
                 try:
@@ -237,13 +265,7 @@ class McapLogger:
         writer wrote nothing for timeout_s)."""
         if not self._thread.is_alive():
             return
-        while True:
-            try:
-                self._queue.put(None, timeout=0.1)
-                break
-            except queue.Full:
-                if not self._thread.is_alive():
-                    return
+        self._queue.put(None)
         last = -1
         while self._thread.is_alive() and self.written != last:  # as long as it writes (a starved CPU)
             last = self.written
@@ -253,7 +275,7 @@ class McapLogger:
         return {
             "written": self.written,
             "dropped": self.dropped,
-            "queued": self._queue.qsize(),
+            "queued": self._queued,
             "files": [str(p) for p in self.files],
             "error": self.error,
         }

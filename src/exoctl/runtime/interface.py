@@ -67,6 +67,13 @@ log = logging.getLogger("exoctld")
 # so this only delays answers; each pass costs a few syscalls, and where there is no vDSO
 # a clock read alone is one (16 µs in vcan-vm, measured).
 POLL_S = 0.005
+# Rows go to the MCAP writer in batches at most this old: each hand-over wakes its thread, and
+# a thread switch is dear on a slow CPU (vcan-vm: 533 µs a row handed over one by one, 148 in
+# batches; bench/bench_interface.py). What a kill loses grows by as much.
+HANDOVER_S = 0.05
+HANDOVER_ROWS = 256
+# How long one pass records before it reads the loop's messages (answers, state, events).
+PUMP_SLICE_NS = 20_000_000
 CHANNELS = {
     TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", CYCLE_SCHEMA),
     TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
@@ -134,6 +141,8 @@ class Interface:
         self.state: dict[str, Any] = {}
         self.params: LiveParams = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
         self._row: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
+        self._records: list[tuple[str, int, bytes]] = []  # encoded, for the writer's next batch
+        self._handed_at = 0.0
         self._row_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
         self._last_estimate: tuple[float, list[float]] = (-1e9, [0.0, 0.0])  # (when seen, the last valid one)
         self.pending: dict[int, Pending] = {}
@@ -214,12 +223,11 @@ class Interface:
         return 0
 
     def _pump_rows(self, n: int) -> int:
+        """Record (and publish) up to n rows, for at most PUMP_SLICE_S: then the messages' turn
+        (answers, state), so that a starved interface catching up still answers its clients."""
         mcap, z = self.mcap, self.zenoh
         if mcap is not None and mcap.error is None:  # rows the writer has no room for wait in the ring
-            n = min(n, mcap.room // 2)
-        rows = self.rows.read(n)
-        if not rows:
-            return 0
+            n = min(n, (mcap.room - len(self._records)) // 2)
         decim = self.cfg.telemetry.decimation
         live_ns = int(self.cfg.telemetry.live_within_ms * 1e6)
         # A cycle this old is history: recorded in full, but a live feed that shows it now
@@ -229,37 +237,64 @@ class Interface:
         seq_i, stamp_i, valid_i, tau_i = (ROW_INDEX[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
         ph = ROW_INDEX["phase_us"]
         phase_hists = tuple(enumerate(self._phase_hists, ph))
-        shed = 0
-        v: tuple[Any, ...] = ()
+        shed = done = 0
+        v: tuple[Any, ...] | None = None
         header, beat = self.header, H["interface_heartbeat_ns"]
-        for k, raw in enumerate(rows):
-            if not k % 64:  # alive while it catches up: a batch takes a second on a starved CPU
-                header[beat] = time.monotonic_ns()
-            v = unpack(raw)
-            for i, hist in phase_hists:
-                hist.add(v[i])
-            payload = cycle_json(v)
-            stamp = v[stamp_i]
-            if mcap is not None:
-                mcap.log(TOPIC_CYCLE, payload, stamp)
-                mcap.log(TOPIC_JOINTS, joint_states_json(v), stamp)
-            if z is not None and v[seq_i] % decim == 0:
-                if stamp >= stale_before_ns:
-                    z.publish("telemetry", payload)
-                else:
-                    shed += 1
-            if v[valid_i]:
-                self._last_estimate = (time.monotonic(), [v[tau_i], v[tau_i + 1]])
-        self._row = v
+        add = self._records.append
+        now_ns = time.monotonic_ns()
+        until_ns = now_ns + PUMP_SLICE_NS
+        while done < n:
+            # a clock read per 64 rows, not per row: where there is no vDSO each is a syscall
+            rows = self.rows.read(min(64, n - done))
+            if not rows:
+                break
+            estimate = None
+            for raw in rows:
+                v = unpack(raw)
+                for i, hist in phase_hists:
+                    hist.add(v[i])
+                payload = cycle_json(v)
+                stamp = v[stamp_i]
+                if mcap is not None:
+                    add((TOPIC_CYCLE, stamp, payload))
+                    add((TOPIC_JOINTS, stamp, joint_states_json(v)))
+                if z is not None and v[seq_i] % decim == 0:
+                    if stamp >= stale_before_ns:
+                        z.publish("telemetry", payload)
+                    else:
+                        shed += 1
+                if v[valid_i]:
+                    estimate = [v[tau_i], v[tau_i + 1]]
+            done += len(rows)
+            now_ns = time.monotonic_ns()
+            header[beat] = now_ns  # alive while it catches up
+            if estimate is not None:
+                self._last_estimate = (now_ns * 1e-9, estimate)
+            if now_ns >= until_ns:
+                break
+        if v is not None:
+            self._row = v
+        self._hand_over(now_ns * 1e-9)
+        if not done:
+            return 0
         c = self.counters
-        c.iface_rows += len(rows)
+        c.iface_rows += done
         if shed:
             c.iface_shed += shed
         if mcap is not None:
             c.iface_mcap_written, c.iface_mcap_dropped = mcap.written, mcap.dropped
         if z is not None:
             c.iface_published, c.iface_publish_errors = z.published, z.publish_errors
-        return len(rows)
+        return done
+
+    def _hand_over(self, now: float, force: bool = False) -> None:
+        """The encoded rows to the writer, in one batch, when it is big or old enough."""
+        recs = self._records
+        if recs and (force or len(recs) >= 2 * HANDOVER_ROWS or now - self._handed_at >= HANDOVER_S):
+            if self.mcap is not None:
+                self.mcap.log_many(recs)
+            self._records = []
+            self._handed_at = now
 
     @property
     def row(self) -> dict[str, Any] | None:
@@ -332,6 +367,7 @@ class Interface:
             writing = self.mcap is not None and self.mcap.room <= 2 and self.mcap.error is None
             quiet += not writing  # a writer still busy with the last rows is not quiet
             time.sleep(0.002)
+        self._hand_over(time.monotonic(), force=True)
         self._pump_messages(100_000)
         self._publish_status(time.monotonic(), final=True)
         for p in list(self.pending.values()):
