@@ -122,14 +122,18 @@ def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
         sim.kill()
     else:
         sim.signal(signal.SIGUSR1)
+    # The motors fell silent between these two reads: on one CPU (vcan-vm) this process, not
+    # real-time, waited 318 ms between them once (CI: a fault at 622 ms "after" t_lost, the
+    # daemon's own measure 304 ms).
+    t_sent = time.time_ns()
     time.sleep(1.0)
     d.signal(signal.SIGTERM)
     assert d.wait_exit(20) == 0
     t_fault, message = first_fault(rig.mcap)
     assert "feedback timeout" in message
-    delay_ms = (t_fault - t_lost) / 1e6
+    longest_ms, shortest_ms = (t_fault - t_lost) / 1e6, (t_fault - t_sent) / 1e6
     # timeout + 2 cycles, plus what a busy host may add (its pauses reach ~100 ms)
-    assert timeout_ms - 5.0 <= delay_ms <= timeout_ms + 2.0 + 120.0, delay_ms
+    assert timeout_ms - 5.0 <= longest_ms and shortest_ms <= timeout_ms + 2.0 + 120.0, (longest_ms, shortest_ms)
     assert_no_torque_after(rig.mcap, t_fault)
 
 
@@ -143,12 +147,13 @@ def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
     time.sleep(1.5)
     t_kill = time.time_ns()
     d.kill()
+    t_killed = time.time_ns()  # the kill landed in between (this process may wait there on one CPU)
     time.sleep(0.5)
     assert sim.stop() == 0
     truth = load_truth(rig.truth)
     before = truth.stamp_ns < t_kill
     assert np.abs(truth.tau_motor[before][-100:]).max() > 0.05  # it was holding the leg up
-    late = truth.stamp_ns > t_kill + int(35e6)  # 25 ms watchdog + the frame in flight + a step
+    late = truth.stamp_ns > t_killed + int(35e6)  # 25 ms watchdog + the frame in flight + a step
     assert late.sum() >= 10 and np.abs(truth.tau_motor[late]).max() <= T_LSB
 
 
