@@ -27,8 +27,17 @@ def test_constant_torque_settles_to_minus_tau_over_kd(kd) -> None:
         assert abs(adm.def_[j]) < 1e-9
 
 
-def test_zoh_discretisation_matches_fine_integration() -> None:
-    md, bd, kd, dt, tau = 0.5, 20.0, 100.0, 1e-3, 2.5
+@pytest.mark.parametrize(
+    "md, bd, kd, dt",
+    [
+        (0.5, 20.0, 100.0, 1e-3),  # the shipped default: overdamped
+        (2.0, 1.0, 500.0, 5e-3),  # underdamped, at the one-CPU rig's 200 Hz
+        (0.5, 2 * (0.5 * 100.0) ** 0.5, 100.0, 1e-3),  # critically damped
+        (10.0, 50.0, 5e3, 1e-2),  # a norm over 0.25: the series is scaled and squared
+    ],
+)
+def test_zoh_discretisation_matches_fine_integration(md, bd, kd, dt) -> None:
+    tau = 2.5
     f11, f12, f21, f22, g1, g2 = zoh_discretise(md, bd, kd, dt)
     x = np.array([0.01, -0.2])
     # RK4 at dt/1000 as reference

@@ -281,3 +281,16 @@ def test_a_demo_reads_every_file_a_restarted_interface_continued_its_record_in(t
         (tmp_path / name).write_bytes(b"")
     names = [f.name for f in record_files(tmp_path / "exoctld.mcap")]
     assert names == ["exoctld.mcap", "exoctld-r1.mcap", "exoctld-r2.mcap", "exoctld-r10.mcap"]
+
+
+def test_the_mcap_logger_takes_a_batch_up_to_its_room_and_counts_the_rest(tmp_path: Path) -> None:
+    from exoctl.record.mcaplog import McapLogger
+
+    spec = ChannelSpec("/t", "T", {"type": "object"})
+    logger = McapLogger(tmp_path, "t", {"/t": spec}, queue_len=10, path=tmp_path / "t.mcap")
+    taken = logger.log_many([("/t", 1_000 + k, {"k": k}) for k in range(25)])
+    assert taken == 10 and logger.dropped == 15  # nothing was queued before: room was exactly 10
+    logger.close()
+    got = [m["k"] for _, _, m in read_messages(tmp_path / "t.mcap")]
+    assert got == list(range(10)) and logger.queued == 0 and logger.written == 10
+    assert is_complete(tmp_path / "t.mcap")

@@ -1,11 +1,11 @@
 """MCAP logs: JSON messages with JSON Schemas (Foxglove reads them), written by a
 background thread from a bounded queue, and a reader that survives a truncated file.
 
-The producer never waits on the disk: `log()` (one record) or `log_many()` (a batch:
-one hand-over, one wake-up of the writer) queues and returns; what the queue has no room
-for is dropped and counted. The
-writer closes a zstd chunk at least every `flush_s`, so a killed process loses at most
-about that much; a clean `close()` writes the summary. Files rotate by size or age.
+The producer never waits on the disk: `log()` (one record) or `log_many()` (a batch: one
+hand-over, one wake-up of the writer) queues and returns; what the queue has no room for
+is dropped and counted. The writer closes a zstd chunk at least every `flush_s`, so a
+killed process loses at most about that much; a clean `close()` writes the summary. Files
+rotate by size or age.
 """
 
 from __future__ import annotations
@@ -143,8 +143,8 @@ class McapLogger:
         self.rotate_s = rotate_s
         self.metadata = dict(metadata or {})
         self._fixed_path = Path(path) if path else None
-        # Batches, not records: a thread wake-up per record cost the interface most of its CPU
-        # where a switch is dear (vcan-vm: ~40 % of the one CPU at 200 Hz, measured).
+        # Batches, not records: a thread wake-up per record is dear where a switch is (vcan-vm:
+        # 533 µs of the interface's CPU per cycle row one by one, 134 in batches; bench_interface).
         self._queue: queue.SimpleQueue[list[tuple[str, int, Any]] | None] = queue.SimpleQueue()
         self.queue_len = queue_len
         self._queued = 0  # records handed over, not yet written (under _count_lock)
@@ -205,9 +205,11 @@ class McapLogger:
             self._queue.put(records)
         return len(records)
 
-    def _written(self, n: int) -> None:
+    def _written(self, n: int, dropped: int = 0) -> None:
+        """n records of the queue are done with, `dropped` of them not written."""
         with self._count_lock:
             self._queued -= n
+            self.dropped += dropped
 
     def _run(self) -> None:
         last_flush = time.monotonic()
@@ -222,17 +224,18 @@ class McapLogger:
                     break
                 f = self._file
                 assert f is not None
+                bad = 0
                 for topic, t_ns, obj in batch:
                     try:
                         payload = obj if isinstance(obj, bytes) else encode(obj).encode()
                     except (TypeError, ValueError) as exc:
                         log.warning("dropping an unencodable %s message: %s", topic, exc)
-                        self.dropped += 1
+                        bad += 1
                         continue
                     f.write(topic, t_ns, payload)
                     self.written += 1
                 if batch:
-                    self._written(len(batch))
+                    self._written(len(batch), bad)
                 now = time.monotonic()
                 if now - last_flush >= self.flush_s:
                     f.flush()
@@ -250,8 +253,7 @@ class McapLogger:
                     continue
                 if batch is None:
                     break
-                self.dropped += len(batch)
-                self._written(len(batch))
+                self._written(len(batch), len(batch))
         finally:
             if self._file is not None:
                 try:

@@ -68,7 +68,7 @@ log = logging.getLogger("exoctld")
 # a clock read alone is one (16 µs in vcan-vm, measured).
 POLL_S = 0.005
 # Rows go to the MCAP writer in batches at most this old: each hand-over wakes its thread, and
-# a thread switch is dear on a slow CPU (vcan-vm: 533 µs a row handed over one by one, 148 in
+# a thread switch is dear on a slow CPU (vcan-vm: 533 µs a row handed over one by one, 134 in
 # batches; bench/bench_interface.py). What a kill loses grows by as much.
 HANDOVER_S = 0.05
 HANDOVER_ROWS = 256
@@ -223,8 +223,10 @@ class Interface:
         return 0
 
     def _pump_rows(self, n: int) -> int:
-        """Record (and publish) up to n rows, for at most PUMP_SLICE_S: then the messages' turn
+        """Record (and publish) up to n rows, for at most PUMP_SLICE_NS: then the messages' turn
         (answers, state), so that a starved interface catching up still answers its clients."""
+        if self.rows.backlog <= 0 and not self._records:
+            return 0  # nothing to do, and no clock read for it
         mcap, z = self.mcap, self.zenoh
         if mcap is not None and mcap.error is None:  # rows the writer has no room for wait in the ring
             n = min(n, (mcap.room - len(self._records)) // 2)
