@@ -324,21 +324,19 @@ class Emulator:
         Returns a frame it had to read to find out, for the caller to handle."""
         msg = self.link.recv(0.0)
         gap_start = self.now_s() - gap_s
-        if msg is not None and self.arrival_s(msg) < gap_start + gap_s - threshold_s:
+        with_frames = msg is not None and self.arrival_s(msg) < gap_start + gap_s - threshold_s
+        if with_frames:
             replay_s = self.cfg.driver.replay_own_pauses_max_ms * 1e-3
             if not replay_s or gap_s <= replay_s:
                 return msg  # frames came in the pause: the host ran, only we did not (replayed)
             # A long pause with frames in it: replaying them would move the leg for the whole
             # pause under commands the host held blind (it had no replies); frozen instead.
             self.counts["pauses_frozen_with_frames"] += 1
-            self.t0 += gap_s - asked_s
-            self._backlog_before_s = self.now_s()  # what arrived before this is that pause's backlog
-            self.counts["pauses_skipped"] += 1
-            self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)
-            return msg
         self.t0 += gap_s - asked_s
         self.counts["pauses_skipped"] += 1
         self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)
+        if with_frames:
+            self._backlog_before_s = self.now_s()  # what arrived before this is that pause's backlog
         return msg
 
     def stats(self) -> dict[str, Any]:

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 from busutil import Proc
+from busutil import wait_mode as wait_client_mode
 from conftest import CONFIG, exe
 
 from exoctl.config.settings import load_config
@@ -27,15 +28,8 @@ pytestmark = pytest.mark.slow
 
 
 def wait_mode(rig, mode: str, timeout_s: float = 20.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    st: dict = {}
     with rig.client() as c:
-        while time.monotonic() < deadline:
-            st = c.status() or {}
-            if st.get("mode") == mode:
-                return st
-            time.sleep(0.1)
-    raise AssertionError(f"daemon not in {mode} within {timeout_s} s: {st.get('mode')}")
+        return wait_client_mode(c, mode, timeout_s)
 
 
 class TelemetryTap:
@@ -298,7 +292,7 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     # of the whole service: a recovery is judged on a live one (CI: one 3.6 s behind on a host
     # computing at half speed lost 3.6 s). Its status is up to 1/status_hz old.
     with rig.client() as c:
-        deadline = time.monotonic() + (90.0 if rig.single_cpu else 20.0)  # vcan-vm: 8.9 s behind after 20 s
+        deadline = time.monotonic() + rig.patience_s(20.0)  # vcan-vm: 8.9 s behind after 20 s
         while True:
             tel = c.status()["telemetry"]
             behind_s = (tel["behind_rows"] + tel["mcap"]["queued"] / 2) * period_s

@@ -71,7 +71,7 @@ POLL_S = 0.005
 # a thread switch is dear on a slow CPU (vcan-vm: 533 µs a row handed over one by one, 134 in
 # batches; bench/bench_interface.py). What a kill loses grows by as much.
 HANDOVER_S = 0.05
-HANDOVER_ROWS = 256
+HANDOVER_RECORDS = 512  # or this many (two per row)
 # How long one pass records before it reads the loop's messages (answers, state, events).
 PUMP_SLICE_NS = 20_000_000
 CHANNELS = {
@@ -292,7 +292,7 @@ class Interface:
     def _hand_over(self, now: float, force: bool = False) -> None:
         """The encoded rows to the writer, in one batch, when it is big or old enough."""
         recs = self._records
-        if recs and (force or len(recs) >= 2 * HANDOVER_ROWS or now - self._handed_at >= HANDOVER_S):
+        if recs and (force or len(recs) >= HANDOVER_RECORDS or now - self._handed_at >= HANDOVER_S):
             if self.mcap is not None:
                 self.mcap.log_many(recs)
             self._records = []
