@@ -286,7 +286,7 @@ SINGLE_CPU_TELEMETRY = "decimation = 5\n"
 # by the loop and the emulator alone, both SCHED_FIFO, and the interface and clients starved
 # (status unanswered for minutes). The 10 kHz plant is cut to 1 kHz (Winter's leg under the
 # 200 Hz loop: RK4 at 1 ms is within 2.6e-6 rad of 0.05 ms over 8 s, measured offline) and the
-# emulator's idle wake-ups from 1 kHz to 250 Hz. At 2 kHz the emulator took ~60 % of the CPU
+# emulator's idle wake-ups from 1 kHz to 250 Hz. At 2 kHz the emulator took 31-60 % of the CPU
 # and the two SCHED_FIFO processes together ran into the kernel's 95 % limit: a CLI's start
 # took 20-54 s there (measured, vcan-vm).
 SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n[realtime]\nidle_wake_ms = 4.0\n'

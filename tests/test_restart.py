@@ -119,13 +119,15 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
                 break
             time.sleep(0.1)
         assert st["motors"]["knee"]["motor_mode"] is False and st["mode"] == "idle", st["motors"]
-        listener = threading.Thread(target=listen)
+        listener = threading.Thread(target=listen, daemon=True)
         listener.start()
-        time.sleep(0.5)
-        r = c.command("start")
-        time.sleep(0.5)
-        halt()
-        listener.join(30)
+        try:
+            time.sleep(0.5)
+            r = c.command("start")
+            time.sleep(0.5)
+        finally:  # the listener ends (its socket closed) also when the test fails here
+            halt()
+            listener.join(30)
         # (a host pause over the 100 ms timeout may take the hip out too: it is named first then)
         assert not r["ok"] and r["error"].endswith("is not in motor mode: run exoctl reset"), r
         assert r["error"].startswith(("knee motor 2", "hip motor 1")), r
@@ -135,19 +137,21 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
         )  # no torque, no damping: only zero frames
         frames.clear()
         stop.clear()
-        listener = threading.Thread(target=listen)
+        listener = threading.Thread(target=listen, daemon=True)
         listener.start()
-        deadline = time.monotonic() + 5.0
-        while not frames and time.monotonic() < deadline:  # listening (its socket open) before the reset
-            time.sleep(0.01)
-        r = c.command("reset", {"by": "test"})
-        # until the enter frame is seen: a listener starved of CPU reads the bus late (in CI it
-        # had not reached it 0.3 s after the reply, its later frames left unread in the socket)
-        deadline = time.monotonic() + 10.0
-        while ENTER_MOTOR_MODE not in frames and time.monotonic() < deadline:
-            time.sleep(0.02)
-        halt()
-        listener.join(30)
+        try:
+            deadline = time.monotonic() + 5.0
+            while not frames and time.monotonic() < deadline:  # listening (its socket open) before the reset
+                time.sleep(0.01)
+            r = c.command("reset", {"by": "test"})
+            # until the enter frame is seen: a listener starved of CPU reads the bus late (in CI it
+            # had not reached it 0.3 s after the reply, its later frames left unread in the socket)
+            deadline = time.monotonic() + 10.0
+            while ENTER_MOTOR_MODE not in frames and time.monotonic() < deadline:
+                time.sleep(0.02)
+        finally:
+            halt()
+            listener.join(30)
         assert r["ok"] and ENTER_MOTOR_MODE in frames, r
         assert c.command("start")["ok"]
         wait_mode(c, "active")
