@@ -516,8 +516,10 @@ class Rig:
         return host_s * 5 if self.single_cpu else host_s
 
     def cli_args(self, *args: str) -> list[str]:
-        """exoctl COMMAND --connect <this rig's daemon> ARGS..."""
-        return [exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint, *args[1:]]
+        """exoctl COMMAND --connect <this rig's daemon> ARGS... (on one CPU it waits as long as
+        the rig's own client: an `exoctl set` found no answer in its default 2 s there)"""
+        wait = ["--timeout", "10"] if self.single_cpu else []
+        return [exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint, *wait, *args[1:]]
 
     def cli(self, *args: str, timeout_s: float | None = None) -> subprocess.CompletedProcess:
         if timeout_s is None:  # one CPU: a CLI's start alone takes 2.65 s of CPU (vcan-vm, idle)

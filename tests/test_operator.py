@@ -5,6 +5,7 @@ separate processes, Zenoh on loopback, the record on disk.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -294,16 +295,20 @@ def test_report_recovers_a_sigkilled_daemons_record(rig, tmp_path) -> None:
     with rig.client() as c:
         deadline = time.monotonic() + rig.patience_s(20.0)  # vcan-vm: 8.9 s behind after 20 s
         while True:
-            tel = c.status()["telemetry"]
+            st = c.status()
+            tel = st["telemetry"]
             behind_s = (tel["behind_rows"] + tel["mcap"]["queued"] / 2) * period_s
             if behind_s < 0.3 or time.monotonic() > deadline:
                 break
             time.sleep(0.1)
     assert behind_s < 0.3, f"the interface stayed {behind_s:.1f} s behind the loop"
+    interface_pid = st["interface"]["pid"]
     t_kill = time.time_ns()
+    # the whole service, as systemd's SIGKILL does: left alone, the interface closed the record
+    # (on one CPU once before the test's copy of it, which was then complete)
+    os.kill(interface_pid, signal.SIGKILL)
     d.kill()
-    # the record as it was at the kill: the interface process, left alone, goes on to close it
-    # (report and comparison read the same bytes; they raced its last writes before)
+    # report and comparison read the same bytes
     killed = tmp_path / "killed.mcap"
     shutil.copyfile(rig.mcap, killed)
     assert not is_complete(killed)
