@@ -398,7 +398,9 @@ class Rig:
         self.zport = free_loopback_port()
         self.zenoh = write_loopback_config(tmp / "zenoh.json5", self.zport)
         self.daemon_overlay = tmp / "daemon-test.toml"
+        self.identity_dir = tmp / "run"  # the daemon's key for its clients (remote/identity.py)
         text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n'
+        interface = f'[interface]\nidentity_dir = "{self.identity_dir}"\n'
         sim_text = f'[truth]\nzenoh_config = "{self.zenoh}"\n'
         self.single_cpu = os.cpu_count() == 1
         if self.single_cpu:
@@ -408,9 +410,10 @@ class Rig:
         cpu = rig_cpu()
         if cpu is not None:  # as the demo places them: the loop alone, the emulated drivers elsewhere
             # the interface may use what the loop leaves of its CPU (src/exoctl/app/demo.py: measured)
-            text += f"[loop]\ncpu_affinity = [{cpu}]\n[interface]\nshare_loop_cpu = true\n"
+            text += f"[loop]\ncpu_affinity = [{cpu}]\n"
+            interface += "share_loop_cpu = true\n"
             sim_text += f"[realtime]\ncpu_affinity = [{(os.cpu_count() or 2) - 2}]\n"
-        self.daemon_overlay.write_text(text)
+        self.daemon_overlay.write_text(text + interface)
         self.sim_overlay = tmp / "motorsim-test.toml"
         self.sim_overlay.write_text(sim_text)
         self.truth = tmp / "truth.mcap"
@@ -506,7 +509,7 @@ class Rig:
 
         # one CPU (vcan-vm): the interface, starved by the two SCHED_FIFO processes, answered
         # status in over 3 s (zenoh "Timeout" replies: KeyErrors in 3 tests of one run)
-        c = Client("leg1", [self.endpoint], timeout_s=10.0 if self.single_cpu else 3.0)
+        c = Client("leg1", [self.endpoint], timeout_s=10.0 if self.single_cpu else 3.0, identity_dir=self.identity_dir)
         self.clients.append(c)  # closed at the end even when a test fails before it does
         return c
 
@@ -519,7 +522,8 @@ class Rig:
         """exoctl COMMAND --connect <this rig's daemon> ARGS... (on one CPU it waits as long as
         the rig's own client: an `exoctl set` found no answer in its default 2 s there)"""
         wait = ["--timeout", "10"] if self.single_cpu else []
-        return [exe("exoctl"), "--config", str(CONFIG), *args[:1], "--connect", self.endpoint, *wait, *args[1:]]
+        cfgs = ["--config", str(CONFIG), "--config", str(self.daemon_overlay)]  # the overlay names the key's folder
+        return [exe("exoctl"), *cfgs, *args[:1], "--connect", self.endpoint, *wait, *args[1:]]
 
     def cli(self, *args: str, timeout_s: float | None = None) -> subprocess.CompletedProcess:
         if timeout_s is None:  # one CPU: a CLI's start alone takes 2.65 s of CPU (vcan-vm, idle)

@@ -49,7 +49,8 @@ def page():
 class ConsoleProc:
     def __init__(self, rig) -> None:
         self.p = subprocess.Popen(
-            [exe("exoctl"), "--config", str(CONFIG), "console", "--connect", rig.endpoint, "--port", "0"],
+            [exe("exoctl"), "--config", str(CONFIG), "--config", str(rig.daemon_overlay), "console"]
+            + ["--connect", rig.endpoint, "--port", "0"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -57,7 +58,7 @@ class ConsoleProc:
         )
         rig.extra_procs.append(self.p)
         line = self.p.stdout.readline()
-        m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
+        m = re.search(r"http://127\.0\.0\.1:(\d+)/\?token=[A-Za-z0-9_-]+", line)
         assert m, (line, self.p.stderr.read() if self.p.poll() is not None else "")
         self.url = m.group(0)
 

@@ -107,7 +107,9 @@ def _client(args: argparse.Namespace):
         raise ExoError("--timeout must be a positive number of seconds", EXIT_USAGE)
     if any(e.startswith("tls/") for e in endpoints) and not args.cert:
         raise ExoError("a tls/ endpoint needs --cert DIR/NAME (a certificate from exoctl certs issue)", EXIT_USAGE)
-    return connect(robot, endpoints, args.timeout, Path(args.cert) if args.cert else None)
+    return connect(
+        robot, endpoints, args.timeout, Path(args.cert) if args.cert else None, cfg.resolve(cfg.interface.identity_dir)
+    )
 
 
 def cmd_operator(args: argparse.Namespace) -> int:

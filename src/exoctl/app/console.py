@@ -10,6 +10,13 @@ behind a slow request).
 It binds 127.0.0.1 only. To use the console from another machine, run it there, with
 `--connect tls/HOST:PORT --cert DIR/NAME` (remote operation): the page itself is never
 served beyond loopback, so no browser elsewhere reaches a daemon without a certificate.
+
+Loopback is not trust: any page in the therapist's browser can reach it. So the server
+answers only a Host header that names it (no DNS rebinding), serves its page and socket
+only with the per-launch token of the URL it prints (as Jupyter does), upgrades a
+WebSocket only from its own Origin, forbids framing, forwards only the live keys it
+shows, and bounds what one socket may have in flight; Stop and E-stop have threads of
+their own and never wait behind other requests.
 """
 
 from __future__ import annotations
@@ -17,11 +24,14 @@ from __future__ import annotations
 import asyncio
 import collections
 import concurrent.futures
+import hmac
 import json
 import logging
 import math
+import secrets
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -30,6 +40,7 @@ from aiohttp import WSMsgType, web
 
 from exoctl.app.operator import who
 from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.core.untrusted import BadInput, parse_object
 from exoctl.remote.zenoh_link import Client
 
 log = logging.getLogger("exoctl.console")
@@ -38,6 +49,15 @@ HISTORY_S = 10.0
 UNREACHABLE_S = 1.5  # no status for this long: the daemon is said to be unreachable
 LIVE_KEYS = ("admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude")
 WALKING = ("active", "passive")
+MAX_MESSAGE_BYTES = 16384  # a page's request is a few hundred bytes
+MAX_IN_FLIGHT = 4  # requests of one socket waiting for the daemon (Stop and E-stop apart), then "busy"
+SECURITY_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'",
+    "X-Frame-Options": "DENY",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    "Cache-Control": "no-store",
+}
 
 
 def _num(v: Any) -> float | None:
@@ -110,14 +130,20 @@ class Feed:
 class Console:
     """The web server, its Zenoh client and the open pages."""
 
-    def __init__(self, client: Client, who: str, push_hz: float = 30.0, every: int = 16) -> None:
+    def __init__(
+        self, client: Client, who: str, push_hz: float = 30.0, every: int = 16, token: str | None = None
+    ) -> None:
         self.client = client
         self.who = who
         self.push_hz = push_hz
+        self.token = token or secrets.token_urlsafe(24)
+        self.port = 0  # the bound port, once serving: the only Host and Origin it answers
         self.feed = Feed(every)
         self.pages: set[web.WebSocketResponse] = set()
         self.pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="console-req")
         self.estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-estop")
+        self.stop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-stop")
+        self.refused = 0  # HTTP requests and sockets turned away (Host, token, Origin)
         k = client.k
         self.subs = [
             client.subscribe(k["telemetry"], self.feed.on_telemetry),
@@ -143,7 +169,7 @@ class Console:
 
     # -- HTTP -------------------------------------------------------------------------------
     def app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(middlewares=[self._guard], client_max_size=MAX_MESSAGE_BYTES)
         app.router.add_get("/", self.index)
         app.router.add_get("/ws", self.websocket)
         app.router.add_static("/static/", STATIC)
@@ -151,8 +177,38 @@ class Console:
         app.on_shutdown.append(self._close_pages)
         return app
 
+    def hosts(self) -> set[str]:
+        """The Host values that name this server (anything else is another site's name for it)."""
+        return {f"127.0.0.1:{self.port}", f"localhost:{self.port}", f"[::1]:{self.port}"}
+
+    def _token_ok(self, request: web.Request) -> bool:
+        return hmac.compare_digest(request.query.get("token", "").encode(), self.token.encode())
+
+    @web.middleware
+    async def _guard(
+        self, request: web.Request, handler: Callable[[web.Request], Awaitable[web.StreamResponse]]
+    ) -> web.StreamResponse:
+        if request.headers.get("Host", "") not in self.hosts():
+            return self._refuse(421, "this console answers only to its own address (127.0.0.1:PORT)")
+        if request.method not in ("GET", "HEAD"):
+            return self._refuse(405, "the console takes no requests but its page and its socket")
+        if request.path == "/ws":
+            origin = request.headers.get("Origin", "")
+            if origin not in {f"http://{h}" for h in self.hosts()}:
+                return self._refuse(403, "the console's socket opens from its own page only")
+        if request.path in ("/", "/ws") and not self._token_ok(request):
+            return self._refuse(403, "open the URL that `exoctl console` printed: it carries the token")
+        response = await handler(request)
+        if not response.prepared:  # a WebSocket's upgrade is already sent
+            response.headers.update(SECURITY_HEADERS)
+        return response
+
+    def _refuse(self, status: int, why: str) -> web.Response:
+        self.refused += 1
+        return web.Response(status=status, text=why + "\n", headers=SECURITY_HEADERS)
+
     async def index(self, _request: web.Request) -> web.FileResponse:
-        return web.FileResponse(STATIC / "console.html", headers={"Cache-Control": "no-store"})
+        return web.FileResponse(STATIC / "console.html")
 
     async def _start_pushing(self, app: web.Application) -> None:
         app["pusher"] = asyncio.create_task(self._push_loop())
@@ -213,45 +269,82 @@ class Console:
             self.pushes += 1
 
     async def websocket(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=10.0)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         await ws.send_str(json.dumps(self.hello()))
         self.pages.add(ws)
+        in_flight = [0]  # this socket's requests waiting for the daemon (Stop and E-stop apart)
         try:
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:
                     continue
                 try:
-                    req = json.loads(msg.data)
-                    if not isinstance(req, dict):
-                        raise ValueError
-                except ValueError:
-                    await ws.send_str(json.dumps({"type": "reply", "ok": False, "error": "not a JSON object"}))
+                    req = parse_object(msg.data, MAX_MESSAGE_BYTES)
+                except BadInput as exc:
+                    await self._send(ws, {"type": "reply", "ok": False, "error": str(exc)})
                     continue
-                asyncio.create_task(self._answer(ws, req))
+                urgent = req.get("type") == "cmd" and req.get("cmd") in ("estop", "stop")
+                if not urgent and in_flight[0] >= MAX_IN_FLIGHT:
+                    await self._send(ws, self._out(req, {"ok": False, "error": "busy: wait for the earlier answers"}))
+                    continue
+                if not urgent:
+                    in_flight[0] += 1
+                asyncio.create_task(self._answer(ws, req, in_flight if not urgent else None))
         finally:
             self.pages.discard(ws)
         return ws
 
-    async def _answer(self, ws: web.WebSocketResponse, req: dict[str, Any]) -> None:
-        loop = asyncio.get_running_loop()
-        kind = req.get("type")
-        body: dict[str, Any] = {"by": self.who}
-        if kind == "cmd" and req.get("cmd") == "estop":
-            r = await loop.run_in_executor(self.estop_pool, self.client.command, "estop", body)
-        elif kind == "cmd" and req.get("cmd") in ("start", "stop", "reset"):
-            if req.get("cmd") == "start" and req.get("mode") in WALKING:
-                body["mode"] = req["mode"]
-            r = await loop.run_in_executor(self.pool, self.client.command, req["cmd"], body)
-        elif kind == "set" and isinstance(req.get("changes"), dict):
-            r = await loop.run_in_executor(self.pool, self.client.set, req["changes"], self.who)
-        else:
-            r = {"ok": False, "error": "unknown request"}
-        if r is None:
-            r = {"ok": False, "error": "the daemon did not answer (unreachable?)"}
-        out = {"type": "reply", "id": req.get("id"), **{k: r.get(k) for k in ("ok", "error", "mode", "changed")}}
+    @staticmethod
+    async def _send(ws: web.WebSocketResponse, obj: dict[str, Any]) -> None:
         if not ws.closed:
-            await ws.send_str(json.dumps(out))
+            try:
+                await ws.send_str(json.dumps(obj))
+            except (ConnectionError, RuntimeError):
+                pass
+
+    @staticmethod
+    def _out(req: dict[str, Any], r: dict[str, Any]) -> dict[str, Any]:
+        rid = req.get("id")
+        rid = rid if isinstance(rid, int) and not isinstance(rid, bool) else None
+        return {"type": "reply", "id": rid, **{k: r.get(k) for k in ("ok", "error", "mode", "changed")}}
+
+    def _request(self, req: dict[str, Any]) -> tuple[concurrent.futures.Executor, Callable[[], Any]] | str:
+        """The pool and the call for a page's request, or why it is refused."""
+        kind, cmd = req.get("type"), req.get("cmd")
+        body: dict[str, Any] = {"by": self.who}
+        if kind == "cmd" and cmd == "estop":
+            return self.estop_pool, lambda: self.client.command("estop", body)
+        if kind == "cmd" and cmd == "stop":
+            return self.stop_pool, lambda: self.client.command("stop", body)
+        if kind == "cmd" and cmd in ("start", "reset"):
+            if cmd == "start" and req.get("mode") in WALKING:
+                body["mode"] = req["mode"]
+            return self.pool, lambda: self.client.command(str(cmd), body)
+        if kind == "set" and isinstance(req.get("changes"), dict) and req["changes"]:
+            changes = req["changes"]
+            other = [str(k)[:40] for k in changes if k not in LIVE_KEYS]
+            if other:
+                return f"{other[0]}: not a parameter of the console (it sets {', '.join(LIVE_KEYS)})"
+            return self.pool, lambda: self.client.set(changes, self.who)
+        return "unknown request"
+
+    async def _answer(self, ws: web.WebSocketResponse, req: dict[str, Any], in_flight: list[int] | None) -> None:
+        try:
+            what = self._request(req)
+            if isinstance(what, str):
+                r: dict[str, Any] | None = {"ok": False, "error": what}
+            else:
+                pool, call = what
+                r = await asyncio.get_running_loop().run_in_executor(pool, call)
+            if r is None:
+                r = {"ok": False, "error": "the daemon did not answer (unreachable?)"}
+            await self._send(ws, self._out(req, r))
+        except Exception as exc:  # a page's request never ends the server's socket handler
+            log.error("console request failed: %s: %s", type(exc).__name__, exc)
+            await self._send(ws, self._out(req, {"ok": False, "error": "the request could not be handled"}))
+        finally:
+            if in_flight is not None:
+                in_flight[0] -= 1
 
     def close(self) -> None:
         self._stop.set()
@@ -260,11 +353,13 @@ class Console:
                 s.undeclare()
             except Exception:
                 pass
-        self.pool.shutdown(wait=False, cancel_futures=True)
-        self.estop_pool.shutdown(wait=False, cancel_futures=True)
+        for pool in (self.pool, self.estop_pool, self.stop_pool):
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
-def serve(client: Client, host: str, port: int, push_hz: float = 30.0, every: int = 16, ready: Any = None) -> int:
+def serve(
+    client: Client, host: str, port: int, push_hz: float = 30.0, every: int = 16, token: str | None = None
+) -> int:
     """Serve the console until SIGINT / SIGTERM."""
     if host not in ("127.0.0.1", "localhost", "::1"):
         raise ExoError(
@@ -272,15 +367,22 @@ def serve(client: Client, host: str, port: int, push_hz: float = 30.0, every: in
             "with --connect tls/HOST:PORT --cert DIR/NAME",
             EXIT_USAGE,
         )
-    console = Console(client, client.identity and f"{client.identity} (certificate)" or who("console"), push_hz, every)
+    console = Console(
+        client, client.identity and f"{client.identity} (certificate)" or who("console"), push_hz, every, token
+    )
 
     async def main() -> None:
         runner = web.AppRunner(console.app(), handle_signals=True)
         await runner.setup()
         site = web.TCPSite(runner, host, port)
         await site.start()
-        bound = runner.addresses[0][1] if runner.addresses else port
-        print(f"exoctl console: http://{host}:{bound}/ (robot {client.robot}; Ctrl-C to stop)", flush=True)
+        console.port = bound = runner.addresses[0][1] if runner.addresses else port
+        shown = "127.0.0.1" if host in ("127.0.0.1", "localhost") else "[::1]"
+        print(
+            f"exoctl console: http://{shown}:{bound}/?token={console.token} "
+            f"(robot {client.robot}; open this URL: the token is this launch's; Ctrl-C to stop)",
+            flush=True,
+        )
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         import signal

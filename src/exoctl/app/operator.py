@@ -32,9 +32,11 @@ def who(tool: str = "exoctl") -> str:
     return f"{user}@{socket.gethostname()} ({tool})"
 
 
-def connect(robot: str, endpoints: list[str], timeout_s: float, cert: Path | None = None) -> Client:
+def connect(
+    robot: str, endpoints: list[str], timeout_s: float, cert: Path | None = None, identity_dir: Path | None = None
+) -> Client:
     try:
-        return Client(robot, endpoints, timeout_s, cert=cert)
+        return Client(robot, endpoints, timeout_s, cert=cert, identity_dir=identity_dir)
     except ZenohError as exc:
         raise ExoError(str(exc), EXIT_UNREACHABLE) from None
 
@@ -45,6 +47,11 @@ def _refused(r: dict[str, Any], otherwise: str) -> ExoError:
     if r.get("denied"):
         return ExoError(f"refused: {r.get('error')}", EXIT_FAILED)
     return ExoError(otherwise, EXIT_FAILED)
+
+
+def _unconfirmed(client: Client, what: str, r: dict[str, Any]) -> ExoError:
+    """Others answered, the daemon did not: never a success."""
+    return ExoError(f"{what}: {r.get('error')}; exo/{client.robot} may NOT have done it", EXIT_UNREACHABLE)
 
 
 def _unreachable(client: Client) -> ExoError:
@@ -102,6 +109,8 @@ def status(client: Client, as_json: bool) -> int:
     st = client.status()
     if not st:
         raise _unreachable(client)
+    if st.get("unconfirmed"):
+        raise _unconfirmed(client, "status", st)
     print(json.dumps(st, indent=2) if as_json else format_status(st))
     return EXIT_OK
 
@@ -110,6 +119,8 @@ def get(client: Client, key: str | None, as_json: bool) -> int:
     r = client.params(key)
     if r is None:
         raise _unreachable(client)
+    if r.get("unconfirmed"):
+        raise _unconfirmed(client, "get", r)
     if not r.get("ok"):
         raise _refused(r, r.get("error", "refused"))
     if as_json:
@@ -128,6 +139,8 @@ def set_params(client: Client, items: list[str], as_json: bool) -> int:
     r = client.set(changes, who())
     if r is None:
         raise _unreachable(client)
+    if r.get("unconfirmed"):
+        raise _unconfirmed(client, "set", r)
     if not r.get("ok"):
         raise _refused(r, f"refused, nothing changed: {r.get('error')}")
     if as_json:
@@ -151,6 +164,8 @@ def command(client: Client, cmd: str, as_json: bool, mode: str | None = None, re
         raise _unreachable(client)
     if as_json:
         print(json.dumps(r, indent=2))
+    if r.get("unconfirmed"):
+        raise _unconfirmed(client, cmd, r)
     if not r.get("ok"):
         raise _refused(r, f"{cmd} refused: {r.get('error')}")
     if r.get("busy"):

@@ -13,6 +13,7 @@ only as far as the config file allows: the file (the lab's) is the envelope.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -21,14 +22,13 @@ from exoctl.config import files
 from exoctl.config.settings import ExoConfig, GaitConfig, SafetyConfig
 from exoctl.core.admittance import AdmittanceParams
 from exoctl.core.control import AsmcParams
-from exoctl.core.errors import UsageError
 from exoctl.core.spec import ConfigError, Spec, check_value
 
 MAX_SET_BYTES = 8192
 
 
-class ParamError(UsageError):
-    """A refused parameter set (one line: which key, why)."""
+class ParamError(ConfigError):
+    """A refused parameter set (one line, bounded: which key, why)."""
 
 
 PAIR_KEYS = {
@@ -158,6 +158,12 @@ def _check_envelope(s: SafetyConfig, env: SafetyConfig) -> None:
 def parse_assignments(items: list[str]) -> dict[str, Any]:
     """`key=value` words of the CLI (files.parse_assignments), as a ParamError."""
     try:
-        return files.parse_assignments(items)
+        changes = files.parse_assignments(items)
     except ConfigError as exc:
         raise ParamError(str(exc)) from None
+    for key, value in changes.items():  # strict JSON carries no NaN or infinity: say so here, not as a parse error
+        for j, x in enumerate(value if isinstance(value, list) else [value]):
+            if isinstance(x, float) and not math.isfinite(x):
+                where = f"{key}[{j}]" if isinstance(value, list) else key
+                raise ParamError(f"{where}: must be finite, got {x!r}")
+    return changes

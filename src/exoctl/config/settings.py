@@ -172,6 +172,11 @@ class InterfaceConfig:
         doc="may run on the loop's CPU too (the loop's SCHED_FIFO preempts it): where a CPU-bound "
         "real-time process (the motor emulator) holds the others",
     )
+    identity_dir: str = spec(
+        "/run/exoctl",
+        doc="where the interface writes <robot>.pub, the key local clients check its replies with "
+        "(a folder only its owner may write; relative: to this file)",
+    )
 
 
 @dataclass(frozen=True)
@@ -212,6 +217,11 @@ class RemoteConfig:
         "certs", doc="exoctl certs folder: ca.pem, robot.pem/.key, roles.toml (relative: to this file)"
     )
     local: bool = spec(True, doc="keep the config file's loopback endpoint for tools on the robot itself")
+    allow_plain_off_loopback: bool = spec(
+        False,
+        doc="let the Zenoh file listen or connect in plain TCP beyond loopback: whoever reaches that "
+        "address then has a local tool's full control (never on a robot a patient stands in)",
+    )
 
     def __post_init__(self) -> None:
         _tls_endpoints(self.listen)

@@ -24,6 +24,14 @@ T = TypeVar("T")
 class ConfigError(UsageError):
     """A configuration value that cannot be used; the message names the key."""
 
+    MAX_CHARS = 500  # a hostile value's repr must not make the one line a page
+
+    def __init__(self, message: str, code: int | None = None) -> None:
+        one_line = " ".join(str(message).split("\n"))
+        if len(one_line) > self.MAX_CHARS:
+            one_line = one_line[: self.MAX_CHARS - 1] + "…"
+        super().__init__(one_line, code)
+
 
 @dataclass(frozen=True)
 class Spec:
@@ -82,7 +90,10 @@ def _check_number(value: Any, path: str, kind: type, sp: Spec) -> float | int:
             raise _fmt(path, f"expected a whole number, got {value!r}")
         value = int(value)
     if kind is float:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # a whole number of hundreds of digits
+            raise _fmt(path, f"out of range: a number of {len(str(abs(int(value))))} digits") from None
         if not math.isfinite(value):
             raise _fmt(path, f"must be finite, got {value!r}")
     if sp.lo is not None and (value <= sp.lo if sp.lo_open else value < sp.lo):

@@ -52,7 +52,10 @@ class McapFile:
         library: str = "exoctl",
     ) -> None:
         self.path = path
-        self._stream = open(path, "wb")
+        # a session record is the patient's: the owner's alone, whatever the umask (and never through a link)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        os.fchmod(fd, 0o600)
+        self._stream = os.fdopen(fd, "wb")
         self._writer = Writer(self._stream, chunk_size=chunk_kib * 1024, compression=CompressionType.ZSTD)
         self._writer.start(profile=profile, library=library)
         self._ids: dict[str, int] = {}
@@ -168,7 +171,8 @@ class McapLogger:
 
     def _open_file(self) -> None:
         path = self._next_path()
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if not path.parent.exists():
+            path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         self._file = McapFile(path, self.channels, self.chunk_kib, self.metadata)
         self.files.append(path)
 

@@ -26,8 +26,10 @@ requests are handed to the loop through shared memory and answered when it has.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,9 +37,13 @@ from typing import Any
 
 import zenoh
 
+from exoctl.remote.identity import DEFAULT_DIR as DEFAULT_IDENTITY_DIR
+from exoctl.remote.identity import NONCE_BYTES, TrustedKey
+
 log = logging.getLogger("exoctl.zenoh")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 COMMANDS = ("start", "stop", "estop", "reset")
+URGENT = ("estop", "stop")  # never refused as busy: what makes the exoskeleton safe must get through
 
 
 class ZenohError(RuntimeError):
@@ -102,36 +108,77 @@ def open_session(cfg: zenoh.Config) -> zenoh.Session:
         raise ZenohError(f"cannot open a Zenoh session: {exc}") from None
 
 
-def listen_endpoints(path: str | Path) -> list[str]:
-    """The endpoints a daemon config listens on (what clients should connect to)."""
+def _endpoints(path: str | Path, which: str) -> list[str] | None:
     try:
         cfg = zenoh.Config.from_file(str(path))
-        value = cfg.get_json("listen/endpoints")
+        value = cfg.get_json(f"{which}/endpoints")
     except Exception:
-        return [DEFAULT_ENDPOINT]
+        return None
     if isinstance(value, str):
         value = json.loads(value)
     if isinstance(value, dict):  # per-mode form {peer: [...], router: [...]}
         value = value.get("peer") or next(iter(value.values()), [])
-    return list(value) or [DEFAULT_ENDPOINT]
+    return [str(e) for e in value or []]
+
+
+def listen_endpoints(path: str | Path) -> list[str]:
+    """The endpoints a daemon config listens on (what clients should connect to)."""
+    return _endpoints(path, "listen") or [DEFAULT_ENDPOINT]
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """tcp/127.0.0.1:7447, tcp/localhost:0, tcp/[::1]:7447 (and a Unix socket): this host only."""
+    proto, _, address = endpoint.partition("/")
+    if proto.startswith("unixsock"):
+        return True
+    address = address.split("#", 1)[0].split("?", 1)[0]
+    host = address[1 : address.find("]")] if address.startswith("[") else address.rpartition(":")[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def plain_links_off_loopback(path: str | Path) -> list[str]:
+    """The config's listen and connect endpoints that are neither TLS nor on loopback: each
+    gives whoever is on that network what a local tool has."""
+    ends = (_endpoints(path, "listen") or []) + (_endpoints(path, "connect") or [])
+    return [e for e in ends if not e.startswith("tls/") and not is_loopback_endpoint(e)]
 
 
 # -- the clients' side -------------------------------------------------------------------------
 class Client:
     """What the CLI (and tests) use: queries with a timeout, subscriptions."""
 
-    def __init__(self, robot: str, connect: list[str], timeout_s: float = 2.0, cert: Path | None = None) -> None:
+    def __init__(
+        self,
+        robot: str,
+        connect: list[str],
+        timeout_s: float = 2.0,
+        cert: Path | None = None,
+        identity_dir: Path | None = None,
+    ) -> None:
         """A local client (loopback TCP), or with `cert` (DIR/NAME: NAME.pem, NAME.key and
-        the CA's ca.pem in DIR) a remote one over mutual TLS, speaking as the certificate's name."""
+        the CA's ca.pem in DIR) a remote one over mutual TLS, speaking as the certificate's name.
+
+        A local client believes only replies signed with the daemon's key from
+        `identity_dir` (identity.py); a remote one, only its TLS link to the robot's
+        certificate (the daemon's ACL lets no other session answer on it)."""
         self.robot = robot
         self.k = keys(robot)
         self.timeout_s = timeout_s
         self.identity: str | None = None
+        self.trusted: TrustedKey | None = None
+        self.foreign_replies = 0  # answers not the daemon's, ignored
+        self.bad_samples = 0  # published samples a subscriber could not take
         if cert is None:
             cfg = make_config(listen=["tcp/127.0.0.1:0"], connect=connect)
             # Loopback retries are cheap: a console or monitor is live again within ~0.5 s of
             # a daemon's return, not after Zenoh's default backoff of up to 4 s.
             cfg.insert_json5("connect/retry", json.dumps(LOCAL_RETRY))
+            self.trusted = TrustedKey(identity_dir or Path(DEFAULT_IDENTITY_DIR), robot)
         else:
             from exoctl.remote.access import client_settings
 
@@ -171,28 +218,58 @@ class Client:
         self.close()
 
     def query(self, key: str, payload: bytes | None = None, timeout_s: float | None = None) -> dict[str, Any] | None:
-        """The first reply's JSON, or None if nothing answered within the timeout."""
+        """The daemon's reply as JSON; None if nothing answered within the timeout; an
+        `unconfirmed` refusal if only others answered (an impostor's reply is never taken).
+
+        The query goes to every matching queryable (a peer that declares the same key gets
+        it too, and cannot keep it from the daemon)."""
         deadline = time.monotonic() + (timeout_s or self.timeout_s)
+        asked = key.split("?", 1)[0]
+        sent = payload or b""
+        foreign = 0
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                return None
-            replies = (
-                self.session.get(key, payload=payload, timeout=left, attachment=self.tag)
-                if payload is not None
-                else self.session.get(key, timeout=left, attachment=self.tag)
+                break
+            nonce = os.urandom(NONCE_BYTES)
+            replies = self.session.get(
+                key,
+                payload=payload,
+                timeout=left,
+                attachment=nonce + self.tag,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
             )
             for reply in replies:
                 sample = reply.ok
                 if sample is None:
-                    err = reply.err
-                    return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
+                    if self.trusted is None:  # the TLS link is the daemon's own
+                        err = reply.err
+                        return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
+                    foreign += 1
+                    continue
+                body = sample.payload.to_bytes()
+                if self.trusted is not None:
+                    att = sample.attachment
+                    if att is None or not self.trusted.verify(att.to_bytes(), nonce, asked, sent, body):
+                        foreign += 1
+                        continue
                 try:
-                    return json.loads(sample.payload.to_bytes())
-                except json.JSONDecodeError:
+                    answer = json.loads(body)
+                except ValueError:
                     return {"ok": False, "error": "the daemon sent malformed JSON"}
-            # No queryable yet (a session still connecting): try again until the deadline.
+                return answer if isinstance(answer, dict) else {"ok": False, "error": "the daemon sent no object"}
+            # No answer of the daemon's yet (a session still connecting): ask again until the deadline.
             time.sleep(0.05)
+        self.foreign_replies += foreign
+        if foreign:
+            why = self.trusted.problem if self.trusted is not None and self.trusted.problem else "not signed by it"
+            return {
+                "ok": False,
+                "unconfirmed": True,
+                "error": f"NOT confirmed by the daemon: {foreign} answer(s) came from others, ignored ({why})",
+            }
+        return None
 
     def status(self) -> dict[str, Any] | None:
         return self.query(self.k["status"])
@@ -210,4 +287,13 @@ class Client:
         return self.query(f"{self.k['cmd']}/{cmd}", json.dumps(body or {}).encode())
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Any:
-        return self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes()))
+        """Samples of key to callback(key, payload); a sample the callback cannot take (any
+        local peer may publish under exo/**) is counted in `bad_samples` and dropped."""
+
+        def on_sample(s: Any) -> None:
+            try:
+                callback(str(s.key_expr), s.payload.to_bytes())
+            except Exception:
+                self.bad_samples += 1
+
+        return self.session.declare_subscriber(key, on_sample)

@@ -43,7 +43,7 @@ from typing import Any
 
 from exoctl import __version__  # noqa: E402
 from exoctl.config.settings import ExoConfig, default_config_path, load_config  # noqa: E402
-from exoctl.core.errors import ExoError
+from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import TORQUE_MODES, Request  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
 from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
@@ -207,6 +207,12 @@ class LoopProcess:
             # only what the loop leaves (measured in vcan-vm's one CPU: 20 s and more).
             self.spawn_interface()
             self._wait_interface_up()
+            if self.iface is not None and self.iface.poll() == EXIT_USAGE:
+                # its one line (a broken [remote], no Zenoh session, no key) is on stderr already
+                log.error("the interface process could not open the command channel: not starting")
+                self.notifier.notify("STATUS=no command channel")
+                self._close_bus()
+                return EXIT_USAGE
         if self.shutdown_by:
             self._end_interface()
             return 0
@@ -545,6 +551,25 @@ class LoopProcess:
             self.link = None  # type: ignore[assignment]
 
 
+def check_ways_in(cfg: ExoConfig) -> None:
+    """What the interface process will open, checked where a bad config can still stop the start."""
+    from exoctl.remote.access import daemon_settings
+    from exoctl.remote.identity import writable_dir
+    from exoctl.remote.zenoh_link import plain_links_off_loopback
+
+    zfile = cfg.resolve(cfg.telemetry.zenoh_config)
+    off = plain_links_off_loopback(zfile)
+    if off and not cfg.remote.allow_plain_off_loopback:
+        raise ConfigError(
+            f"telemetry.zenoh_config: {zfile} has plain endpoints beyond loopback ({', '.join(off)}): anyone "
+            "there could drive the robot; use [remote] (mTLS) or set remote.allow_plain_off_loopback"
+        )
+    if cfg.remote.enabled:
+        daemon_settings(cfg)
+    folder = writable_dir(cfg.resolve(cfg.interface.identity_dir))
+    log.info("the daemon's key for its clients: %s/%s.pub", folder, cfg.robot.name)
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="exoctld", description="exoctl control daemon (1 kHz, CAN, SHESO + ASMC).")
     ap.add_argument(
@@ -572,17 +597,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="exoctld: %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    os.umask(0o077)  # what it writes (records, logs) is the patient's: owner only
     paths = [Path(p) for p in args.config] if args.config else [default_config_path()]
     try:
         cfg = load_config(paths)
     except ConfigError as exc:
         print(f"exoctld: {exc}", file=sys.stderr)
         return 2
-    if cfg.remote.enabled and cfg.telemetry.zenoh and not args.no_zenoh:
-        from exoctl.remote.access import daemon_settings  # the certificates, before any motor moves
-
+    if cfg.telemetry.zenoh and not args.no_zenoh:
         try:
-            daemon_settings(cfg)
+            check_ways_in(cfg)  # the certificates, the endpoints, the key's folder: before any motor moves
         except ExoError as exc:
             print(f"exoctld: {exc}", file=sys.stderr)
             return 2

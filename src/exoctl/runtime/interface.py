@@ -35,6 +35,7 @@ from typing import Any
 from exoctl import __version__
 from exoctl.config.params import LiveParams, ParamError, apply_changes
 from exoctl.config.settings import ExoConfig, load_config
+from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import Request
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
@@ -57,6 +58,8 @@ from exoctl.record.records import (
     log_record,
     row_tuple_to_dict,
 )
+from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
+from exoctl.remote.zenoh_link import URGENT
 from exoctl.runtime.ipc import H, Region, pack, unpack
 from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
@@ -99,6 +102,13 @@ RESTART_NEEDED = (
     "friction",
     "remote",  # the ACL is built when the session opens: a revoked client stays out only after a restart
 )
+
+
+LOCAL_SHARE = 4  # all local clients together: this many times one client's rate and burst
+
+
+class CommandChannelError(ExoError):
+    """The interface could not open its Zenoh session (the daemon's command channel)."""
 
 
 class TokenBucket:
@@ -149,21 +159,28 @@ class Interface:
         self._in_lock = threading.Lock()
         self._next_id = (self.generation << 24) + 1
         self._buckets: dict[str, TokenBucket] = {}
+        # Every local client together: the tag that tells them apart is theirs to choose.
+        self._local_bucket = TokenBucket(
+            LOCAL_SHARE * cfg.interface.client_rate_hz, LOCAL_SHARE * cfg.interface.client_burst
+        )
         self._status_json = b"{}"
         self._status_dirty = True
         self._next_status = 0.0
         self._setter_q: queue.Queue[tuple[str, Any, Any, str]] = queue.Queue(maxsize=cfg.interface.max_pending)
         self._stop = False
         self._bye: tuple[dict[str, Any], dict[str, Any]] | None = None
-        self.mcap = self._open_mcap() if not args.no_mcap else None
+        self.key = DaemonKey()
+        self.mcap: McapLogger | None = None
         self.zenoh = None
-        if not args.no_zenoh:
+        if not args.no_zenoh:  # before the record: a daemon without its command channel does not start
             from exoctl.runtime.zenoh_front import DaemonZenoh
 
+            self.key.publish(writable_dir(cfg.resolve(cfg.interface.identity_dir)), cfg.robot.name)
             try:
                 self.zenoh = DaemonZenoh(self, cfg)
-            except Exception as exc:  # no Zenoh: the record still runs
-                self.event("error", f"zenoh: {exc}; going on without it (MCAP only)")
+            except Exception as exc:
+                raise CommandChannelError(f"zenoh: {exc}") from None
+        self.mcap = self._open_mcap() if not args.no_mcap else None
         self._setter = threading.Thread(target=self._set_worker, name="params", daemon=True)
         self._setter.start()
 
@@ -484,19 +501,23 @@ class Interface:
 
     # -- requests ------------------------------------------------------------------------------------
     def admit(self, client: str) -> bool:
-        """A query from this client may be served now (its token bucket has one)."""
+        """A query from this client may be served now: its own token bucket has one, and,
+        for a local client, so has the bucket all local clients share (a client that
+        changes its tag gets a fresh bucket of its own, never a fresh share)."""
         b = self._buckets.get(client)
         if b is None:
             if len(self._buckets) > 1000:
                 self._buckets.clear()
             b = self._buckets[client] = TokenBucket(self.cfg.interface.client_rate_hz, self.cfg.interface.client_burst)
-        return b.take()
+        if not b.take():
+            return False
+        return not client.startswith("local:") or self._local_bucket.take()
 
     def forward(self, kind: str, payload: Any, by: str, on_answer: Callable[[dict[str, Any]], None]) -> str | None:
         """Hand a request to the loop; on_answer gets its answer (on the pump thread). A
         reason is returned instead when it cannot be taken now (busy)."""
         with self._in_lock:
-            if len(self.pending) >= self.cfg.interface.max_pending and kind != "estop":
+            if len(self.pending) >= self.cfg.interface.max_pending and kind not in URGENT:
                 return f"busy: {len(self.pending)} requests are waiting for the control loop"
             rid = self._next_id
             self._next_id += 1
@@ -524,16 +545,22 @@ class Interface:
         parameters the previous one left, so none is lost between two."""
         while True:
             kind, changes, reply, by = self._setter_q.get()
-            if kind == "reload":
-                self._reload(by)
-                continue
             try:
-                new = apply_changes(self.params, changes, self.envelope)
-            except ParamError as exc:
+                if kind == "reload":
+                    self._reload(by)
+                    continue
+                try:
+                    new = apply_changes(self.params, changes, self.envelope)
+                except ParamError as exc:
+                    self.counters.iface_refused += 1
+                    reply({"ok": False, "error": str(exc)})
+                    continue
+                self._apply(new, by, reply)
+            except Exception as exc:  # this thread serves every later set and reload: it must not die
+                log.error("parameter %s by %s failed: %s: %s", kind, by, type(exc).__name__, exc)
                 self.counters.iface_refused += 1
-                reply({"ok": False, "error": str(exc)})
-                continue
-            self._apply(new, by, reply)
+                if reply is not None:
+                    reply({"ok": False, "error": "refused, nothing changed: the request could not be handled"})
 
     def _apply(
         self,
@@ -652,7 +679,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         keep_off_loop_cpus(share=True)
     take_precedence(cfg.interface.nice)
     region.header[H["interface_pid"]] = os.getpid()
-    iface = Interface(args, cfg, region)
+    os.umask(0o077)  # the record is the patient's: owner only, whatever the caller's umask
+    try:
+        iface = Interface(args, cfg, region)
+    except (CommandChannelError, IdentityError) as exc:
+        print(f"exoctld-interface: {exc}", file=sys.stderr)
+        return EXIT_USAGE  # the loop process does not start without its command channel
     signal.signal(signal.SIGHUP, lambda *_: iface.reload("SIGHUP"))
     return iface.run()
 

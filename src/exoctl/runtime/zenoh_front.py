@@ -1,6 +1,8 @@
 """The daemon's Zenoh front, in its interface process: publishers and queryables.
 
-Callbacks run on Zenoh's threads; none waits for the loop (see DaemonZenoh).
+Callbacks run on Zenoh's threads; none waits for the loop (see DaemonZenoh). Every
+reply is signed with the interface's key (remote/identity.py), every payload parsed
+by core/untrusted.py, and no input can end a callback without an answer.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ import zenoh
 
 from exoctl.config.params import KEYS, MAX_SET_BYTES
 from exoctl.config.settings import ExoConfig
+from exoctl.core.untrusted import BadInput, clean_text, parse_object
 from exoctl.remote.access import daemon_settings, identity_of, refusal
-from exoctl.remote.zenoh_link import COMMANDS, keys, listen_endpoints, make_config, open_session
+from exoctl.remote.identity import NONCE_BYTES, DaemonKey
+from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, make_config, open_session
 
 log = logging.getLogger("exoctl.zenoh")
 
@@ -28,6 +32,7 @@ class Host(Protocol):
     cfg: ExoConfig
     counters: Any
     params: Any
+    key: DaemonKey
 
     @property
     def status_json(self) -> bytes: ...
@@ -71,17 +76,18 @@ class DaemonZenoh:
             for name in ("telemetry", "status", "events")
         }
         self.published = self.publish_errors = self.queries = self.busy = 0
+        on_params, on_status = self._guarded(self._on_params), self._guarded(self._on_status)
         self.queryables = [
-            self.session.declare_queryable(self.k["params"], self._on_params),
-            self.session.declare_queryable(self.k["status"], self._on_status),
+            self.session.declare_queryable(self.k["params"], on_params),
+            self.session.declare_queryable(self.k["status"], on_status),
         ]
         for c in COMMANDS:
             self.queryables.append(self.session.declare_queryable(f"{self.k['cmd']}/{c}", self._cmd_handler(c)))
         if cfg.remote.enabled:  # each certificate speaks under its own name (the ACL sees to it)
             base = f"exo/{self.robot}/as/*"
             self.queryables += [
-                self.session.declare_queryable(f"{base}/params", self._on_params),
-                self.session.declare_queryable(f"{base}/status", self._on_status),
+                self.session.declare_queryable(f"{base}/params", on_params),
+                self.session.declare_queryable(f"{base}/status", on_status),
             ]
             for c in COMMANDS:
                 self.queryables.append(self.session.declare_queryable(f"{base}/cmd/{c}", self._cmd_handler(c)))
@@ -93,7 +99,19 @@ class DaemonZenoh:
         )
 
     def _cmd_handler(self, cmd: str) -> Callable[[Any], None]:
-        return lambda query: self._on_cmd(query, cmd)
+        return self._guarded(lambda query: self._on_cmd(query, cmd))
+
+    def _guarded(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        """No input may end a Zenoh callback without an answer (nor kill its thread)."""
+
+        def run(query: Any) -> None:
+            try:
+                handler(query)
+            except Exception as exc:
+                log.error("zenoh: a query on %s failed: %s: %s", query.key_expr, type(exc).__name__, exc)
+                self._reply(query, {"ok": False, "error": "refused: the request could not be handled"})
+
+        return run
 
     def publish(self, kind: str, payload: bytes) -> None:
         try:
@@ -104,11 +122,16 @@ class DaemonZenoh:
             if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
                 log.warning("publish failed (%d so far): %s", self.publish_errors, exc)
 
-    @staticmethod
-    def _reply(query: Any, obj: dict[str, Any] | bytes) -> None:
+    def _reply(self, query: Any, obj: dict[str, Any] | bytes) -> None:
+        """Answer once, signed over the client's nonce, key and payload (identity.py)."""
         try:
-            payload = obj if isinstance(obj, bytes) else json.dumps(obj)
-            query.reply(query.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            payload = obj if isinstance(obj, bytes) else json.dumps(obj).encode()
+            att = query.attachment
+            nonce = att.to_bytes()[:NONCE_BYTES] if att is not None else b""
+            asked = query.payload.to_bytes() if query.payload is not None else b""
+            key = str(query.key_expr)
+            signature = self.iface.key.sign(nonce, key, asked, payload)
+            query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=signature)
         except Exception as exc:
             log.warning("zenoh reply failed: %s", exc)
         finally:
@@ -119,13 +142,14 @@ class DaemonZenoh:
 
     @staticmethod
     def client_of(query: Any) -> str:
-        """The tag the client attached (its session id), else 'anonymous'."""
+        """The tag a local client attached after its nonce (its session id, as it says), else
+        'anonymous'. Chosen by the client: it only shares out the local budget (Interface.admit)."""
         try:
             att = query.attachment
-            tag = att.to_bytes().decode("utf-8", "replace") if att is not None else ""
+            tag = att.to_bytes()[NONCE_BYTES : NONCE_BYTES + 64].decode("utf-8", "replace") if att is not None else ""
         except Exception:
             tag = ""
-        return tag[:64] or "anonymous"
+        return clean_text(tag, 64) or "anonymous"
 
     def _admit(self, query: Any, client: str) -> bool:
         self.queries += 1
@@ -163,29 +187,29 @@ class DaemonZenoh:
         return True
 
     def _client(self, query: Any) -> str:
+        """Whose budget a query spends: a certificate's name (the ACL binds it to the key),
+        else 'local:' and the tag the client chose."""
         ident = self.identity(query)
-        return f"cert:{ident[0]}" if ident else self.client_of(query)
+        return f"cert:{ident[0]}" if ident else f"local:{self.client_of(query)}"
 
-    def _who(self, client: str, stated: Any = None, query: Any = None) -> str:
-        ident = self.identity(query) if query is not None else None
+    def _who(self, stated: Any, query: Any) -> str:
+        """The audit name: where the request came from first, then what a local client said
+        of itself (control characters stripped), never a certificate's form."""
+        ident = self.identity(query)
         if ident is not None:  # the certificate's name and role, never what the client typed
-            return f"{ident[0]} ({ident[1]})"
-        name = stated if isinstance(stated, str) and 0 < len(stated) <= 100 else None
-        return " ".join(x for x in (name, f"[{client}]" if client != "anonymous" else None) if x) or "zenoh"
+            return f"[cert] {ident[0]} ({ident[1]})"
+        name = clean_text(stated)
+        return f"[local] {name}" if name else "[local]"
 
-    def _body(self, query: Any) -> tuple[dict[str, Any] | None, str | None]:
+    @staticmethod
+    def _body(query: Any) -> tuple[dict[str, Any] | None, str | None]:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         if not payload:
             return {}, None
-        if len(payload) > MAX_SET_BYTES:
-            return None, f"payload of {len(payload)} bytes refused (at most {MAX_SET_BYTES})"
         try:
-            body = json.loads(payload)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            return None, f"malformed JSON: {exc}"
-        if not isinstance(body, dict):
-            return None, "expected a JSON object"
-        return body, None
+            return parse_object(payload, MAX_SET_BYTES), None
+        except BadInput as exc:
+            return None, str(exc)
 
     def _on_status(self, query: Any) -> None:
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
@@ -205,22 +229,19 @@ class DaemonZenoh:
             params = self.iface.params.as_dict()
             if key:
                 if key not in params:
-                    return self._reply(
-                        query, {"ok": False, "error": f"{key}: unknown parameter (known: {', '.join(KEYS)})"}
-                    )
+                    why = f"{clean_text(key, 60)!r}: unknown parameter (known: {', '.join(KEYS)})"
+                    return self._reply(query, {"ok": False, "error": why})
                 return self._reply(query, {"ok": True, "params": {key: params[key]}})
             return self._reply(query, {"ok": True, "params": params})
         if not isinstance(body.get("set"), dict) or set(body) - {"set", "by"}:
             return self._reply(query, {"ok": False, "error": 'expected {"set": {key: value, ...}, "by": "who"}'})
-        busy = self.iface.submit_set(
-            body["set"], self._who(client, body.get("by"), query), lambda r: self._reply(query, r)
-        )
+        busy = self.iface.submit_set(body["set"], self._who(body.get("by"), query), lambda r: self._reply(query, r))
         if busy:
             self._busy(query, busy)
 
     def _on_cmd(self, query: Any, cmd: str) -> None:
         client = self._client(query)
-        if cmd != "estop" and not self._admit(query, client):
+        if cmd not in URGENT and not self._admit(query, client):
             return
         if self._denied(query, cmd):
             return
@@ -234,7 +255,7 @@ class DaemonZenoh:
                 return self._reply(query, {"ok": False, "error": f"mode: must be active or passive, got {arg!r}"})
         elif cmd == "stop" and body.get("release"):
             arg = {"release": True}
-        busy = self.iface.forward(cmd, arg, self._who(client, body.get("by"), query), lambda r: self._reply(query, r))
+        busy = self.iface.forward(cmd, arg, self._who(body.get("by"), query), lambda r: self._reply(query, r))
         if busy:
             self._busy(query, busy)
 

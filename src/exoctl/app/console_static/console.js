@@ -240,8 +240,11 @@ $("param-form").addEventListener("submit", async (ev) => {
 });
 
 // -- the connection ---------------------------------------------------------------------------
+// The server opens its socket only with this launch's token (it printed the URL that carries it).
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+
 function connect() {
-  ws = new WebSocket(`ws://${location.host}/ws`);
+  ws = new WebSocket(`ws://${location.host}/ws?token=${encodeURIComponent(TOKEN)}`);
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     if (m.type === "hello") {
