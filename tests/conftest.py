@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -88,3 +91,32 @@ def rig(bus, tmp_path):
     r = Rig(bus, tmp_path)
     yield r
     r.close()
+
+
+# -- a real browser (Debian's chromium, driven by Playwright) ------------------------------------
+CHROMIUM = "/usr/bin/chromium"
+_install_lock = threading.Lock()
+
+
+def chromium() -> str:
+    """The system browser; installed with apt-get here when it is missing and we may."""
+    with _install_lock:
+        if not os.path.exists(CHROMIUM) and os.geteuid() == 0 and shutil.which("apt-get"):
+            for cmd in (["apt-get", "update", "-qq"], ["apt-get", "install", "-y", "-qq", "chromium"]):
+                subprocess.run(
+                    cmd, capture_output=True, timeout=900, env=dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+                )
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"no {CHROMIUM} (apt-get install chromium) and it could not be installed here")
+    return CHROMIUM
+
+
+@pytest.fixture
+def page():
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (pip install playwright) is missing")
+    path = chromium()
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=path, headless=True, args=["--no-sandbox"])
+        pg = browser.new_page(viewport={"width": 1400, "height": 900})
+        yield pg
+        browser.close()

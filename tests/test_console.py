@@ -8,7 +8,6 @@ import re
 import shutil
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -17,33 +16,6 @@ import pytest
 from conftest import CONFIG, exe
 
 from exoctl.record.mcaplog import read_messages
-
-CHROMIUM = "/usr/bin/chromium"
-_install_lock = threading.Lock()
-
-
-def chromium() -> str:
-    """The system browser; installed with apt-get here when it is missing and we may."""
-    with _install_lock:
-        if not os.path.exists(CHROMIUM) and os.geteuid() == 0 and shutil.which("apt-get"):
-            for cmd in (["apt-get", "update", "-qq"], ["apt-get", "install", "-y", "-qq", "chromium"]):
-                subprocess.run(
-                    cmd, capture_output=True, timeout=900, env=dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-                )
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"no {CHROMIUM} (apt-get install chromium) and it could not be installed here")
-    return CHROMIUM
-
-
-@pytest.fixture
-def page():
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (pip install playwright) is missing")
-    path = chromium()
-    with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=path, headless=True, args=["--no-sandbox"])
-        pg = browser.new_page(viewport={"width": 1400, "height": 900})
-        yield pg
-        browser.close()
 
 
 class ConsoleProc:
@@ -106,10 +78,17 @@ def test_the_console_walks_stops_refuses_and_survives_the_daemon(rig, page, tmp_
     hip1, knee1, t1 = series(page, "hip"), series(page, "knee"), page.evaluate("() => data.t.slice()")
     # ~60 points a second (10 s kept): a slowed host's interface sheds some (CI: 285 in 6.4 s)
     assert t1[-1] - t0[-1] > 1.5 and t1[-1] - t1[0] > 3.0 and len(t1) > 25 * (t1[-1] - t1[0]), (len(t1), t1[0], t1[-1])
-    for before, after in ((hip0, hip1), (knee0, knee1)):
-        q_then, q_now = np.array(before[2][-30:], float), np.array(after[2][-30:], float)
-        assert np.ptp(np.concatenate([q_then, q_now])) > 0.02  # the measured trace moves
-        assert abs(float(np.mean(q_now) - np.mean(q_then))) > 1e-3 or np.ptp(q_now) > 0.02
+    # The measured trace follows the gait, whatever the start blend's phase: over the page's
+    # whole window q moves as q_r does and stays near it (a fixed step in q once missed a slow blend).
+    for name, after in (("hip", hip1), ("knee", knee1)):
+        q_r, q = np.array(after[1], float), np.array(after[2], float)
+        ok = np.isfinite(q_r) & np.isfinite(q)
+        q_r, q = q_r[ok], q[ok]
+        span = float(np.ptp(q_r))
+        err = float(np.sqrt(np.mean((q - q_r) ** 2)))
+        assert span > 0.05, (name, span)  # seconds of gait, blend or not
+        assert float(np.ptp(q)) > 0.5 * span and err < 0.25 * span, (name, span, float(np.ptp(q)), err)
+    assert hip0 != hip1 and knee0 != knee1  # and the page kept drawing new points
 
     with rig.client() as c:
         before = c.params()["params"]

@@ -41,6 +41,7 @@ def test_the_acl_gives_each_certificate_its_own_key_space_only() -> None:
     assert rules["local-no-identity"]["permission"] == "deny"  # no loopback tool may speak as bob
     subjects = {s["id"]: s for s in a["subjects"]}
     assert subjects["cn-bob"] == {"id": "cn-bob", "cert_common_names": ["bob"], "link_protocols": ["tls"]}
+    assert subjects["loopback"] == {"id": "loopback", "interfaces": ["lo"], "link_protocols": ["tcp"]}
     assert "loopback" not in {s["id"] for s in acl("leg1", {}, local=False)["subjects"]}
 
 
@@ -51,7 +52,7 @@ def test_certificates_are_issued_with_their_role_keys_0600_and_revoked(tmp_path:
     assert {c.name: c.role for c in certs.read_roles(d)} == {"bob": "viewer"}
     for key in ("ca.key", "robot.key", "bob.key"):
         assert (d / key).stat().st_mode & 0o777 == 0o600
-    assert certs.common_name(d / "bob.pem") == "bob"
+    assert certs.common_name(d / "bob.pem").startswith("bob.")  # its own identity: NAME.SERIAL
     with pytest.raises(certs.CertError, match="already there"):
         certs.init(d)
     with pytest.raises(certs.CertError, match="role must be"):
@@ -60,6 +61,7 @@ def test_certificates_are_issued_with_their_role_keys_0600_and_revoked(tmp_path:
         certs.issue(d, "a/b", "viewer")
     certs.revoke(d, "bob")
     assert certs.read_roles(d) == [] and not (d / "bob.pem").exists()
+    assert [r.name for r in certs.read_revoked(d)] == ["bob"]
 
 
 # -- processes on loopback ------------------------------------------------------------------
@@ -103,6 +105,7 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
     rig.require_steady_loop()  # 1 kHz telemetry over TLS is the claim; one CPU (vcan-vm) cannot hold it
     d = remote["certs"]
     olga, bob = d / "olga", d / "bob"
+    olga_id, bob_id = certs.common_name(d / "olga.pem"), certs.common_name(d / "bob.pem")  # NAME.SERIAL
     with rig.client() as local:
         r = remote_cli(rig, remote, olga, "set", "admittance.kd=80,60")
         assert r.returncode == 0 and "admittance.kd" in r.stdout, r.stderr
@@ -125,7 +128,8 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
             (("start",), "start a walk"),
         ):
             r = remote_cli(rig, remote, bob, *args)
-            assert r.returncode == 1 and r.stderr.strip() == f"exoctl: refused: viewer 'bob' may not {what}", r.stderr
+            refused = f"exoctl: refused: viewer '{bob_id}' may not {what}"
+            assert r.returncode == 1 and r.stderr.strip() == refused, r.stderr
         assert local.params()["params"] == after_set and local.status()["mode"] == "active"
         # a live interface (one over telemetry.live_within_ms behind publishes nothing: CI, at half speed)
         deadline = time.monotonic() + 30
@@ -162,9 +166,10 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
     assert remote["daemon"].wait_exit(30) == 0
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     params = [m for _, _, m in read_messages(rig.mcap, {"/exo/params"})]
-    assert any(p.get("by") == "olga (operator)" and "admittance.kd" in p.get("changed", {}) for p in params), params
-    assert any("olga (operator)" in e and "active" in e for e in events), events
-    assert any("bob (viewer)" in e and "estop" in e for e in events), events
+    olga_said = f"[cert] {olga_id} (operator)"
+    assert any(p.get("by") == olga_said and "admittance.kd" in p.get("changed", {}) for p in params), params
+    assert any(f"[cert] {olga_id} (operator)" in e and "active" in e for e in events), events
+    assert any(f"[cert] {bob_id} (viewer)" in e and "estop" in e for e in events), events
     assert not any("zed" in e or "eve" in e or "old" in e.split() for e in events)
 
 

@@ -49,7 +49,8 @@ HISTORY_S = 10.0
 UNREACHABLE_S = 1.5  # no status for this long: the daemon is said to be unreachable
 LIVE_KEYS = ("admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude")
 WALKING = ("active", "passive")
-MAX_MESSAGE_BYTES = 16384  # a page's request is a few hundred bytes
+MAX_MESSAGE_BYTES = 16384  # a page's request is a few hundred bytes: larger ones are refused, answered
+MAX_FRAME_BYTES = 262144  # larger still: the socket is closed (aiohttp)
 MAX_IN_FLIGHT = 4  # requests of one socket waiting for the daemon (Stop and E-stop apart), then "busy"
 SECURITY_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'",
@@ -269,7 +270,7 @@ class Console:
             self.pushes += 1
 
     async def websocket(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE_BYTES)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_FRAME_BYTES)
         await ws.prepare(request)
         await ws.send_str(json.dumps(self.hello()))
         self.pages.add(ws)

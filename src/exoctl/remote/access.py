@@ -10,11 +10,12 @@ Loopback tools on the robot keep the plain TCP endpoint, minus the `as/` space.
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 from exoctl.config.settings import ExoConfig
-from exoctl.remote.certs import ROLES, CertError, read_roles
+from exoctl.remote.certs import ROLES, CertError, valid_identities
 
 #: what each role may ask of the daemon (status and telemetry are everyone's; anyone who
 #: can see the patient may stop the exoskeleton)
@@ -32,12 +33,15 @@ WHAT = {
     "estop": "e-stop",
 }
 FEEDS = ("telemetry", "status", "events")  # what a remote client may subscribe to
+log = logging.getLogger("exoctld")
 
 
 def refusal(role: str, name: str, action: str) -> str | None:
     """None if `role` may do `action`, else the one-line reason."""
     if action in ALLOWED.get(role, frozenset()):
         return None
+    if role not in ALLOWED:
+        return f"certificate '{name}' is revoked or not issued here: refused"
     return f"{role} '{name}' may not {WHAT.get(action, action)}"
 
 
@@ -104,8 +108,8 @@ def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
     ]
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    if local:
-        subjects.append({"id": "loopback", "link_protocols": ["tcp"]})
+    if local:  # the loopback interface, not "any TCP": a tcp endpoint on a LAN address gets nothing
+        subjects.append({"id": "loopback", "interfaces": ["lo"], "link_protocols": ["tcp"]})
         policies.append({"rules": ["local-all", "local-no-identity"], "subjects": ["loopback"]})
     for name in sorted(clients):
         rules.append(
@@ -137,8 +141,8 @@ def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
 
 
 def load_roles(certs_dir: Path) -> dict[str, str]:
-    """CN → role from certs_dir/roles.toml."""
-    return {c.name: c.role for c in read_roles(certs_dir)}
+    """CN → role of every certificate in certs_dir/roles.toml that revoked.toml does not name."""
+    return valid_identities(certs_dir)
 
 
 def daemon_settings(cfg: ExoConfig) -> tuple[dict[str, str], dict[str, str]]:
@@ -150,6 +154,12 @@ def daemon_settings(cfg: ExoConfig) -> tuple[dict[str, str], dict[str, str]]:
         if not (folder / f).is_file():
             raise CertError(f"remote: {folder / f} missing (exoctl certs init {folder})")
     roles = load_roles(folder)
+    if (folder / "ca.key").exists():
+        log.warning(
+            "remote: %s is on the robot: whoever reads it can issue certificates; keep it on the "
+            "machine that issues them (exoctl certs)",
+            folder / "ca.key",
+        )
     tls = {
         "root_ca_certificate": str(folder / "ca.pem"),
         "listen_private_key": str(folder / "robot.key"),

@@ -8,14 +8,19 @@ and one client certificate per person or tablet, with the role it was issued for
 
 DIR holds ca.pem / ca.key (keep the key off the robot once the clients are issued),
 robot.pem / robot.key (SAN localhost, 127.0.0.1 and each --host), NAME.pem / NAME.key
-per client, and roles.toml: who may do what. Keys are written 0600. The certificate's
-common name is the identity the daemon's ACL and audit trail use.
+per client, roles.toml (who may do what) and revoked.toml (every certificate ever
+revoked, by serial). Keys are written 0600, never through a link, never over a file.
+
+Each certificate has an identity of its own: its common name is NAME.SERIAL (the first
+12 hex digits of its serial), which the daemon's ACL and audit trail use. A revoked
+certificate's identity is never valid again, even when its NAME is issued anew.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import ipaddress
+import json
 import os
 import re
 import tomllib
@@ -30,7 +35,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from exoctl.core.errors import UsageError
 
 ROLES = ("viewer", "operator")
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,62}$")  # also a Zenoh key chunk: no '/', '*', '$', '#', '?'
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,40}$")  # also a Zenoh key chunk: no '/', '*', '$', '#', '?'
+RESERVED = ("robot", "ca", "roles", "revoked", "router")  # the folder's own files
+SERIAL_DIGITS = 12  # of the serial, in the common name
 
 
 class CertError(UsageError):
@@ -39,28 +46,63 @@ class CertError(UsageError):
 
 @dataclass(frozen=True)
 class Client:
+    """One client certificate as roles.toml records it."""
+
     name: str
     role: str
     serial: str
     not_after: str
+    cn: str = ""  # the identity; entries written before per-certificate identities have the name
+
+    @property
+    def identity(self) -> str:
+        return self.cn or self.name
+
+
+@dataclass(frozen=True)
+class Revoked:
+    """A certificate that is never valid again (revoked.toml)."""
+
+    name: str
+    serial: str
+    cn: str
+    revoked_at: str
 
 
 def _key() -> ec.EllipticCurvePrivateKey:
     return ec.generate_private_key(ec.SECP256R1())
 
 
+def _write_new(path: Path, data: bytes, mode: int) -> None:
+    """A new file, never over an existing one nor through a link (a planted symlink fails)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
+    except FileExistsError:
+        raise CertError(f"{path}: already there: refusing to replace it") from None
+    except OSError as exc:
+        raise CertError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    with os.fdopen(fd, "wb") as f:
+        os.fchmod(f.fileno(), mode)
+        f.write(data)
+
+
 def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
     data = key.private_bytes(
         serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
     )
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.chmod(path, 0o600)
+    _write_new(path, data, 0o600)
 
 
 def _write_cert(path: Path, cert: x509.Certificate) -> None:
-    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _write_new(path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
+
+
+def _replace_text(path: Path, text: str) -> None:
+    """Rewrite a table atomically (a link at path is replaced, never followed)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.unlink(missing_ok=True)
+    _write_new(tmp, text.encode(), 0o644)
+    os.replace(tmp, path)
 
 
 def _load(folder: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
@@ -129,11 +171,16 @@ def init(folder: Path, robot: str = "leg1", hosts: tuple[str, ...] = (), days: i
         except ValueError:
             names.append(x509.DNSName(h))
     _issue(folder, ca, ca_key, "robot", robot, names, server=True, days=days)
-    (folder / "roles.toml").write_text(
-        f"# exoctl remote operation: who may do what on {robot}. Written by `exoctl certs`;\n"
-        "# a client whose entry is gone is refused everything at the daemon's next start.\n"
-    )
-    return [folder / "ca.pem", folder / "ca.key", folder / "robot.pem", folder / "robot.key", folder / "roles.toml"]
+    _write_roles(folder, [])
+    _write_revoked(folder, [])
+    return [
+        folder / "ca.pem",
+        folder / "ca.key",
+        folder / "robot.pem",
+        folder / "robot.key",
+        folder / "roles.toml",
+        folder / "revoked.toml",
+    ]
 
 
 def _issue(
@@ -146,6 +193,7 @@ def _issue(
     server: bool,
     days: int,
     not_before: dt.datetime | None = None,
+    serial: int | None = None,
 ) -> x509.Certificate:
     key = _key()
     start = not_before or dt.datetime.now(dt.UTC) - dt.timedelta(minutes=5)
@@ -159,7 +207,7 @@ def _issue(
         .subject_name(_name(cn))
         .issuer_name(ca.subject)
         .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
+        .serial_number(serial or x509.random_serial_number())
         .not_valid_before(start)
         .not_valid_after(start + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
@@ -174,62 +222,150 @@ def _issue(
 
 
 def issue(folder: Path, name: str, role: str, days: int = 365, not_before: dt.datetime | None = None) -> list[Path]:
-    """A client certificate and key for name, with its role recorded in roles.toml."""
+    """A client certificate and key for name, its own identity NAME.SERIAL and its role in
+    roles.toml. A name that holds a certificate is refused (revoke it first); a revoked
+    name gets a new identity, and the revoked one stays revoked."""
     _check_name(name, "client name")
     if role not in ROLES:
         raise CertError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
-    if name in ("robot", "ca"):
-        raise CertError(f"client name {name!r} is taken by the robot's own files")
+    if name.lower() in RESERVED:
+        raise CertError(f"client name {name!r} is taken by the folder's own files")
     ca, ca_key = _load(folder)
-    cert = _issue(folder, ca, ca_key, name, name, [x509.DNSName(name)], server=False, days=days, not_before=not_before)
+    robot_cn = common_name(folder / "robot.pem") if (folder / "robot.pem").exists() else ""
+    if name == robot_cn:
+        raise CertError(f"client name {name!r} is the robot's own name: no client may take it")
     clients = {c.name: c for c in read_roles(folder)}
-    clients[name] = Client(name, role, format(cert.serial_number, "x"), cert.not_valid_after_utc.isoformat())
+    if name in clients:
+        raise CertError(
+            f"{name!r} already has a certificate (serial {clients[name].serial}): "
+            f"exoctl certs revoke {folder} {name} first, or choose another name"
+        )
+    revoked = read_revoked(folder)
+    serial = x509.random_serial_number()
+    cn = f"{name}.{format(serial, 'x')[:SERIAL_DIGITS]}"
+    if cn in {r.cn for r in revoked} or any(p.exists() for p in (folder / f"{name}.pem", folder / f"{name}.key")):
+        raise CertError(f"{folder}/{name}.pem or .key is already there: remove it first")
+    cert = _issue(
+        folder,
+        ca,
+        ca_key,
+        name,
+        cn,
+        [x509.DNSName(name)],
+        server=False,
+        days=days,
+        not_before=not_before,
+        serial=serial,
+    )
+    clients[name] = Client(name, role, format(serial, "x"), cert.not_valid_after_utc.isoformat(), cn)
     _write_roles(folder, clients.values())
     return [folder / f"{name}.pem", folder / f"{name}.key"]
 
 
-def revoke(folder: Path, name: str) -> None:
-    """Take name out of roles.toml (and its files out of folder): refused everything at the next start."""
+def revoke(folder: Path, name: str) -> Revoked:
+    """Move name's certificate to revoked.toml (by serial: never valid again) and delete
+    its files here. The daemon refuses it from its next start or SIGHUP."""
     clients = {c.name: c for c in read_roles(folder)}
     if name not in clients:
         raise CertError(f"{folder}/roles.toml: no client {name!r}")
-    del clients[name]
+    c = clients.pop(name)
+    gone = Revoked(c.name, c.serial, c.identity, dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
+    _write_revoked(folder, [*read_revoked(folder), gone])
     _write_roles(folder, clients.values())
     for suffix in (".pem", ".key"):
         (folder / f"{name}{suffix}").unlink(missing_ok=True)
+    return gone
+
+
+def _read_table(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise CertError(f"{path}: missing (run exoctl certs init {path.parent})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CertError(f"{path}: not valid TOML: {exc}") from None
 
 
 def read_roles(folder: Path) -> list[Client]:
     path = folder / "roles.toml"
-    try:
-        table = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise CertError(f"{path}: missing (run exoctl certs init {folder})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CertError(f"{path}: not valid TOML: {exc}") from None
     out = []
-    for name, entry in table.get("clients", {}).items():
+    for name, entry in _read_table(path).get("clients", {}).items():
         if not NAME_RE.match(name) or not isinstance(entry, dict) or entry.get("role") not in ROLES:
             raise CertError(f"{path}: clients.{name}: needs role = viewer | operator")
-        out.append(Client(name, entry["role"], str(entry.get("serial", "")), str(entry.get("not_after", ""))))
+        cn = str(entry.get("cn", ""))
+        if cn and not (cn.startswith(name + ".") and NAME_RE.match(cn.rpartition(".")[2])):
+            raise CertError(f"{path}: clients.{name}: cn {cn!r} is not NAME.SERIAL")
+        out.append(Client(name, entry["role"], str(entry.get("serial", "")), str(entry.get("not_after", "")), cn))
     return out
+
+
+def read_revoked(folder: Path) -> list[Revoked]:
+    """Every revoked certificate; a folder from before revoked.toml has none."""
+    path = folder / "revoked.toml"
+    if not path.exists():
+        return []
+    out = []
+    for i, entry in enumerate(_read_table(path).get("revoked", [])):
+        if not isinstance(entry, dict) or not entry.get("serial") or not entry.get("cn"):
+            raise CertError(f"{path}: revoked[{i}]: needs serial and cn")
+        out.append(
+            Revoked(
+                str(entry.get("name", "")), str(entry["serial"]), str(entry["cn"]), str(entry.get("revoked_at", ""))
+            )
+        )
+    return out
+
+
+def valid_identities(folder: Path) -> dict[str, str]:
+    """identity (CN) → role of every issued certificate whose serial is not revoked."""
+    revoked_serials = {r.serial for r in read_revoked(folder)}
+    revoked_cns = {r.cn for r in read_revoked(folder)}
+    return {
+        c.identity: c.role
+        for c in read_roles(folder)
+        if c.serial not in revoked_serials and c.identity not in revoked_cns
+    }
+
+
+def _q(text: str) -> str:
+    """A TOML basic string (json's escaping is TOML's for these characters)."""
+    return json.dumps(text)
 
 
 def _write_roles(folder: Path, clients) -> None:
     lines = [
         "# exoctl remote operation: who may do what. Written by `exoctl certs`; a client whose entry",
-        "# is gone is refused everything at the daemon's next start.",
+        "# is gone (or whose serial is in revoked.toml) is refused from the daemon's next start or SIGHUP.",
         "",
     ]
     for c in sorted(clients, key=lambda c: c.name):
         lines += [
-            f"[clients.{c.name}]",
-            f'role = "{c.role}"',
-            f'serial = "{c.serial}"',
-            f'not_after = "{c.not_after}"',
+            f"[clients.{_q(c.name)}]",
+            f"role = {_q(c.role)}",
+            f"serial = {_q(c.serial)}",
+            f"cn = {_q(c.identity)}",
+            f"not_after = {_q(c.not_after)}",
             "",
         ]
-    (folder / "roles.toml").write_text("\n".join(lines))
+    _replace_text(folder / "roles.toml", "\n".join(lines))
+
+
+def _write_revoked(folder: Path, revoked: list[Revoked]) -> None:
+    lines = [
+        "# exoctl remote operation: certificates that are never valid again, by serial. Written by",
+        "# `exoctl certs revoke`; the daemon reads it at start and on SIGHUP. Never remove an entry.",
+        "",
+    ]
+    for r in revoked:
+        lines += [
+            "[[revoked]]",
+            f"name = {_q(r.name)}",
+            f"serial = {_q(r.serial)}",
+            f"cn = {_q(r.cn)}",
+            f"revoked_at = {_q(r.revoked_at)}",
+            "",
+        ]
+    _replace_text(folder / "revoked.toml", "\n".join(lines))
 
 
 def common_name(cert_pem: Path) -> str:

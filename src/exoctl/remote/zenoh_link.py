@@ -247,12 +247,14 @@ class Client:
                         err = reply.err
                         return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
                     foreign += 1
+                    self.foreign_replies += 1
                     continue
                 body = sample.payload.to_bytes()
                 if self.trusted is not None:
                     att = sample.attachment
                     if att is None or not self.trusted.verify(att.to_bytes(), nonce, asked, sent, body):
                         foreign += 1
+                        self.foreign_replies += 1
                         continue
                 try:
                     answer = json.loads(body)
@@ -261,7 +263,6 @@ class Client:
                 return answer if isinstance(answer, dict) else {"ok": False, "error": "the daemon sent no object"}
             # No answer of the daemon's yet (a session still connecting): ask again until the deadline.
             time.sleep(0.05)
-        self.foreign_replies += foreign
         if foreign:
             why = self.trusted.problem if self.trusted is not None and self.trusted.problem else "not signed by it"
             return {

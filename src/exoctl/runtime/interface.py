@@ -100,7 +100,7 @@ RESTART_NEEDED = (
     "interface",
     "stop",
     "friction",
-    "remote",  # the ACL is built when the session opens: a revoked client stays out only after a restart
+    "remote",  # its endpoints and ACL; roles.toml and revoked.toml are re-read on SIGHUP
 )
 
 
@@ -608,6 +608,8 @@ class Interface:
         if needs:
             self.event("warning", f"reload: {', '.join(needs)} changed; those need a restart")
         self.envelope = fresh.safety
+        if self.zenoh is not None and self.cfg.remote.enabled:
+            self.event(*self.zenoh.reload_roles())
         live = LiveParams.from_config(fresh, mode=self.params.mode)
 
         def done(body: dict[str, Any]) -> None:

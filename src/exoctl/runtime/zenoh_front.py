@@ -24,6 +24,7 @@ from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, m
 log = logging.getLogger("exoctl.zenoh")
 
 Reply = Callable[[dict[str, Any]], None]
+BODY_KEYS = {"start": {"by", "mode"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
 
 
 class Host(Protocol):
@@ -55,6 +56,7 @@ class DaemonZenoh:
 
     def __init__(self, iface: Host, cfg: ExoConfig) -> None:
         self.iface = iface
+        self.cfg = cfg
         self.robot = cfg.robot.name
         self.k = keys(cfg.robot.name)
         zcfg_path = cfg.resolve(cfg.telemetry.zenoh_config)
@@ -97,6 +99,22 @@ class DaemonZenoh:
             ", ".join(listen),
             f"; remote: mTLS, {len(self.roles)} certificates in roles.toml" if cfg.remote.enabled else "",
         )
+
+    def reload_roles(self) -> tuple[str, str]:
+        """Re-read roles.toml and revoked.toml (SIGHUP): a revoked certificate is refused every
+        request from now on. On a file that does not read, every certificate is refused.
+        Returns the event to log (level, message)."""
+        from exoctl.remote.access import load_roles
+
+        try:
+            fresh = load_roles(self.cfg.resolve(self.cfg.remote.certs_dir))
+        except Exception as exc:
+            self.roles = {}
+            return "error", f"remote: {exc}; every certificate is refused until it reads"
+        gone = sorted(set(self.roles) - set(fresh))
+        self.roles = fresh
+        refused = f"; refused now: {', '.join(gone)}" if gone else ""
+        return "info", f"remote: {len(fresh)} certificates valid{refused}"
 
     def _cmd_handler(self, cmd: str) -> Callable[[Any], None]:
         return self._guarded(lambda query: self._on_cmd(query, cmd))
@@ -248,6 +266,13 @@ class DaemonZenoh:
         body, error = self._body(query)
         if error is not None or body is None:
             return self._reply(query, {"ok": False, "error": error})
+        extra = set(body) - BODY_KEYS[cmd]
+        if extra:
+            first = clean_text(sorted(map(str, extra))[0], 40)
+            why = f"{cmd}: unexpected {first!r} (it takes {', '.join(sorted(BODY_KEYS[cmd]))})"
+            return self._reply(query, {"ok": False, "error": why})
+        if not isinstance(body.get("release", False), bool):
+            return self._reply(query, {"ok": False, "error": "release: expected true or false"})
         arg: Any = None
         if cmd == "start":
             arg = body.get("mode")
