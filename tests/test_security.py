@@ -432,6 +432,23 @@ async def _socket(url: str, origin: str | None, messages: list[str], wait_s: flo
     return got
 
 
+async def _watch(url: str, origin: str, seconds: float) -> list[dict]:
+    """Everything the console pushes to a page for a while."""
+    import aiohttp
+
+    got: list[dict] = []
+    async with aiohttp.ClientSession() as session, session.ws_connect(url, headers={"Origin": origin}) as ws:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                msg = await ws.receive(timeout=max(0.05, end - time.monotonic()))
+            except TimeoutError:
+                break
+            if msg.type == aiohttp.WSMsgType.TEXT:
+                got.append(json.loads(msg.data))
+    return got
+
+
 @pytest.mark.slow
 def test_the_console_answers_only_its_own_page(rig) -> None:
     """Rows 1, 9 (its socket), 10, and a fuzz of the socket's messages."""
@@ -498,6 +515,26 @@ def test_the_console_answers_only_its_own_page(rig) -> None:
 
         took, busy = asyncio.run(flood_then_stop())
         assert took < 1.5 and busy >= 30, (took, busy)
+
+        # a local peer publishing a status of its own: the page never shows its mode
+        impostor = Impostor(rig.endpoint)
+        fake = {"v": 2, "stamp_ns": time.time_ns() + 10**12, "robot": "leg1", "mode": "active", "fault": None}
+
+        def publish_fakes() -> None:
+            for _ in range(40):
+                impostor.session.put("exo/leg1/status", json.dumps(fake))
+                time.sleep(0.05)
+
+        faker = threading.Thread(target=publish_fakes)
+        faker.start()
+        try:
+            got = asyncio.run(_socket(ws_url, own, [], wait_s=0.0))  # the hello
+            seen = asyncio.run(_watch(ws_url, own, 2.0))
+        finally:
+            faker.join()
+            impostor.close()
+        modes = {m["status"]["mode"] for m in [*got, *seen] if m.get("status")}
+        assert modes == {"idle"}, modes
 
         sent = [0]
 

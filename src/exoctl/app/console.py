@@ -108,7 +108,10 @@ class Feed:
         self.truth.append([round(ref_t + (stamp - ref_ns) * 1e-9, 4), *m["tau_ext_nm"]])
 
     def on_status(self, _key: str, payload: bytes) -> None:
-        self.status = json.loads(payload)
+        st = json.loads(payload)
+        if self.status and st.get("stamp_ns", 0) < self.status.get("stamp_ns", 0):
+            return  # older than what is shown: a replay (or a late sample) never turns the mode back
+        self.status = st
         self.status_mono = time.monotonic()
 
     def on_event(self, _key: str, payload: bytes) -> None:
@@ -148,8 +151,8 @@ class Console:
         k = client.k
         self.subs = [
             client.subscribe(k["telemetry"], self.feed.on_telemetry),
-            client.subscribe(k["status"], self.feed.on_status),
-            client.subscribe(k["events"], self.feed.on_event),
+            client.subscribe(k["status"], self.feed.on_status, signed=True),  # the mode shown is the daemon's
+            client.subscribe(k["events"], self.feed.on_event, signed=True),
         ]
         if client.identity is None:  # a remote certificate may subscribe to the three feeds only
             self.subs.append(client.subscribe(k["truth"], self.feed.on_truth))

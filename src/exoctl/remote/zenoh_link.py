@@ -287,13 +287,21 @@ class Client:
     def command(self, cmd: str, body: dict[str, Any] | None = None) -> dict[str, Any] | None:
         return self.query(f"{self.k['cmd']}/{cmd}", json.dumps(body or {}).encode())
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> Any:
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None], signed: bool = False) -> Any:
         """Samples of key to callback(key, payload); a sample the callback cannot take (any
-        local peer may publish under exo/**) is counted in `bad_samples` and dropped."""
+        local peer may publish under exo/**), or with `signed` one the daemon did not sign
+        (its status and events are), is counted in `bad_samples` and dropped."""
 
         def on_sample(s: Any) -> None:
             try:
-                callback(str(s.key_expr), s.payload.to_bytes())
+                payload = s.payload.to_bytes()
+                sample_key = str(s.key_expr)
+                if signed and self.trusted is not None:
+                    att = s.attachment
+                    if att is None or not self.trusted.verify(att.to_bytes(), b"", sample_key, b"", payload):
+                        self.bad_samples += 1
+                        return
+                callback(sample_key, payload)
             except Exception:
                 self.bad_samples += 1
 

@@ -132,8 +132,14 @@ class DaemonZenoh:
         return run
 
     def publish(self, kind: str, payload: bytes) -> None:
+        """Put a sample; status and events are signed (a few a second: a local peer must not
+        show the console a mode of its own making), telemetry at the loop's rate is not."""
+        name = "events" if kind in ("event", "params") else kind
         try:
-            self.pub["events" if kind in ("event", "params") else kind].put(payload)
+            if name == "telemetry":
+                self.pub[name].put(payload)
+            else:
+                self.pub[name].put(payload, attachment=self.iface.key.sign(b"", self.k[name], b"", payload))
             self.published += 1
         except Exception as exc:  # a network hiccup must not stop the record
             self.publish_errors += 1
