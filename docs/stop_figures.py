@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The README's figures of what a stop, a release, a fault and an e-stop do to the leg.
+"""The figures (docs/figures/, shown in docs/safety.md) of what a stop, a release, a fault and an e-stop do to the leg.
 
     python docs/stop_figures.py [--out docs/figures]
 

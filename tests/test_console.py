@@ -111,7 +111,7 @@ def test_the_console_walks_stops_refuses_and_survives_the_daemon(rig, page, tmp_
         shot = tmp_path / "console-walking.png"
         page.screenshot(path=str(shot), full_page=True)
         assert shot.stat().st_size > 20_000
-        if os.environ.get("EXOCTL_SCREENSHOT_DIR"):  # docs/stop_figures.py's way: refresh the README's copy
+        if os.environ.get("EXOCTL_SCREENSHOT_DIR"):  # docs/stop_figures.py's way: refresh the docs' copy
             shutil.copy(shot, Path(os.environ["EXOCTL_SCREENSHOT_DIR"]) / "console.png")
 
         page.click("#estop")

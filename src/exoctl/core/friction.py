@@ -2,7 +2,7 @@
 
 Used as a remedy (friction feed-forward): the controller adds it, and the observer is
 told the motors' torque minus it, so that τ̂ holds the patient's torque, not the
-joints' friction. The numbers must be identified on the exoskeleton (README, study).
+joints' friction. The numbers must be identified on the exoskeleton (docs/study.md).
 """
 
 from __future__ import annotations
