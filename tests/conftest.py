@@ -22,10 +22,26 @@ def exe(name: str) -> str:
     return str(path) if path.exists() else name
 
 
+HIL_FIXTURES = {"rig", "bus", "procs", "remote"}  # the real processes on a real bus
+INCONCLUSIVE: list[tuple[str, str]] = []  # (test, the host's figures): overloaded-host failures
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Tiers by marker: `hil` (the real processes on a real bus, from their fixtures), `unit`
+    (everything else: in-process, milliseconds to seconds); `slow` and `socketcan` as marked.
+    The fast tier: pytest -m "not hil and not slow"."""
+    for item in items:
+        if HIL_FIXTURES & set(getattr(item, "fixturenames", ())) or item.get_closest_marker("hil"):
+            item.add_marker(pytest.mark.hil)
+        else:
+            item.add_marker(pytest.mark.unit)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    """A failed hardware-in-the-loop test gets the host's figures beside its failure, and is
-    reported skipped (inconclusive) when they show the host starved its loop (Rig.host_check)."""
+    """A failed hardware-in-the-loop test gets the host's figures beside its failure; when they
+    show the host starved its loop (Rig.host_check), it is an xfail (inconclusive), never a
+    skip or a pass, and the session's summary counts it."""
     outcome = yield
     report = outcome.get_result()
     rig = getattr(item, "funcargs", {}).get("rig")
@@ -37,9 +53,17 @@ def pytest_runtest_makereport(item, call):
         report.sections.append(("the daemon's last events", rig.recorded_events()))
         return
     failure = (str(call.excinfo.value).strip().splitlines() or [call.excinfo.typename])[0][:240]
-    reason = f"inconclusive, host overloaded: {figures}. It failed: {failure}"
     report.outcome = "skipped"
-    report.longrepr = (str(item.path), item.location[1] + 1, reason)
+    report.wasxfail = f"inconclusive, host overloaded: {figures}. It failed: {failure}"
+    INCONCLUSIVE.append((item.nodeid, figures))
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if INCONCLUSIVE:
+        terminalreporter.section("inconclusive: failed on an overloaded host (xfail)")
+        for nodeid, figures in INCONCLUSIVE:
+            terminalreporter.line(f"{nodeid}: {figures}")
+        terminalreporter.line(f"{len(INCONCLUSIVE)} hardware-in-the-loop test(s) inconclusive")
 
 
 @pytest.fixture(scope="session")

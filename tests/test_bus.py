@@ -68,6 +68,7 @@ def test_missing_socketcan_interface_is_one_line_naming_the_fix() -> None:
     assert "ip link add dev vcan9 type vcan" in msg or "no SocketCAN" in msg
 
 
+@pytest.mark.slow
 def test_motorsim_on_a_missing_bus_exits_2_with_one_line(tmp_path) -> None:
     r = subprocess.run(
         [exe("exo-motorsim"), "--duration", "1"],
@@ -81,6 +82,7 @@ def test_motorsim_on_a_missing_bus_exits_2_with_one_line(tmp_path) -> None:
     assert len(lines) == 1 and "vcan9" in lines[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["kernel", "userspace"])
 def test_own_echoes_are_dropped_on_udp_multicast(where, monkeypatch) -> None:
     """Every member of the group hears a frame, its sender too: the kernel drops the

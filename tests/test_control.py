@@ -69,6 +69,7 @@ def short_tracking(switching: str, controller: str = "asmc", seconds: float = 9.
     return simulate(s, PaperEq33(start_s=5.0), controller, ("sheso",), admittance_on=True)
 
 
+@pytest.mark.slow
 def test_sign_switching_makes_the_gain_drift_to_its_cap_and_a_boundary_layer_does_not() -> None:
     """The design note's trap: sgn(s2) at 1 kHz lets k̂ drift upward (here to kmax)."""
     sat = short_tracking("sat")

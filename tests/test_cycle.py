@@ -50,6 +50,7 @@ def jittery(seed: int):
     return lambda k, t: rng.uniform(2e-3, 5e-3) if rng.random() < 0.3 else 0.0
 
 
+@pytest.mark.slow
 def test_late_cycles_do_not_become_a_velocity_fault(tmp_path) -> None:
     """30 % of the cycles woken 2-5 ms late (a busy host without real-time scheduling):
     the observer integrates over the replies' real arrival times, the feedback gain's
@@ -66,6 +67,7 @@ def test_late_cycles_do_not_become_a_velocity_fault(tmp_path) -> None:
     assert rig.core.gain_scale < 1.0 or min(rig.core._interval_peak_s, 1.0) > rig.period_s
 
 
+@pytest.mark.slow
 def test_without_the_gain_schedule_the_same_jitter_faults(tmp_path) -> None:
     """The remedy above is what holds it: with the ceiling fixed for the nominal period
     the same late cycles drive the light knee unstable."""
@@ -75,6 +77,7 @@ def test_without_the_gain_schedule_the_same_jitter_faults(tmp_path) -> None:
     assert any("velocity limit" in f for f in faults(rig)), faults(rig)
 
 
+@pytest.mark.slow
 def test_a_pause_longer_than_the_drivers_watchdog_is_no_fault_and_no_spike(tmp_path) -> None:
     """The loop not scheduled for 30 ms every 0.5 s: the drivers' 25 ms watchdog cuts the
     torque meanwhile; the leg sags and is caught, under half its velocity limit."""
@@ -97,6 +100,7 @@ def racing_replies(tmp_path, seed: int) -> InProcessRig:
     return rig
 
 
+@pytest.mark.slow
 def test_replies_later_than_a_period_are_each_matched_to_their_frame_and_integrated(tmp_path) -> None:
     rig = racing_replies(tmp_path, 2)
     counts: list[int] = []
@@ -118,6 +122,7 @@ def test_replies_later_than_a_period_are_each_matched_to_their_frame_and_integra
     assert (np.sqrt(np.mean(est**2, axis=0)) < 0.15).all()  # no patient: the estimate stays near 0
 
 
+@pytest.mark.slow
 def test_with_only_the_latest_reply_per_cycle_the_same_race_faults(tmp_path) -> None:
     """What the test above holds against: the observer told one reply per cycle (the
     latest, over the whole interval, with its torque) reads the mis-timed motion as a
@@ -167,6 +172,7 @@ def test_measurements_pair_the_motors_replies_by_round() -> None:
 
 
 # -- stops (issue 13) --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_stop_while_the_patient_pushes_holds_standing_without_a_fault(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
     rig.run(14.0, {**start(), 6.0: [Request("stop", None, "test", 2)]})
@@ -183,6 +189,7 @@ def test_a_stop_while_the_patient_pushes_holds_standing_without_a_fault(tmp_path
     assert "holding until the patient's torque" in rig.core.machine.note
 
 
+@pytest.mark.slow
 def test_the_push_ends_then_it_releases_within_the_configured_time(tmp_path) -> None:
     rig = rig_for(
         tmp_path, "patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0, "end_s": 9.0}'
@@ -204,6 +211,7 @@ def test_the_push_ends_then_it_releases_within_the_configured_time(tmp_path) -> 
     assert np.abs(rig.trace.array("tau_sent")[idle]).max() <= T_LSB
 
 
+@pytest.mark.slow
 def test_stop_release_damps_a_leg_the_patient_still_pushes(tmp_path) -> None:
     """`exoctl stop --release` with eq. 33 pushing: into the drivers' damping, the leg
     moves under the patient's torque but stays under its velocity limit; no fault."""
@@ -219,6 +227,7 @@ def test_stop_release_damps_a_leg_the_patient_still_pushes(tmp_path) -> None:
     assert not rig.trace.array("valid")[after].any()  # torque off: no estimate
 
 
+@pytest.mark.slow
 def test_a_fault_is_a_damped_fall_and_the_estimate_is_invalid_from_its_first_cycle(tmp_path) -> None:
     rig = rig_for(
         tmp_path,
@@ -242,6 +251,7 @@ def test_a_fault_is_a_damped_fall_and_the_estimate_is_invalid_from_its_first_cyc
     assert np.abs(q).max() < 2.1  # the end stops, never the encoder's ±12.5 rad
 
 
+@pytest.mark.slow
 def test_shutdown_with_a_patient_who_never_relaxes_ends_within_its_bound(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0}')
     rig.run(20.0, {**start(), 4.0: [Request("shutdown", None, "SIGTERM", 2)]})
@@ -255,6 +265,7 @@ def test_shutdown_with_a_patient_who_never_relaxes_ends_within_its_bound(tmp_pat
     assert np.abs(last["tau_sent"][-1]).max() <= T_LSB and max(last["kd_sent"][-1]) > 0  # damping last
 
 
+@pytest.mark.slow
 def test_estop_sends_no_torque_from_its_first_cycle_and_latches(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=none")
     rig.run(6.0, {**start(), 4.0: [Request("estop", None, "therapist", 2)], 5.0: [Request("start", None, "x", 3)]})
@@ -268,6 +279,7 @@ def test_estop_sends_no_torque_from_its_first_cycle_and_latches(tmp_path) -> Non
 
 
 # -- drivers that restart (issue 14) -----------------------------------------------------------------
+@pytest.mark.slow
 def test_a_driver_dropping_out_of_motor_mode_while_walking_faults_within_20_cycles(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=paper-eq33", 'faults.restarts=[{"motor": 2, "at_s": 6.0, "gap_ms": 0.0}]')
     rig.run(8.0, start())
@@ -286,6 +298,7 @@ def test_a_driver_dropping_out_of_motor_mode_while_walking_faults_within_20_cycl
     assert (first - drop) * rig.period_s <= 0.020
 
 
+@pytest.mark.slow
 def test_after_a_restart_reset_enters_motor_mode_again_and_a_start_walks(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=none", 'faults.restarts=[{"motor": 2, "at_s": 5.0, "gap_ms": 80.0}]')
     rig.run(9.0, {**start(), 7.0: [Request("reset", None, "test", 2)], 8.0: [Request("start", None, "test", 3)]})
@@ -303,6 +316,7 @@ def test_after_a_restart_reset_enters_motor_mode_again_and_a_start_walks(tmp_pat
     assert rig.emulator.drivers[2].enabled
 
 
+@pytest.mark.slow
 def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_torque(tmp_path) -> None:
     """A driver restarts while the daemon is idle: taken as out of motor mode, sent only
     all-zero frames, a start refused with the fix named; `reset` enters motor mode."""
@@ -339,6 +353,7 @@ def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_t
     assert rig.emulator.drivers[2].enabled
 
 
+@pytest.mark.slow
 def test_overruns_in_a_row_fault_the_walk(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=none")
     rig.run(3.0, start())
@@ -354,6 +369,7 @@ def test_overruns_in_a_row_fault_the_walk(tmp_path) -> None:
     assert out.mode.value == "fault" and "loop overrun" in rig.core.machine.fault.cause
 
 
+@pytest.mark.slow
 def test_dropped_replies_make_the_models_wait_not_fault(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=paper-eq33", "faults.drop_fraction=0.1")
     rig.run(10.0, start())
@@ -364,6 +380,7 @@ def test_dropped_replies_make_the_models_wait_not_fault(tmp_path) -> None:
     assert rig.emulator.faults.counts["replies_dropped"] > 1000
 
 
+@pytest.mark.slow
 def test_a_live_parameter_set_applies_between_cycles_without_a_jump(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=step", 'patient.options={"torque_nm": [0.0, 2.0], "start_s": 1.0}')
     rig.run(6.0, start())

@@ -17,6 +17,7 @@ def rest_energy(model: LegModel) -> float:
     return model.energy_j(0.0, 0.0, 0.0, 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SETS)
 @pytest.mark.parametrize("h_s", [5e-4, 1e-4])
 def test_passive_leg_conserves_energy(name: str, h_s: float) -> None:
@@ -37,6 +38,7 @@ def paper_coriolis_times_qdot(model: LegModel, q2: float, dq1: float, dq2: float
     return -2 * h * dq2 * dq1 - h * dq2 * dq2, h * dq1 * dq1
 
 
+@pytest.mark.slow
 def test_paper_coriolis_makes_the_passive_leg_gain_energy() -> None:
     """Why we depart from eq. 30's C: with it, a frictionless leg gains energy."""
     model = LegModel(EXO_PARAMS)

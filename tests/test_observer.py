@@ -79,6 +79,7 @@ def test_sheso_follows_a_step_within_half_a_second(name: str) -> None:
     assert np.max(np.abs(err[settled])) < 0.02
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SETS)
 @pytest.mark.parametrize("control_dt_s", [2e-3, 1e-3, 5e-4])
 def test_observers_stay_stable_at_the_control_rate(name: str, control_dt_s: float) -> None:

@@ -81,6 +81,7 @@ def test_bad_lengths_are_refused(length: int) -> None:
             decode_command(bytes(length), AK80_9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", sorted(MODELS))
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
@@ -145,6 +146,7 @@ def test_committed_dbc_is_the_generated_one() -> None:
     )
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(p=st.floats(-12.5, 12.5), v=st.floats(-50, 50), kp=st.floats(0, 500), kd=st.floats(0, 5), t=st.floats(-18, 18))
 def test_dbc_decodes_commands_as_the_codec_does(p, v, kp, kd, t) -> None:
@@ -176,6 +178,7 @@ def test_dbc_decodes_commands_as_the_codec_does(p, v, kp, kd, t) -> None:
     temp=st.integers(0, 255),
     err=st.integers(0, 6),
 )
+@pytest.mark.slow
 def test_dbc_decodes_replies_by_motor_id(mid, p, v, t, temp, err) -> None:
     db = cantools.database.load_file(str(ROOT / "config" / "exo.dbc"))
     frame = encode_reply(mid, p, v, t, AK80_9, temp, err)

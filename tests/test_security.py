@@ -175,6 +175,7 @@ def _exoctld(tmp_path: Path, overlay: str, timeout_s: float = 60.0) -> subproces
     )
 
 
+@pytest.mark.slow
 def test_a_broken_remote_is_a_start_up_error_naming_the_key(tmp_path: Path) -> None:
     """Row 5: never a daemon without its command channel."""
     d = tmp_path / "certs"
@@ -184,6 +185,7 @@ def test_a_broken_remote_is_a_start_up_error_naming_the_key(tmp_path: Path) -> N
     assert r.returncode == 2 and "roles.toml" in r.stderr and "clients.tablet" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_no_zenoh_session_is_a_start_up_error_not_a_daemon_without_commands(tmp_path: Path) -> None:
     """Row 5, the interface's path: its endpoint is taken, so its Zenoh session cannot open."""
     with socket.socket() as squat:
@@ -198,6 +200,7 @@ def test_no_zenoh_session_is_a_start_up_error_not_a_daemon_without_commands(tmp_
     assert "zenoh" in r.stderr.lower() and "command channel" in r.stderr, r.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_a_plain_endpoint_off_loopback_is_refused_at_start(tmp_path: Path) -> None:
     """Row 6: refused before any socket is opened."""
     z = tmp_path / "zenoh.json5"
@@ -267,6 +270,7 @@ def test_an_impostor_cannot_swallow_an_estop_nor_fake_the_daemons_answers(rig) -
     assert any("→ estop" in e and "e-stop by [local] the therapist" in e for e in events), events
 
 
+@pytest.mark.slow
 def test_with_only_an_impostor_estop_says_not_confirmed_and_fails(tmp_path: Path) -> None:
     """Row 2: no daemon, or not the daemon's key: never a false success."""
     port = socket.socket()

@@ -14,6 +14,7 @@ from exoctl.core.patient import PaperEq32, PaperEq33
 from exoctl.sim.offline import SimSettings, paper_observer, paper_tracking, simulate
 
 
+@pytest.mark.slow
 def test_plant_step_is_accurate() -> None:
     """0.5 ms RK4 (the default) against 0.05 ms on the closed loop with eq. 33 torques.
 
@@ -43,6 +44,7 @@ def observer_exo():
     return paper_observer(SimSettings(EXO_PARAMS))[0]
 
 
+@pytest.mark.slow
 def test_paper_observer_reproduces_table1_for_the_exo_set(observer_exo) -> None:
     eso, sheso = observer_exo["observers"]["eso"], observer_exo["observers"]["sheso"]
     assert sheso["mae"] <= 0.4 * eso["mae"]
@@ -55,6 +57,7 @@ def test_paper_observer_reproduces_table1_for_the_exo_set(observer_exo) -> None:
     assert sheso["iae"] == pytest.approx(2.8, rel=0.05)
 
 
+@pytest.mark.slow
 def test_paper_observer_with_the_winter_set() -> None:
     m = paper_observer(SimSettings(WINTER_PARAMS))[0]
     eso, sheso = m["observers"]["eso"], m["observers"]["sheso"]
@@ -62,6 +65,7 @@ def test_paper_observer_with_the_winter_set() -> None:
     assert sheso["rmse"] <= 0.75 * eso["rmse"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_table1_ratios_hold_for_other_seeds(seed: int) -> None:
     m = paper_observer(SimSettings(EXO_PARAMS, seed=seed))[0]
@@ -69,6 +73,7 @@ def test_table1_ratios_hold_for_other_seeds(seed: int) -> None:
     assert sheso["mae"] <= 0.4 * eso["mae"] and sheso["rmse"] <= 0.6 * eso["rmse"]
 
 
+@pytest.mark.slow
 def test_paper_tracking_asmc_beats_smc_and_sheso_estimates_eq33() -> None:
     m, records = paper_tracking(SimSettings(EXO_PARAMS))
     asmc, smc = m["controllers"]["asmc"], m["controllers"]["smc"]
@@ -86,6 +91,7 @@ def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([exe("exoctl"), *args], capture_output=True, text=True, timeout=120, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_cli_writes_the_metrics_contract_and_figures(tmp_path) -> None:
     out = tmp_path / "obs"
     r = run_cli("sim", "--scenario", "paper-observer", "--duration", "3", "--seed", "5", "--out", str(out), "--json")

@@ -39,6 +39,7 @@ def base() -> SimSettings:
     )
 
 
+@pytest.mark.slow
 def test_the_nominal_point_is_exoctl_sims_table1_and_tracking(base: SimSettings) -> None:
     got = {r["method"]: r["metrics"] for r in run_task(Task("mass", 1.0, "paper-observer", "observers"), base)}
     ref, _ = paper_observer(base)
@@ -52,6 +53,7 @@ def test_the_nominal_point_is_exoctl_sims_table1_and_tracking(base: SimSettings)
     assert asmc["stable"] and asmc["would_fault"] is None
 
 
+@pytest.mark.slow
 def test_a_heavier_leg_shows_up_in_the_estimate_as_the_missing_gravity(base: SimSettings) -> None:
     heavy = settings_for(base, "mass", 1.3, None)
     rec = simulate(heavy, PaperEq32(seed=0, sample_s=1e-3), "pd", ("sheso",), admittance_on=False)
@@ -76,6 +78,7 @@ def test_a_heavier_leg_shows_up_in_the_estimate_as_the_missing_gravity(base: Sim
     assert err(rec) > 1.5 * err(nominal)
 
 
+@pytest.mark.slow
 def test_static_holds_identify_the_masses_and_the_remedy_restores_the_estimate(base: SimSettings) -> None:
     for axis, factor in (("mass", 1.4), ("mass_thigh", 0.6), ("mass_shank", 1.2)):
         truth = plant_link(base.link, axis, factor)
@@ -88,6 +91,7 @@ def test_static_holds_identify_the_masses_and_the_remedy_restores_the_estimate(b
     assert rmse(fixed) < 1.1 * rmse(nominal) < rmse(plain)
 
 
+@pytest.mark.slow
 def test_friction_feed_forward_takes_friction_out_of_the_estimate(base: SimSettings) -> None:
     plain, fixed = (
         run_task(Task("friction_coulomb", 0.5, "paper-observer", "observers", r), base) for r in (None, "friction_ff")
@@ -97,6 +101,7 @@ def test_friction_feed_forward_takes_friction_out_of_the_estimate(base: SimSetti
     assert rmse(fixed) < 0.7 * rmse(plain) and rmse(fixed) < 1.25 * rmse(nominal) < rmse(plain)
 
 
+@pytest.mark.slow
 def test_latency_beyond_a_period_delays_what_the_loop_measures(base: SimSettings) -> None:
     s = settings_for(replace(base, duration_s=2.0), "latency_ms", 3.0, None)
     assert s.bus_delay_s == s.reply_delay_s == pytest.approx(1.5e-3) and s.bus_jitter_s == pytest.approx(0.75e-3)
@@ -105,6 +110,7 @@ def test_latency_beyond_a_period_delays_what_the_loop_measures(base: SimSettings
     assert r["metrics"]["tracking_rmse_rad"][0] > r0["metrics"]["tracking_rmse_rad"][0]
 
 
+@pytest.mark.slow
 def test_a_study_writes_one_record_per_point_and_method(base: SimSettings, tmp_path) -> None:
     points = run_study(replace(base, duration_s=3.0), ["quantisation"], jobs=2)
     assert {(p["value"], p["method"]) for p in points} == {

@@ -133,6 +133,7 @@ def test_a_packed_row_decodes_to_the_values_sent_under_their_names() -> None:
         pack_row(buf, 0, **{k: v for k, v in vals.items() if k != "q_rad"})  # every field, by name
 
 
+@pytest.mark.slow
 def test_the_fast_payload_encoders_give_json_dumps_bytes_for_any_row() -> None:
     import json
     import random
@@ -251,11 +252,11 @@ def test_the_pipeline_feeds_the_configured_friction_forward_and_out_of_the_estim
     from dataclasses import replace
 
     from exoctl.core.friction import Friction
-    from exoctl.engine.pipeline import ControlPipeline
+    from exoctl.engine.pipeline import make_pipeline
 
     cfg = load_config(SHIPPED / "exo.toml")
     fric = Friction(viscous_nms_per_rad=(0.2, 0.1), coulomb_nm=(0.5, 0.3))
-    plain, fed = ControlPipeline(cfg, 1e-3), ControlPipeline(replace(cfg, friction=fric), 1e-3)
+    plain, fed = make_pipeline(cfg, 1e-3), make_pipeline(replace(cfg, friction=fric), 1e-3)
     dq = (0.8, -0.4)
     outs = []
     for p in (plain, fed):

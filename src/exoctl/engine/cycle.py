@@ -39,7 +39,7 @@ from exoctl.core.modes import (
     Verdict,
 )
 from exoctl.core.vocabulary import JOINTS, Pair
-from exoctl.engine.pipeline import ControlPipeline, StepResult
+from exoctl.engine.pipeline import StepResult, make_pipeline
 from exoctl.engine.safety import LimpDetector, SafetySupervisor
 from exoctl.wire.motors import JointFeedback, Measurement
 from exoctl.wire.protocol import DriverError
@@ -116,7 +116,7 @@ class ControlCore:
         self.cfg = cfg
         self.period_s = period_s
         self.clock_ns = clock_ns
-        self.pipeline = ControlPipeline(cfg, period_s)
+        self.pipeline = make_pipeline(cfg, period_s)
         self.safety = SafetySupervisor(cfg.safety, period_s)
         s = cfg.safety
         self.limp = LimpDetector(s.limp_min_command_nm, s.limp_max_ratio, s.limp_cycles)

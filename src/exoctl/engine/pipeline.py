@@ -1,198 +1,39 @@
-"""The per-cycle control pipeline: gait → observer → admittance → controller.
-
-Pure computation (no I/O): the cycle feeds it the measurements that came since the
-last cycle (every one: each says when it was taken and the torque the drivers applied
-until then) and gets the torque to command. Sessions:
-- no session (idle, faults): no torque; the reference holds the measured pose; the
-  observer keeps running;
-- passive: track q_d (admittance relaxes to zero);
-- active: admittance reshapes q_d from the torque estimate.
-
-Two clocks: the gait runs on control time (it waits while feedback is stale, so the
-reference never runs ahead of a leg the loop could not see); the observer integrates
-over the real time between two measurements.
-"""
+"""The daemon's control pipeline, built from its config (the class is core/pipeline.py,
+which the offline simulator steps too)."""
 
 from __future__ import annotations
-
-from collections.abc import Sequence
-from dataclasses import dataclass
 
 from exoctl.config.settings import ExoConfig
 from exoctl.core.admittance import Admittance
 from exoctl.core.control import Asmc, Smc, make_controller
-from exoctl.core.gait import GaitGenerator, JointTrajectory
-from exoctl.core.modes import WALK_MODE_NAMES
-from exoctl.core.observer import Eso, Sheso, make_observer
-from exoctl.core.vocabulary import Pair
-
-Flags = tuple[bool, bool]
-Measured = tuple[float, Pair, Pair, Pair]  # (real time taken s, q rad, q̇ rad/s, torque applied until then N·m)
+from exoctl.core.gait import GaitGenerator
+from exoctl.core.observer import make_observer
+from exoctl.core.pipeline import ControlPipeline, Flags, Measured, StepResult
 
 
-@dataclass
-class StepResult:
-    tau_nm: Pair
-    q_d: JointTrajectory
-    q_r: JointTrajectory
-    tau_ext_nm: Pair
-    k_hat_nm: Pair
-    s2: Pair
+def make_pipeline(cfg: ExoConfig, period_s: float) -> ControlPipeline:
+    """The pipeline of cfg's model, gait, observer, admittance, controller and friction."""
+    model = cfg.model.leg()
+    g = cfg.gait
+    gait = GaitGenerator(
+        speed=g.speed,
+        amplitude=g.amplitude,
+        transition_s=g.transition_s,
+        start_s=g.start_s,
+        stop_s=g.stop_s,
+        stand_rad=g.stand_rad,
+    )
+    controller = make_controller(cfg.controller.kind, model, cfg.asmc, cfg.smc)
+    assert isinstance(controller, (Asmc, Smc))  # the config's choices: asmc or smc
+    return ControlPipeline(
+        model,
+        gait,
+        make_observer(cfg.observer.kind, model, cfg.sheso, cfg.eso),
+        Admittance(cfg.admittance, period_s),
+        controller,
+        period_s,
+        friction=cfg.friction,
+    )
 
 
-class ControlPipeline:
-    # Missed measurements beyond which the observer is re-seated rather than
-    # integrated across the gap (the drivers' torque may have changed in it, unseen:
-    # their watchdog).
-    RESEAT_AFTER_MISSED = 3
-
-    def __init__(self, cfg: ExoConfig, period_s: float) -> None:
-        self.reseats = 0
-        self.period_s = period_s
-        self.model = cfg.model.leg()
-        g = cfg.gait
-        self.gait = GaitGenerator(
-            speed=g.speed,
-            amplitude=g.amplitude,
-            transition_s=g.transition_s,
-            start_s=g.start_s,
-            stop_s=g.stop_s,
-            stand_rad=g.stand_rad,
-        )
-        self.observer: Sheso | Eso = make_observer(cfg.observer.kind, self.model, cfg.sheso, cfg.eso)
-        self.admittance = Admittance(cfg.admittance, period_s)
-        ctl = make_controller(cfg.controller.kind, self.model, cfg.asmc, cfg.smc)
-        assert isinstance(ctl, (Asmc, Smc))  # the config's choices: asmc or smc
-        self.controller: Asmc | Smc = ctl
-        # friction feed-forward ([friction]); None when off, so the cycle pays nothing for it
-        self.friction = cfg.friction if cfg.friction.active else None
-        self.walk_mode = "active"
-        self.walking = False  # a gait session (start .. released after stop)
-        self._observer_ready = False
-        self._reseat_pending = False
-        self._last_t_s: float | None = None
-        self._obs_t_s: float | None = None
-        self.observer_since_s = 0.0  # measurement time the observer was last reset or re-seated
-
-    # -- operator actions (applied between cycles) ----------------------------------------
-    def start(self, t_s: float, q: Pair, mode: str) -> None:
-        """Begin walking from the measured pose; mode 'active' or 'passive'. The
-        adaptive gains start from their configured k̂0, whatever came before."""
-        if mode not in WALK_MODE_NAMES:
-            raise ValueError(f"walk mode must be one of {WALK_MODE_NAMES}, got {mode!r}")
-        self.walk_mode = mode
-        self.gait.start(t_s, q)
-        self.admittance.reset()
-        if isinstance(self.controller, Asmc):
-            self.controller.reset()
-        self.walking = True
-
-    def stop(self, t_s: float) -> None:
-        """Blend to the standing pose (the session ends when it is released)."""
-        if self.walking and self.gait.walking:
-            self.gait.stop(t_s)
-
-    def set_walk_mode(self, mode: str) -> None:
-        if mode not in WALK_MODE_NAMES:
-            raise ValueError(f"walk mode must be one of {WALK_MODE_NAMES}, got {mode!r}")
-        self.walk_mode = mode
-
-    def hold(self, q: Pair) -> None:
-        """No session: the reference sits on the measured pose (after idle, a fault, a reset)."""
-        self.gait.hold(q)
-        self.walking = False
-        self.admittance.reset()
-
-    def stop_settled(self, t_s: float) -> bool:
-        """True once a stop's blend has reached the standing pose."""
-        return self.walking and not self.gait.walking and self.gait.settled(t_s)
-
-    # -- the cycle ------------------------------------------------------------------------
-    def step(
-        self,
-        t_s: float,
-        q: Pair,
-        dq: Pair,
-        measurements: Sequence[Measured] = (),
-        use_estimate: bool = True,
-        acting: Flags = (True, True),
-        gain_scale: float = 1.0,
-    ) -> StepResult:
-        """One cycle at control time t_s with the latest (q, q̇); after missed cycles the
-        models catch up.
-
-        measurements: the new measurements since the last cycle, oldest first, each
-        (real time it was taken, q, q̇, the torque applied until then); the observer
-        integrates every one (none: a reply missing, it waits and integrates over the
-        longer interval when one comes). use_estimate: the estimate may reshape the
-        gait (else the admittance holds its state). acting[j]: joint j's torque acts as
-        commanded; if not, its adaptive gain and admittance state hold.
-        """
-        obs = self.observer
-        dt = self.period_s if self._last_t_s is None else t_s - self._last_t_s
-        self._last_t_s = t_s
-        missed = max(0, int(round(dt / self.period_s)) - 1)
-        if not self._observer_ready:
-            t_meas, q0, dq0 = measurements[-1][:3] if measurements else (t_s, q, dq)
-            obs.reset(q0, dq0)
-            self._observer_ready = True
-            self._obs_t_s = t_meas
-            self.observer_since_s = t_meas
-        else:
-            for m in measurements:
-                self._observe(m, dt)
-        est = obs.tau_ext_nm
-        if not self.walking:
-            self.gait.hold(q)
-        q_d = self.gait.evaluate(t_s)
-        active = self.walking and self.walk_mode == "active"
-        if active and use_estimate:
-            adm_in = est
-            frozen = (not acting[0], not acting[1])
-        elif active:
-            adm_in = (0.0, 0.0)
-            frozen = (True, True)
-        else:
-            adm_in = (0.0, 0.0)
-            frozen = (False, False)
-        for _ in range(min(missed, 1000)):
-            self.admittance.advance(adm_in, frozen)
-        q_r = self.admittance.step(q_d, adm_in, frozen)
-        ctl = self.controller
-        if self.walking:
-            tau = ctl.torque(q_r, q, dq, est, dt, acting, gain_scale)
-            if self.friction is not None:
-                tau = self.friction.fed_forward(tau, dq)
-        else:
-            tau = (0.0, 0.0)
-        k_hat = (ctl.k_hat_nm[0], ctl.k_hat_nm[1]) if isinstance(ctl, Asmc) else ctl.params.k_nm
-        return StepResult(tau, q_d, q_r, est, k_hat, (ctl.s2[0], ctl.s2[1]))
-
-    def _observe(self, m: Measured, dt_s: float) -> None:
-        t_meas, q, dq, tau_applied_nm = m
-        obs = self.observer
-        obs_dt = t_meas - (self._obs_t_s if self._obs_t_s is not None else t_meas - dt_s)
-        if obs_dt <= 0.0:
-            return  # not newer than what the observer has
-        obs_missed = int(round(obs_dt / self.period_s)) - 1
-        if self._reseat_pending or obs_missed >= self.RESEAT_AFTER_MISSED:
-            self._reseat_pending = False
-            obs.reseat(q, dq)
-            self.reseats += 1
-            self.observer_since_s = t_meas
-        else:
-            if self.friction is not None:
-                tau_applied_nm = self.friction.taken_out(tau_applied_nm, dq)
-            obs.update(q, dq, tau_applied_nm, obs_dt, self.period_s)
-        self._obs_t_s = t_meas
-
-    def coast(self) -> None:
-        """Stale feedback: the models wait (the cycle holds the last command), and the
-        observer is re-seated when measurements come back."""
-        self._reseat_pending = True
-        self._last_t_s = None
-        self._obs_t_s = None
-
-    def reset_observer(self) -> None:
-        """Start the observer afresh at the next measurement (after feedback was lost)."""
-        self._observer_ready = False
+__all__ = ["ControlPipeline", "Flags", "Measured", "StepResult", "make_pipeline"]

@@ -26,6 +26,7 @@ from exoctl.core.metrics import error_metrics, max_abs, rmse
 from exoctl.core.model import LegModel, LinkParams
 from exoctl.core.observer import EsoGains, ShesoGains, make_observer
 from exoctl.core.patient import PaperEq32, PaperEq33, PatientTorque
+from exoctl.core.pipeline import ControlPipeline
 from exoctl.wire.protocol import MotorLimits, float_to_uint, uint_to_float
 
 Progress = Callable[[float], None]  # fraction done, 0..1
@@ -142,21 +143,22 @@ def simulate(
     ff = settings.friction_ff
 
     gait = GaitGenerator()
+    if not observers:
+        raise ValueError("simulate: at least one observer (the first feeds admittance and controller)")
+    obs_list = [make_observer(name, model, settings.sheso, settings.eso) for name in observers]
+    ctl = make_controller(controller, model, settings.asmc, settings.smc, (settings.pd_kp, settings.pd_kv))
+    # the daemon's own pipeline (core/pipeline.py), built from this scenario's parts
+    pipe = ControlPipeline(
+        model, gait, obs_list[0], Admittance(settings.admittance, dt), ctl, dt, friction=ff, watchers=obs_list[1:]
+    )
+    mode = "active" if admittance_on else "passive"
     if start_pose is None:
-        gait.walk_now(0.0)
+        pipe.walk_now(0.0, mode)
         r0 = gait.evaluate(0.0)
         x = (r0[0], r0[1], r0[2], r0[3])
     else:
-        gait.start(0.0, start_pose)
+        pipe.start(0.0, start_pose, mode)
         x = (start_pose[0], start_pose[1], 0.0, 0.0)
-
-    obs_list = []
-    for name in observers:
-        obs = make_observer(name, model, settings.sheso, settings.eso)
-        obs.reset((x[0], x[1]), (x[2], x[3]))
-        obs_list.append(obs)
-    adm = Admittance(settings.admittance, dt)
-    ctl = make_controller(controller, model, settings.asmc, settings.smc, (settings.pd_kp, settings.pd_kv))
 
     rows: list[tuple[float, ...]] = []
     est_rows: list[tuple[float, ...]] = []
@@ -164,10 +166,9 @@ def simulate(
     tau = (0.0, 0.0)  # the torque acting on the leg now
     tau_acted = (0.0, 0.0)  # what the observer is told acted over the last interval
     measured = x  # what this cycle measures
-    zero = (0.0, 0.0)
     step = plant.rk4_step
     tick = max(1, n_steps // 100)
-    k_hat = ctl.k_hat_nm if isinstance(ctl, Asmc) else None
+    record_k = isinstance(ctl, Asmc)
 
     def integrate(x, t0: float, span: float, torque: tuple[float, float]):
         if span <= 0.0:
@@ -188,45 +189,36 @@ def simulate(
     last_arrival = last_reply = 0.0
     sampled_s = settings.bus_delay_s - dt  # when the measurement in hand was taken (the first interval: dt)
 
+    def sample(state: tuple[float, float, float, float], t_s: float, acted: tuple[float, float]):
+        sx = quant[0](state) if quant is not None else state
+        return (t_s, (sx[0], sx[1]), (sx[2], sx[3]), acted)
+
     for k in range(n_steps):
         t = k * dt
-        if bus:  # every reply that came since the last cycle, in order (as exoctld's cycle)
+        if k == 0:  # what the observer starts from: the leg as it stands
+            came = [sample(x, sampled_s if bus else t, (0.0, 0.0))]
+        elif bus:  # every reply that came since the last cycle, in order (as exoctld's cycle)
             came = []
             while replies and replies[0][0] <= t + 1e-12:
                 _, measured, tau_acted, t_sample = replies.pop(0)
-                came.append((measured, tau_acted, t_sample - sampled_s))
-                sampled_s = t_sample
+                came.append(sample(measured, t_sample, tau_acted))
         else:
-            came = [(x, tau, dt)]
+            came = [sample(x, t, tau)]
         mx = measured if bus else x
         if quant is not None:
             mx = quant[0](mx)
         q = (mx[0], mx[1])
         dq = (mx[2], mx[3])
-        for state, acted, obs_dt in came if k > 0 else ():
-            if obs_dt <= 0.0:
-                continue
-            sx = quant[0](state) if quant is not None else state
-            sq, sdq = (sx[0], sx[1]), (sx[2], sx[3])
-            if ff is not None:
-                acted = ff.taken_out(acted, sdq)
-            for obs in obs_list:
-                obs.update(sq, sdq, acted, obs_dt)
-        est = obs_list[0].tau_ext_nm if obs_list else zero
+        out = pipe.step(t, q, dq, came)
+        est = out.tau_ext_nm
         truth = patient(t, (x[0], x[1]), (x[2], x[3]))
-        q_d = gait.evaluate(t)
-        ref = adm.step(q_d, est) if admittance_on else q_d
-        cmd = ctl.torque(ref, q, dq, est, dt)
-        if ff is not None:
-            cmd = ff.fed_forward(cmd, dq)
+        q_d, ref, cmd = out.q_d, out.q_r, out.tau_nm
         if quant is not None:
             cmd = quant[1](cmd)
         rows.append((t, q_d[0], q_d[1], ref[0], ref[1], x[0], x[1], x[2], x[3], cmd[0], cmd[1], truth[0], truth[1]))
-        if obs_list:
-            est_rows.append(sum((o.tau_ext_nm for o in obs_list), ()) if len(obs_list) > 1 else est)
-        if k_hat is not None:
-            k_hat = ctl.k_hat_nm  # type: ignore[union-attr]
-            k_rows.append((k_hat[0], k_hat[1]))
+        est_rows.append(sum((o.tau_ext_nm for o in obs_list), ()) if len(obs_list) > 1 else est)
+        if record_k:
+            k_rows.append(out.k_hat_nm)
         if bus:
             arrival = max(t + settings.bus_delay_s + (rng.uniform(0.0, jitter) if jitter else 0.0), last_arrival)
             last_arrival = arrival
@@ -258,7 +250,7 @@ def simulate(
     record = SimRecord(
         t_s=a[:, 0], q_d=a[:, 1:3], q_r=a[:, 3:5], q=a[:, 5:7], dq=a[:, 7:9], tau_nm=a[:, 9:11], tau_ext_nm=a[:, 11:13]
     )
-    if obs_list:
+    if est_rows:
         e = np.asarray(est_rows)
         for i, name in enumerate(observers):
             record.estimates_nm[name] = e[:, 2 * i : 2 * i + 2]
