@@ -43,12 +43,16 @@ def cpu_s(pid: int) -> float:
 
 
 def read_page(url: str, seconds: float, out: dict) -> None:
-    """One open page: a WebSocket client that reads every message for `seconds`."""
+    """One open page: a WebSocket client that reads every message for `seconds` (from the
+    console's own origin, with its launch token, as its page does)."""
     import aiohttp
+
+    origin, token = url.split("/?token=")
+    socket_url = f"{origin.replace('http', 'ws')}/ws?token={token}"
 
     async def go() -> None:
         n = points = 0
-        async with aiohttp.ClientSession() as s, s.ws_connect(url.replace("http", "ws") + "ws") as ws:
+        async with aiohttp.ClientSession() as s, s.ws_connect(socket_url, headers={"Origin": origin}) as ws:
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
                 try:
@@ -87,7 +91,7 @@ def main() -> int:
                 text=True,
                 env=s.env,
             )
-            url = re.search(r"http://127\.0\.0\.1:\d+/", console.stdout.readline()).group(0)
+            url = re.search(r"http://127\.0\.0\.1:\d+/\?token=[\w-]+", console.stdout.readline()).group(0)
             page: dict = {}
             reader = threading.Thread(target=read_page, args=(url, half + 1.0, page))
             reader.start()
