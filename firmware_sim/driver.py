@@ -32,6 +32,8 @@ from .config import DriverConfig
 
 
 class EmulatedDriver:
+    """One CubeMars MIT-mode driver on the bus: motor mode, its watchdog, its replies, its faults."""
+
     def __init__(self, motor: MotorConfig, limits: MotorLimits, cfg: DriverConfig, error_disables: bool = True) -> None:
         self.motor = motor
         self.error_disables = error_disables

@@ -15,6 +15,8 @@ from .config import FaultConfig
 
 
 class Faults:
+    """The faults the config injects (dropped, delayed, silent replies; error codes; restarts)."""
+
     def __init__(self, cfg: FaultConfig) -> None:
         self.cfg = cfg
         self._rng = random.Random(cfg.seed)

@@ -31,6 +31,8 @@ from .main import Emulator
 
 
 class VirtualClock:
+    """The in-process rig's time: advanced by the rig, read by every part of it."""
+
     def __init__(self) -> None:
         self.ns = 0
 
@@ -78,6 +80,8 @@ class _End:
 
 
 class InProcessBus:
+    """The daemon's MotorClient and the emulated drivers in one process, with latency, on the virtual clock."""
+
     def __init__(self, clock: VirtualClock, latency_s: float) -> None:
         self.clock = clock
         self.latency_ns = int(latency_s * 1e9)

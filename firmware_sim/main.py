@@ -41,6 +41,8 @@ IDLE_S = 1e-3
 
 
 class Emulator:
+    """exo-motorsim: the drivers, the leg's plant and the patient, answering the bus in real time."""
+
     def __init__(self, cfg: MotorsimConfig, link: CanLink, truth_path: str | None = None) -> None:
         self.cfg = cfg
         self.link = link

@@ -50,6 +50,8 @@ class EndStops:
 
 @dataclass(frozen=True)
 class Friction:
+    """The plant's joint friction: viscous, Coulomb and stiction (what the daemon does not know)."""
+
     viscous_nms_per_rad: Pair = (0.0, 0.0)
     coulomb_nm: Pair = (0.0, 0.0)
     stiction_nm: Pair = (0.0, 0.0)

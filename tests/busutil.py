@@ -278,47 +278,25 @@ class NotifyListener:
 # cycles and the light exo-only leg (knee M_eff ≈ 0.1 kg·m²) goes unstable on the
 # resulting delays even at 500 Hz. What that host can run is the leg with the patient
 # in it (Winter's set, the realistic case) at 200 Hz, telemetry at 40 Hz and truth at 50 Hz.
-SINGLE_CPU_PERIOD_US = 5000  # measured in vcan-vm while walking: idle CPU 0-2 % at 250 Hz, ~10 % at 200 Hz, 27 % at
-# 125 Hz; but at 125 Hz a stop with the patient pushing went unstable (knee velocity faults)
+SINGLE_CPU_PERIOD_US = 5000  # what leaves one CPU room and keeps a pushed stop stable (docs/testing.md)
 SINGLE_CPU_OVERLAY = f'[model]\nparams = "winter"\n[loop]\nperiod_us = {SINGLE_CPU_PERIOD_US}\nspin_us = 50\n'
 SINGLE_CPU_TELEMETRY = "decimation = 5\n"
-# vcan-vm's one CPU (user-mode Linux: every syscall and wake-up is expensive) was saturated
-# by the loop and the emulator alone, both SCHED_FIFO, and the interface and clients starved
-# (status unanswered for minutes). The 10 kHz plant is cut to 1 kHz (Winter's leg under the
-# 200 Hz loop: RK4 at 1 ms is within 2.6e-6 rad of 0.05 ms over 8 s, measured offline) and the
-# emulator's idle wake-ups from 1 kHz to 250 Hz. At 2 kHz the emulator took 31-60 % of the CPU
-# and the two SCHED_FIFO processes together ran into the kernel's 95 % limit: a CLI's start
-# took 20-54 s there (measured, vcan-vm).
+# On one CPU the two SCHED_FIFO processes must leave the interface and the clients some: a
+# 1 kHz plant (accurate enough for Winter's leg at 200 Hz) and fewer idle wake-ups (docs/testing.md).
 SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n[realtime]\nidle_wake_ms = 4.0\n'
 SINGLE_CPU_TRUTH_HZ = 50.0
-# On two CPUs the ground truth at 250 Hz, not the emulator's default 1 kHz: its process took
-# 13-14 % of a CPU at 1 kHz (the demo, measured), beside an emulator and an interface that
-# took 44 % and 24-28 %; on a host whose compute ran at half speed (CI: the loop's median work
-# 551 µs, 263 µs here) they no longer fitted, and the interface fell 10 s behind the loop.
+# On two CPUs the ground truth at 250 Hz, not 1 kHz: at 1 kHz the rig no longer fits a slowed host.
 HOST_TRUTH_HZ = 250.0
 
 
-# What a host must give a 1 kHz loop for a hardware-in-the-loop test to judge it. Measured
-# on these 2-CPU VMs: a healthy day overruns 0.2-0.65 % of the cycles (the demo: 63-181 of
-# 28 025), a starved one 1-42 % with the cycle's median work at 357-581 µs of 1 000 (CI and
-# here); the cycle's own cost then fits its period, the host's pauses do not.
-OVERLOAD_OVERRUN_FRACTION = 0.01
-OVERLOAD_WORK_OF_PERIOD = 0.75
-# A bare sleeper at the loop's rate, nothing of ours running, woke over half a period late
-# (1 kHz, measured here) 0.1-0.5 % of the time on a healthy day; 1.2 % and 6.5 % beside
-# SCHED_FIFO spinners that took ~10 % and ~30 % of each CPU (the demo's loop then overran 23 %).
-OVERLOAD_PROBE_LATE = 0.02
-# A host computing at about half speed: the loop's median work (SCHED_FIFO, so preempted by
-# nothing of ours) was 263-307 µs of 1 000 on good days here, 520-612 µs on slow spells
-# here and 545-638 µs in CI. The rig (loop, interface, emulator, ground truth, the test's
-# clients) takes most of two such CPUs on a good day; at half speed it no longer fits, and
-# what then fails (a CLI unstarted for 30 s, a subscriber of an interface seconds behind)
-# says nothing of the code.
-SLOW_HOST_WORK_OF_PERIOD = 0.45
-# ...and, so that a cycle of ours grown slow still fails, a fixed pure-Python workload that
-# knows nothing of ours confirms it: best of 5 took 11.0-14.1 ms on a good spell here.
-COMPUTE_PROBE_MS = 12.0
-SLOW_HOST_PROBE_RATIO = 1.5
+# When a host is too starved for a hardware-in-the-loop test to judge the code (docs/testing.md,
+# "The host check", says what these were measured against):
+OVERLOAD_OVERRUN_FRACTION = 0.01  # the daemon overran more than this of its cycles
+OVERLOAD_WORK_OF_PERIOD = 0.75  # ...or its median work took more than this of the period
+OVERLOAD_PROBE_LATE = 0.02  # a bare sleeper at the loop's rate woke over half a period late this often
+SLOW_HOST_WORK_OF_PERIOD = 0.45  # a host at about half speed (the rig then does not fit) ...
+COMPUTE_PROBE_MS = 12.0  # ... confirmed by a fixed pure-Python workload (best of 5, a good spell)
+SLOW_HOST_PROBE_RATIO = 1.5  # taking this many times COMPUTE_PROBE_MS, so a slow cycle of ours still fails
 
 
 def compute_probe_ms() -> float:

@@ -63,20 +63,10 @@ def rig_cpu() -> int | None:
 
 
 def placement_overlays(folder: Path, period_us: int = 1000) -> tuple[list[str], list[str]]:
-    """(exoctld --config files, exo-motorsim --set items): the loop alone on rig_cpu(),
-    the emulated drivers on another CPU.
-
-    Measured here (10 demos each way): with the drivers sharing the loop's CPU, a pause
-    of that virtual CPU left them silent for up to 200 ms after the loop resumed, and 4
-    of 10 demos faulted; on CPUs of their own, 0 of 10 (the loop's frames then cost a
-    cross-CPU wake-up: ~20 µs more send time per cycle). At 2 kHz, both on one CPU
-    need more than the kernel's 95 % real-time budget (loop 56 %, emulator 36 %).
-
-    The interface process may share the loop's CPU ([interface] share_loop_cpu): kept off
-    it, it shared the other with the emulator at SCHED_FIFO, which on a host slowed to half
-    speed took nearly all of that CPU. Measured, 6 demos each way alternating: loop overruns
-    4-1595 (median 11) sharing against 12-948 (median 270) kept off; the interface's worst
-    lag behind the loop similar (median 1.5 / 1.8 s: in the slow spells nothing fits)."""
+    """(exoctld --config files, exo-motorsim --set items): the loop alone on rig_cpu(), the
+    emulated drivers on another CPU (sharing one, a pause of it silenced them for the loop),
+    and the interface allowed what the loop leaves of its CPU (kept off it, it starved beside
+    the real-time emulator). Why, measured: docs/shared-hosts.md."""
     del period_us  # the same placement at any rate
     cpu = rig_cpu()
     if cpu is None:

@@ -8,6 +8,8 @@ from typing import TextIO
 
 
 class ProgressLine:
+    """A progress line on a terminal (nothing when stderr is not one)."""
+
     def __init__(self, label: str, stream: TextIO | None = None, min_interval_s: float = 0.1) -> None:
         self.label = label
         self.stream = stream or sys.stderr

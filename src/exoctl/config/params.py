@@ -52,6 +52,8 @@ KEYS = tuple(sorted([*PAIR_KEYS, *SCALAR_KEYS, "mode"]))
 
 @dataclass(frozen=True)
 class LiveParams:
+    """The parameters a live set may change, as the loop applies them all or nothing."""
+
     admittance: AdmittanceParams
     asmc: AsmcParams
     gait: GaitConfig

@@ -129,6 +129,8 @@ class Decision:
 
 @dataclass
 class _Stop:
+    """A stop under way: its phase (blend, hold, release), its deadlines, and what it ends in."""
+
     then: str  # "idle" | "exit"
     phase: str  # "blend" | "hold" | "release"
     t0_s: float  # start of the phase
@@ -143,11 +145,15 @@ class _Stop:
 
 @dataclass
 class _PendingReset:
+    """A reset waiting for the drivers to answer the enter-motor-mode frame."""
+
     request: Request
     deadline_s: float
 
 
 class ModeMachine:
+    """The mode and its fault latch: requests, verdicts and stops in, the mode and the command's kind out (pure)."""
+
     RESET_WINDOW_S = 0.25  # the drivers answer the enter-motor-mode frame within this
     INVALID_RESETS_S = 0.05  # no valid estimate this long while holding: the calm so far no longer counts
 

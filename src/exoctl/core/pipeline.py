@@ -37,6 +37,8 @@ Measured = tuple[float, Pair, Pair, Pair]  # (real time taken s, q rad, q̇ rad/
 
 @dataclass
 class StepResult:
+    """What one pipeline step gives the cycle: the torque, the references and the estimate."""
+
     tau_nm: Pair
     q_d: JointTrajectory
     q_r: JointTrajectory

@@ -112,6 +112,8 @@ class Output:
 
 
 class ControlCore:
+    """One cycle of the daemon, free of I/O: feedback in; pipeline, safety, modes; commands and the row out."""
+
     def __init__(self, cfg: ExoConfig, period_s: float, clock_ns: Any = time.perf_counter_ns) -> None:
         self.cfg = cfg
         self.period_s = period_s

@@ -146,8 +146,7 @@ class McapLogger:
         self.rotate_s = rotate_s
         self.metadata = dict(metadata or {})
         self._fixed_path = Path(path) if path else None
-        # Batches, not records: a thread wake-up per record is dear where a switch is (vcan-vm:
-        # 533 µs of the interface's CPU per cycle row one by one, 134 in batches; bench_interface).
+        # Batches, not records: a wake-up per record is dear where a thread switch is (docs/benchmarks.md).
         self._queue: queue.SimpleQueue[list[tuple[str, int, Any]] | None] = queue.SimpleQueue()
         self.queue_len = queue_len
         self._queued = 0  # records handed over, not yet written (under _count_lock)

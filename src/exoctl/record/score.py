@@ -99,6 +99,8 @@ def load_session(paths: Iterable[str | Path]) -> Session:
 
 @dataclass
 class Truth:
+    """The emulator's ground truth of a session, as arrays."""
+
     stamp_ns: np.ndarray
     t_s: np.ndarray
     q: np.ndarray

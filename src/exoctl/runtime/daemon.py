@@ -67,6 +67,8 @@ STARTUP_S = 60.0  # an interface process not up after this is killed and started
 
 
 class LoopProcess:
+    """exoctld's main process: the fixed-rate loop and its bus, the interface beside it, start and end."""
+
     def __init__(self, cfg: ExoConfig, args: argparse.Namespace) -> None:
         self.cfg = cfg
         self.args = args

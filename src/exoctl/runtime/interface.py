@@ -65,14 +65,9 @@ from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 
 log = logging.getLogger("exoctld")
-# How long the pump sleeps when the rings are empty. The rows wait in shared memory
-# (telemetry.ring_rows: 16 s at 1 kHz) and requests go to the loop from Zenoh's thread,
-# so this only delays answers; each pass costs a few syscalls, and where there is no vDSO
-# a clock read alone is one (16 µs in vcan-vm, measured).
+# The pump's sleep when the rings are empty: rows wait in shared memory, so it only delays answers.
 POLL_S = 0.005
-# Rows go to the MCAP writer in batches at most this old: each hand-over wakes its thread, and
-# a thread switch is dear on a slow CPU (vcan-vm: 533 µs a row handed over one by one, 134 in
-# batches; bench/bench_interface.py). What a kill loses grows by as much.
+# Rows go to the MCAP writer in batches at most this old (a wake-up per record is dear); a kill loses as much.
 HANDOVER_S = 0.05
 HANDOVER_RECORDS = 512  # or this many (two per row)
 # How long one pass records before it reads the loop's messages (answers, state, events).
@@ -112,6 +107,8 @@ class CommandChannelError(ExoError):
 
 
 class TokenBucket:
+    """A rate limit: `rate` takes a second, up to `burst` at once."""
+
     __slots__ = ("rate", "burst", "tokens", "t")
 
     def __init__(self, rate: float, burst: int) -> None:
@@ -129,11 +126,15 @@ class TokenBucket:
 
 @dataclass
 class Pending:
+    """A request handed to the loop, and what to do with its answer."""
+
     deadline: float
     on_answer: Callable[[dict[str, Any]], None]
 
 
 class Interface:
+    """exoctld's interface process: cycle rows to Zenoh and MCAP, events, status, requests to the loop."""
+
     def __init__(self, args: argparse.Namespace, cfg: ExoConfig, region: Region) -> None:
         self.args = args
         self.cfg = cfg

@@ -11,6 +11,8 @@ import socket
 
 
 class Notifier:
+    """systemd's notify socket ($NOTIFY_SOCKET): READY, WATCHDOG, STATUS, STOPPING; silent without one."""
+
     def __init__(self, address: str | None = None) -> None:
         self.address = address if address is not None else os.environ.get("NOTIFY_SOCKET", "")
         self._sock: socket.socket | None = None

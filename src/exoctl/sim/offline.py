@@ -35,6 +35,8 @@ SCENARIOS = ("paper-observer", "paper-tracking")
 
 @dataclass(frozen=True)
 class SimSettings:
+    """One offline run's leg, plant, gains, rates and bus model."""
+
     link: LinkParams
     duration_s: float = 20.0
     control_dt_s: float = 1e-3

@@ -58,6 +58,8 @@ START_S = 5.0  # eq. 33 from here (as exoctl sim)
 
 @dataclass(frozen=True)
 class Task:
+    """One point of a study's sweep: the setting changed, and what to run there."""
+
     axis: str
     value: float
     experiment: str  # paper-observer | paper-tracking

@@ -82,6 +82,8 @@ class Measurement(NamedTuple):
 
 @dataclass
 class MotorChannel:
+    """One motor's side of the bus: its codec, its latest feedback, the frames it has yet to answer."""
+
     cfg: MotorConfig
     limits: MotorLimits
     feedback: JointFeedback = field(default_factory=JointFeedback)
@@ -123,6 +125,8 @@ class MotorChannel:
 
 
 class MotorClient:
+    """The daemon's drivers on one bus: handshake, torque frames, replies matched to their frames, silence."""
+
     def __init__(
         self,
         link: CanLink,
