@@ -111,6 +111,35 @@ class Output:
     safety_ns: int = 0
 
 
+class _Cycle:
+    """What one cycle's phases hand each other (one instance, reused: no allocation per cycle)."""
+
+    __slots__ = (
+        "t_s",
+        "now_ns",
+        "q",
+        "dq",
+        "reported",
+        "measured",
+        "stale",
+        "stale_ms",
+        "t_ctrl",
+        "gain_scale",
+        "torque_on",
+        "acting",
+        "valid",
+        "acted",
+    )
+
+    def __init__(self, stale_ms: float) -> None:
+        self.t_s = self.t_ctrl = self.gain_scale = 0.0
+        self.now_ns = 0
+        self.q = self.dq = self.reported = self.acted = (0.0, 0.0)
+        self.measured = self.stale = self.torque_on = self.valid = False
+        self.acting = (False, False)
+        self.stale_ms = stale_ms
+
+
 class ControlCore:
     """One cycle of the daemon, free of I/O: feedback in; pipeline, safety, modes; commands and the row out."""
 
@@ -147,6 +176,7 @@ class ControlCore:
         self._interval_peak_s = period_s
         self.gain_scale = 1.0
         self._not_ready_text: str | None = self._not_ready()
+        self._c = _Cycle(STALE_PERIODS * period_s * 1e3)
 
     # -- start-up ----------------------------------------------------------------------------
     def handshake_done(self) -> None:
@@ -168,133 +198,180 @@ class ControlCore:
         measurements: Sequence[Measurement] = (),
     ) -> Output:
         """One cycle at loop time t_s (s) with the drivers' latest replies `fb` and every
-        round both answered since the last cycle (`measurements`, oldest first)."""
+        round both answered since the last cycle (`measurements`, oldest first):
+        read → requests → limits → estimate validity → models → safety → mode → command."""
         t_begin = self.clock_ns()
-        cfg = self.cfg
-        out = self.out
+        c = self._read(t_s, now_ns, fb, ages_ms, measurements)
+        d = self.machine.begin()
+        jump = self._track_drivers(fb, silence_ms, d)
+        self._requests(c, fb, silence_ms, requests, d)
+        verdict = self._limits(c, jump, fb, silence_ms, ages_ms, overrun_streak, d)
+        self._validity(c, fb, measurements)
+        t_b = self.clock_ns()
+        res = self._models(c, measurements)
+        t_c = self.clock_ns()
+        tau, verdict = self._safety_on(c, res, verdict)
+        self._mode(c, res, verdict, d)
+        self._command(c, tau, d)
+        out = self._row(c, res, fb, ages_ms, silence_ms, d)
+        out.models_ns = t_c - t_b
+        out.safety_ns = self.clock_ns() - t_begin - out.models_ns  # checks, drivers' states, modes
+        return out
+
+    # -- the cycle's phases, in their order ------------------------------------------------------
+    def _read(
+        self, t_s: float, now_ns: int, fb: Sequence[JointFeedback], ages_ms: Sequence[float], ms: Sequence[Measurement]
+    ) -> _Cycle:
+        """The measured state, whether it is stale, and the control time it is for."""
+        c = self._c
         f0, f1 = fb[0], fb[1]
-        q = (f0.position_rad, f1.position_rad)
-        dq = (f0.velocity_radps, f1.velocity_radps)
-        reported = (f0.torque_nm, f1.torque_nm)
-        measured = bool(measurements)
-        stale_ms = STALE_PERIODS * self.period_s * 1e3
-        stale = (not f0.fresh and ages_ms[0] > stale_ms) or (not f1.fresh and ages_ms[1] > stale_ms)
+        c.t_s, c.now_ns = t_s, now_ns
+        c.q = (f0.position_rad, f1.position_rad)
+        c.dq = (f0.velocity_radps, f1.velocity_radps)
+        c.reported = (f0.torque_nm, f1.torque_nm)
+        c.measured = bool(ms)
+        stale_ms = c.stale_ms
+        c.stale = (not f0.fresh and ages_ms[0] > stale_ms) or (not f1.fresh and ages_ms[1] > stale_ms)
         # Control time advances with the cycles run (at most MAX_CATCH_UP periods at once,
         # not at all on stale feedback): after a pause the gait goes on from where it was.
-        if self._t_loop_prev is None or stale:
+        if self._t_loop_prev is None or c.stale:
             t_ctrl = self._t_ctrl
         else:
             t_ctrl = self._t_ctrl + min(t_s - self._t_loop_prev, MAX_CATCH_UP * self.period_s)
-        self._t_ctrl = t_ctrl
+        self._t_ctrl = c.t_ctrl = t_ctrl
         self._t_loop_prev = t_s
-        gain_scale = self._gain_scale(now_ns, max(ages_ms[0], ages_ms[1]) * 1e-3)
-        m = self.machine
-        d = m.begin()
-        jump = self._track_drivers(fb, silence_ms, d)
-        facts = self._facts
-        facts.t_s = t_s
+        c.gain_scale = self._gain_scale(now_ns, max(ages_ms[0], ages_ms[1]) * 1e-3)
+        return c
+
+    def _requests(
+        self,
+        c: _Cycle,
+        fb: Sequence[JointFeedback],
+        silence_ms: Sequence[float],
+        requests: Iterable[Request],
+        d: Decision,
+    ) -> None:
+        """Parameter sets applied; starts, stops, resets and e-stops to the mode machine."""
+        m, facts = self.machine, self._facts
+        facts.t_s = c.t_s
         facts.verdict = None
         facts.not_ready = self._not_ready_text
         if requests or m.reset_pending:  # what only a start or a reset needs
             facts.walk_mode = self._walk_mode
             facts.reset_blocker = self._reset_blocker(fb, silence_ms)
             facts.motors_entered = self._enter_sent_ns is not None and self.ready[0] and self.ready[1]
-        out.params_changed = False
+        self.out.params_changed = False
         for req in requests:
             if req.kind == "set":
-                self._apply_set(req, t_ctrl, d)
+                self._apply_set(req, c.t_ctrl, d)
                 continue
             if req.kind == "start":
-                facts.start_blocker = self.safety.start_blocker(q, dq)
+                facts.start_blocker = self.safety.start_blocker(c.q, c.dq)
             m.handle(req, facts)
-        out.enter = self._act(d.actions, t_ctrl, q, now_ns)
-        mode = m.mode
-        torque_on = mode in TORQUE_MODES
+        self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns)
+        c.torque_on = torque_on = m.mode in TORQUE_MODES
         if torque_on and self._torque_on_since_s is None:
-            self._torque_on_since_s = t_s
+            self._torque_on_since_s = c.t_s
         elif not torque_on:
             self._torque_on_since_s = None
 
-        verdict: Verdict | None = None
-        if torque_on:
-            verdict = jump or self.safety.check(q, dq, silence_ms, [f0.error, f1.error])
-            if overrun_streak >= cfg.loop.max_consecutive_overruns:
-                verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
-            before, last = self._sent
-            for j, f in enumerate((f0, f1)):
-                # one reply since the last cycle, in time: a backlog's replies report old torques
-                if f.fresh and f.arrivals == 1 and ages_ms[j] < stale_ms:
-                    self.limp.update(j, before[j], last[j], f.torque_nm)
-                    limp = self.limp.verdict(j, self.motor_ids[j], last[j], f.torque_nm)
-                    if limp is not None:
-                        verdict = verdict or limp
-                        self._mark_not_ready(j, "applied no torque when commanded (limp)", d)
-        else:
+    def _limits(
+        self,
+        c: _Cycle,
+        jump: Verdict | None,
+        fb: Sequence[JointFeedback],
+        silence_ms: Sequence[float],
+        ages_ms: Sequence[float],
+        overrun_streak: int,
+        d: Decision,
+    ) -> Verdict | None:
+        """While torque is on: position, velocity, silence, driver errors, overruns, limp drivers."""
+        if not c.torque_on:
             self.limp.clear()
-        releasing_prev = m.stop_phase == "release"
+            return None
+        f0, f1 = fb[0], fb[1]
+        verdict = jump or self.safety.check(c.q, c.dq, silence_ms, [f0.error, f1.error])
+        if overrun_streak >= self.cfg.loop.max_consecutive_overruns:
+            verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
+        before, last = self._sent
+        for j, f in enumerate((f0, f1)):
+            # one reply since the last cycle, in time: a backlog's replies report old torques
+            if f.fresh and f.arrivals == 1 and ages_ms[j] < c.stale_ms:
+                self.limp.update(j, before[j], last[j], f.torque_nm)
+                limp = self.limp.verdict(j, self.motor_ids[j], last[j], f.torque_nm)
+                if limp is not None:
+                    verdict = verdict or limp
+                    self._mark_not_ready(j, "applied no torque when commanded (limp)", d)
+        return verdict
+
+    def _validity(self, c: _Cycle, fb: Sequence[JointFeedback], ms: Sequence[Measurement]) -> None:
+        """Which joints' torque acts as commanded, and whether the estimate may reshape the gait."""
+        cfg = self.cfg
+        torque_on = c.torque_on
+        releasing_prev = self.machine.stop_phase == "release"
         limp_count = self.limp.count  # under suspicion (a reply that skipped the check keeps it)
-        acting = (
-            torque_on and f0.fresh and not limp_count[0] and not self._saturated_prev[0] and not releasing_prev,
-            torque_on and f1.fresh and not limp_count[1] and not self._saturated_prev[1] and not releasing_prev,
+        c.acting = acting = (
+            torque_on and fb[0].fresh and not limp_count[0] and not self._saturated_prev[0] and not releasing_prev,
+            torque_on and fb[1].fresh and not limp_count[1] and not self._saturated_prev[1] and not releasing_prev,
         )
-        valid = (
+        c.valid = bool(
             torque_on
-            and measured
-            and not stale
+            and c.measured
+            and not c.stale
             and not releasing_prev
             and acting[0]
             and acting[1]
             and self._torque_on_since_s is not None
-            and t_s - self._torque_on_since_s >= cfg.observer.settle_s
-            and measurements[-1].sampled_ns * 1e-9 - self.pipeline.observer_since_s >= cfg.observer.settle_s
-            and self._within_encoder(q)
+            and c.t_s - self._torque_on_since_s >= cfg.observer.settle_s
+            and ms[-1].sampled_ns * 1e-9 - self.pipeline.observer_since_s >= cfg.observer.settle_s
+            and self._within_encoder(c.q)
         )
-        t_b = self.clock_ns()
 
-        if cfg.observer.torque_source == "reported":
-            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, m.torque_nm) for m in measurements]
+    def _models(self, c: _Cycle, ms: Sequence[Measurement]) -> StepResult:
+        """The pipeline's step on what was measured (it waits on stale feedback)."""
+        if self.cfg.observer.torque_source == "reported":
+            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, m.torque_nm) for m in ms]
         else:  # the torque sent in the round before: it acted until this round's frames arrived
             by_round = self._sent_by_round
             fallback = self._sent[0]
-            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, by_round.get(m.seq - 1, fallback)) for m in measurements]
-        acted = seen[-1][3] if seen else reported
+            seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, by_round.get(m.seq - 1, fallback)) for m in ms]
+        c.acted = seen[-1][3] if seen else c.reported
         p = self.pipeline
-        if stale:
+        if c.stale:
             p.coast()
-            res = self._last_result or p.step(t_ctrl, q, dq, seen)
+            res = self._last_result or p.step(c.t_ctrl, c.q, c.dq, seen)
             self.stale_cycles += 1
-        else:
-            res = p.step(
-                t_ctrl,
-                q,
-                dq,
-                seen,
-                use_estimate=valid,
-                acting=acting,
-                gain_scale=gain_scale,
-            )
-            self._last_result = res
-        t_c = self.clock_ns()
-        if torque_on:
-            if verdict is None and p.walking and not stale:
-                verdict = self.safety.check_tracking((res.q_r[0], res.q_r[1]), q)
-            tau, sat = self.safety.saturate(res.tau_nm)
-            verdict = verdict or sat
-            self._saturated_prev = (self.safety.saturated[0], self.safety.saturated[1])
-        else:
-            tau = (0.0, 0.0)
-            self._saturated_prev = (False, False)
-        facts.verdict = verdict
-        facts.stop_settled = p.stop_settled(t_ctrl)
-        facts.estimate_nm = res.tau_ext_nm
-        facts.estimate_valid = valid
-        m.update(facts)
-        out.enter = self._act(d.actions, t_ctrl, q, now_ns) or out.enter
+            return res
+        res = p.step(c.t_ctrl, c.q, c.dq, seen, use_estimate=c.valid, acting=c.acting, gain_scale=c.gain_scale)
+        self._last_result = res
+        return res
 
-        # What to send.
-        kd_cfg = cfg.safety.damping_nms_per_rad
+    def _safety_on(self, c: _Cycle, res: StepResult, verdict: Verdict | None) -> tuple[Pair, Verdict | None]:
+        """The tracking check and the torque limits on what the controller asks."""
+        if not c.torque_on:
+            self._saturated_prev = (False, False)
+            return (0.0, 0.0), verdict
+        if verdict is None and self.pipeline.walking and not c.stale:
+            verdict = self.safety.check_tracking((res.q_r[0], res.q_r[1]), c.q)
+        tau, sat = self.safety.saturate(res.tau_nm)
+        self._saturated_prev = (self.safety.saturated[0], self.safety.saturated[1])
+        return tau, verdict or sat
+
+    def _mode(self, c: _Cycle, res: StepResult, verdict: Verdict | None, d: Decision) -> None:
+        """The mode machine's turn, with this cycle's facts; its actions done."""
+        facts = self._facts
+        facts.verdict = verdict
+        facts.stop_settled = self.pipeline.stop_settled(c.t_ctrl)
+        facts.estimate_nm = res.tau_ext_nm
+        facts.estimate_valid = c.valid
+        self.machine.update(facts)
+        self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns) or self.out.enter
+
+    def _command(self, c: _Cycle, tau: Pair, d: Decision) -> None:
+        """What to send: the controller's torque (scaled in a release), damping, or nothing."""
+        kd_cfg = self.cfg.safety.damping_nms_per_rad
         if d.drive == Drive.CONTROL:
-            if stale and self._last_tau is not None and not d.releasing:
+            if c.stale and self._last_tau is not None and not d.releasing:
                 send_tau, send_kd = self._last_tau, self._last_kd  # the drivers keep the last command
             else:
                 s = d.scale
@@ -306,23 +383,33 @@ class ControlCore:
         else:
             send_tau, send_kd = (0.0, 0.0), (0.0, 0.0)
         self._last_tau, self._last_kd = send_tau, send_kd
-        out.tau_nm = send_tau
-        out.kd_nms = send_kd
+        self.out.tau_nm = send_tau
+        self.out.kd_nms = send_kd
+
+    def _row(
+        self,
+        c: _Cycle,
+        res: StepResult,
+        fb: Sequence[JointFeedback],
+        ages_ms: Sequence[float],
+        silence_ms: Sequence[float],
+        d: Decision,
+    ) -> Output:
+        """The cycle's output: the command above, and what the row records of it."""
+        out, m = self.out, self.machine
         out.live = (self.ready[0], self.ready[1])
         out.mode = m.mode
         out.result = res
-        out.q, out.dq = q, dq
-        out.acted_nm = acted
+        out.q, out.dq = c.q, c.dq
+        out.acted_nm = c.acted
         out.ages_ms = (ages_ms[0], ages_ms[1])
         out.silence_ms = (silence_ms[0], silence_ms[1])
-        out.stale = stale
-        out.t_ctrl_s = t_ctrl
-        out.estimate_valid = valid and m.mode in TORQUE_MODES
-        out.acting = acting
+        out.stale = c.stale
+        out.t_ctrl_s = c.t_ctrl
+        out.estimate_valid = c.valid and m.mode in TORQUE_MODES
+        out.acting = c.acting
         out.ready = (READY if self.ready[0] else NOT_READY, READY if self.ready[1] else NOT_READY)
         out.decision = d
-        out.models_ns = t_c - t_b
-        out.safety_ns = self.clock_ns() - t_begin - out.models_ns  # checks, drivers' states, modes
         return out
 
     def _gain_scale(self, now_ns: int, feedback_age_s: float) -> float:
