@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from exoctl import __version__
 from exoctl.config.settings import ExoConfig, default_config_path, load_config
@@ -297,6 +298,7 @@ def cmd_certs(args: argparse.Namespace) -> int:
 
 # -- parser -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    """exoctl's commands: offline (sim, demo, study, report), operator (a daemon's), admin."""
     parser = argparse.ArgumentParser(prog="exoctl", description="Operate and simulate the exoctl exoskeleton.")
     parser.add_argument("--version", action="version", version=f"exoctl {__version__}")
     parser.add_argument(
@@ -305,7 +307,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="config file (default: $EXOCTL_CONFIG, ./config/exo.toml or the shipped one); repeat to layer overrides",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _offline_commands(sub)
+    _operator_commands(sub)
+    _admin_commands(sub)
+    return parser
 
+
+def _operator_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """What every command that talks to a daemon takes."""
+    p.add_argument("--robot", help="robot name (default: [robot] name of the config)")
+    p.add_argument("--connect", help="Zenoh endpoint of the daemon (default: its config's, tcp/127.0.0.1:7447)")
+    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon (default 2)")
+    p.add_argument(
+        "--cert",
+        metavar="DIR/NAME",
+        help="remote operation over mTLS: NAME.pem / NAME.key from `exoctl certs issue`, "
+        "DIR/ca.pem beside them; --connect tls/HOST:PORT",
+    )
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_operator)
+    return p
+
+
+def _offline_commands(sub: Any) -> None:
+    """sim, demo, study, report: no daemon needed (the demo starts its own)."""
     p = sub.add_parser("sim", help="offline simulation of the paper's scenarios (Table 1, Figs. 3-9)")
     p.add_argument("--scenario", required=True, choices=("paper-observer", "paper-tracking"))
     p.add_argument("--duration", type=float, help="simulated seconds (default 20)")
@@ -333,46 +358,6 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-shared-host", action="store_true", help="never use them (real-time host)")
     p.set_defaults(func=cmd_demo)
 
-    def common(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        p.add_argument("--robot", help="robot name (default: [robot] name of the config)")
-        p.add_argument("--connect", help="Zenoh endpoint of the daemon (default: its config's, tcp/127.0.0.1:7447)")
-        p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the daemon (default 2)")
-        p.add_argument(
-            "--cert",
-            metavar="DIR/NAME",
-            help="remote operation over mTLS: NAME.pem / NAME.key from `exoctl certs issue`, "
-            "DIR/ca.pem beside them; --connect tls/HOST:PORT",
-        )
-        p.add_argument("--json", action="store_true", help="machine-readable output")
-        p.set_defaults(func=cmd_operator)
-        return p
-
-    common(sub.add_parser("status", help="the daemon's mode, faults, loop timing, motors, parameters"))
-    p = common(sub.add_parser("get", help="live parameters (all, or one KEY)"))
-    p.add_argument("key", nargs="?")
-    p = common(sub.add_parser("set", help="set live parameters: KEY=VALUE ... (lists as admittance.kd=80,80)"))
-    p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
-    p = common(sub.add_parser("start", help="start walking (blends from the current pose)"))
-    p.add_argument("--mode", choices=("active", "passive"), help="walk mode (default: the mode parameter)")
-    p = common(
-        sub.add_parser(
-            "stop", help="stop walking: blend to standing, hold while the patient pushes, then release into damping"
-        )
-    )
-    p.add_argument(
-        "--release",
-        action="store_true",
-        help="release now (or once standing) even if the patient still pushes: the drivers' damping takes the leg",
-    )
-    common(sub.add_parser("estop", help="emergency stop: torque off at once, latched"))
-    common(sub.add_parser("reset", help="clear a fault or e-stop (back to idle)"))
-    p = common(sub.add_parser("monitor", help="live view: joints, torques, estimate vs truth, loop timing"))
-    p.add_argument("--duration", type=float, help="leave after this many seconds")
-    p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
-    p = common(sub.add_parser("record", help="record exo/** from Zenoh into an MCAP file"))
-    p.add_argument("--out", required=True, help="MCAP file to write")
-    p.add_argument("--keys", help="Zenoh key expression (default exo/<robot>/**)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     p = sub.add_parser("study", help="robustness sweeps: model mismatch, friction, latency, quantisation, rate")
     p.add_argument(
         "--axes",
@@ -388,10 +373,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_study)
-    p = common(sub.add_parser("console", help="the therapist's screen: the session live in a browser, with controls"))
-    p.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (default 8080; 0: any free one)")
-    p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
-    p.set_defaults(func=cmd_console)
     p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
     p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
     p.add_argument("--truth", help="exo-motorsim's --truth MCAP (default: the file's own sim/truth channel)")
@@ -399,6 +380,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_operator)
 
+
+def _operator_commands(sub: Any) -> None:
+    """status, get, set, start, stop, estop, reset, monitor, record, console: a running daemon's."""
+    _operator_options(sub.add_parser("status", help="the daemon's mode, faults, loop timing, motors, parameters"))
+    p = _operator_options(sub.add_parser("get", help="live parameters (all, or one KEY)"))
+    p.add_argument("key", nargs="?")
+    p = _operator_options(
+        sub.add_parser("set", help="set live parameters: KEY=VALUE ... (lists as admittance.kd=80,80)")
+    )
+    p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    p = _operator_options(sub.add_parser("start", help="start walking (blends from the current pose)"))
+    p.add_argument("--mode", choices=("active", "passive"), help="walk mode (default: the mode parameter)")
+    p = _operator_options(
+        sub.add_parser(
+            "stop", help="stop walking: blend to standing, hold while the patient pushes, then release into damping"
+        )
+    )
+    p.add_argument(
+        "--release",
+        action="store_true",
+        help="release now (or once standing) even if the patient still pushes: the drivers' damping takes the leg",
+    )
+    _operator_options(sub.add_parser("estop", help="emergency stop: torque off at once, latched"))
+    _operator_options(sub.add_parser("reset", help="clear a fault or e-stop (back to idle)"))
+    p = _operator_options(sub.add_parser("monitor", help="live view: joints, torques, estimate vs truth, loop timing"))
+    p.add_argument("--duration", type=float, help="leave after this many seconds")
+    p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
+    p = _operator_options(sub.add_parser("record", help="record exo/** from Zenoh into an MCAP file"))
+    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument("--keys", help="Zenoh key expression (default exo/<robot>/**)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    p = _operator_options(
+        sub.add_parser("console", help="the therapist's screen: the session live in a browser, with controls")
+    )
+    p.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (default 8080; 0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
+    p.set_defaults(func=cmd_console)
+
+
+def _admin_commands(sub: Any) -> None:
+    """dbc, certs, config: files for the lab."""
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")
     p.set_defaults(func=cmd_dbc)
@@ -417,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--role", required=True, choices=("viewer", "operator"))
     q.add_argument("--days", type=int, default=365)
     q.set_defaults(func=cmd_certs)
-    q = csub.add_parser("revoke", help="take NAME out of roles.toml (shut out at the daemon's next start)")
+    q = csub.add_parser("revoke", help="revoke NAME's certificate by serial (refused from the daemon's next SIGHUP)")
     q.add_argument("dir", metavar="DIR")
     q.add_argument("name", metavar="NAME")
     q.set_defaults(func=cmd_certs)
@@ -431,7 +453,6 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("dir", metavar="DIR")
     q.add_argument("--force", action="store_true", help="overwrite files already there")
     q.set_defaults(func=cmd_config_init)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

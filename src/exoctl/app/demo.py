@@ -159,9 +159,32 @@ def run_demo(
     """One session of the real processes (the emulator with `sim_sets` on top, the daemon
     with `daemon_overlays`), then its report in `out`."""
     root = Path(cfg.path).resolve().parent
+    _fresh_outputs(out)
+    worst, shared_host = _check_host(shared_host, say)
+    sim_cfgs, daemon_cfgs, placed_sets = _configs(root, cfg_paths, shared_host, out, daemon_overlays)
+    sim_args, daemon_args = _commands(sim_cfgs, daemon_cfgs, (*placed_sets, *sim_sets), out, scenario, seed, duration_s)
+    budget_s = duration_s + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 30.0
+    daemon_rc, sim_rc = _session(sim_args, daemon_args, out, root.parent, duration_s, budget_s, say)
+    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {sim_rc}")
+    if daemon_rc != 0:
+        raise RuntimeError(f"exoctld exited {daemon_rc}: " + (out / "exoctld.log").read_text().strip()[-2000:])
+    extra = {
+        "host_pause_ms": worst,
+        "shared_host": shared_host,
+        "daemon_config": daemon_cfgs,
+        "motorsim_config": sim_cfgs,
+    }
+    return report(out, cfg, scenario, duration_s, seed, say, extra=extra)
+
+
+def _fresh_outputs(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for old in ("exoctld.mcap", "truth.mcap", *(f.name for f in out.glob("exoctld-r*.mcap"))):
         (out / old).unlink(missing_ok=True)
+
+
+def _check_host(shared_host: bool | None, say: Say) -> tuple[float, bool]:
+    """(the longest scheduling pause in 1 s, ms; whether to use the shared-host overlays)."""
     worst = host_pauses_ms(1.0)
     if shared_host is None:
         shared_host = is_shared_host(worst)
@@ -170,57 +193,76 @@ def run_demo(
         f"longest scheduling pause in 1 s: {worst:.1f} ms"
         + (" → using config/shared-host*.toml (no real-time guarantees here)" if shared_host else "")
     )
+    return worst, shared_host
+
+
+def _configs(
+    root: Path, cfg_paths: list[str], shared_host: bool, out: Path, daemon_overlays: tuple[str, ...]
+) -> tuple[list[str], list[str], list[str]]:
+    """(the emulator's config files, the daemon's, the emulator's placement --set items)."""
     sim_cfgs = [str(root / "motorsim.toml")]
     daemon_cfgs = list(cfg_paths)
     if shared_host:
         sim_cfgs.append(str(root / "shared-host-motorsim.toml"))
         daemon_cfgs.append(str(root / "shared-host.toml"))
     placed_cfgs, placed_sets = placement_overlays(out)
-    daemon_cfgs += placed_cfgs + list(daemon_overlays)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    # The patient pushes to the end: the stop holds the leg standing while the estimate
-    # says so, for at most [stop] shutdown_hold_s, then releases it into the drivers' damping.
+    return sim_cfgs, daemon_cfgs + placed_cfgs + list(daemon_overlays), placed_sets
+
+
+def _commands(
+    sim_cfgs: list[str],
+    daemon_cfgs: list[str],
+    sim_sets: tuple[str, ...],
+    out: Path,
+    scenario: str,
+    seed: int,
+    duration_s: float,
+) -> tuple[list[str], list[str]]:
+    """The two command lines. The patient pushes to the end: the stop holds the leg standing
+    while the estimate says so, for at most [stop] shutdown_hold_s, then releases it."""
+    sets = [f"patient.scenario={scenario}", f"patient.seed={seed}", "truth.zenoh=true", *sim_sets]
     sim_args = [
         _bin("exo-motorsim"),
         *sum((["--config", c] for c in sim_cfgs), []),
-        "--set",
-        f"patient.scenario={scenario}",
-        "--set",
-        f"patient.seed={seed}",
-        "--set",
-        "truth.zenoh=true",
-        *sum((["--set", x] for x in (*placed_sets, *sim_sets)), []),
-        "--truth",
-        str(out / "truth.mcap"),
-        "--stats",
-        str(out / "motorsim-stats.json"),
+        *sum((["--set", x] for x in sets), []),
+        *("--truth", str(out / "truth.mcap"), "--stats", str(out / "motorsim-stats.json")),
     ]
     daemon_args = [
         _bin("exoctld"),
         *sum((["--config", c] for c in daemon_cfgs), []),
-        "--autostart",
-        "--duration",
-        f"{duration_s:g}",
-        "--mcap",
-        str(out / "exoctld.mcap"),
+        *("--autostart", "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap")),
     ]
+    return sim_args, daemon_args
+
+
+def _session(
+    sim_args: list[str],
+    daemon_args: list[str],
+    out: Path,
+    cwd: Path,
+    duration_s: float,
+    budget_s: float,
+    say: Say,
+) -> tuple[int | None, int | None]:
+    """Run the emulator, then the daemon until it ends its session (SIGTERM after budget_s);
+    both stopped safely whatever happens. Their exit codes."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
     say("starting exo-motorsim: " + " ".join(sim_args[1:]))
-    sim_log = open(out / "motorsim.log", "w")
-    sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
     daemon: subprocess.Popen | None = None
-    try:
-        time.sleep(0.5)
-        if sim.poll() is not None:
-            raise RuntimeError(f"exo-motorsim exited {sim.returncode}: " + (out / "motorsim.log").read_text().strip())
-        say("starting exoctld: " + " ".join(daemon_args[1:]))
-        with open(out / "exoctld.log", "w") as dlog:
+    with open(out / "motorsim.log", "w") as sim_log, open(out / "exoctld.log", "w") as dlog:
+        sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
+        try:
+            time.sleep(0.5)
+            if sim.poll() is not None:
+                raise RuntimeError(
+                    f"exo-motorsim exited {sim.returncode}: " + (out / "motorsim.log").read_text().strip()
+                )
+            say("starting exoctld: " + " ".join(daemon_args[1:]))
             t0 = time.monotonic()
-            daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=root.parent)
-            budget = duration_s + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 30.0
+            daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
             while daemon.poll() is None:
-                if time.monotonic() - t0 > budget:
-                    daemon.send_signal(signal.SIGTERM)
-                    daemon.wait(15)
+                if time.monotonic() - t0 > budget_s:
+                    _stop(daemon)
                     break
                 if sys.stderr.isatty():
                     sys.stderr.write(f"\r  session {time.monotonic() - t0:5.1f} s / {duration_s:g} s")
@@ -228,38 +270,23 @@ def run_demo(
                 time.sleep(0.2)
             if sys.stderr.isatty():
                 sys.stderr.write("\n")
-        daemon_rc = daemon.returncode
-    finally:
-        if daemon is not None and daemon.poll() is None:  # interrupted: a safe stop first
-            daemon.send_signal(signal.SIGTERM)
-            try:
-                daemon.wait(15)
-            except subprocess.TimeoutExpired:
-                daemon.kill()
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGTERM)
-            try:
-                sim.wait(15)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-        sim_log.close()
-    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {sim.returncode}")
-    if daemon_rc != 0:
-        raise RuntimeError(f"exoctld exited {daemon_rc}: " + (out / "exoctld.log").read_text().strip()[-2000:])
-    return report(
-        out,
-        cfg,
-        scenario,
-        duration_s,
-        seed,
-        say,
-        extra={
-            "host_pause_ms": worst,
-            "shared_host": shared_host,
-            "daemon_config": daemon_cfgs,
-            "motorsim_config": sim_cfgs,
-        },
-    )
+        finally:
+            if daemon is not None:  # interrupted: a safe stop first
+                _stop(daemon)
+            _stop(sim)
+    return (daemon.returncode if daemon is not None else None), sim.returncode
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM (a safe stop), then SIGKILL after 15 s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _final_status(path: Path) -> dict[str, Any] | None:
