@@ -89,7 +89,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 )
 def bus(request):
     """The bus of one test: host-local udp_multicast on its own port, or vcan0."""
-    from busutil import BusUnderTest
+    from support.bus import BusUnderTest
 
     if request.param == "socketcan" and not has_vcan0():
         pytest.skip("no SocketCAN vcan0 on this kernel (tools/dev.py test runs these inside vcan-vm)")
@@ -110,7 +110,7 @@ def procs():
 
 @pytest.fixture
 def rig(bus, tmp_path):
-    from busutil import Rig
+    from support.rig import Rig
 
     r = Rig(bus, tmp_path)
     yield r

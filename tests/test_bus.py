@@ -5,8 +5,8 @@ from __future__ import annotations
 import subprocess
 
 import pytest
-from busutil import BusUnderTest, free_udp_port
 from conftest import exe
+from support.bus import BusUnderTest, free_udp_port
 
 from exoctl.core.spec import ConfigError, build
 from exoctl.wire.bus import BusConfig, BusError, BusSettings, open_bus, resolve, socketcan_present

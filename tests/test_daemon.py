@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 import pytest
-from busutil import Client as CanClient
 from conftest import CONFIG, ROOT, exe
+from support.canclient import CanClient
 
 from exoctl.app.demo import reference_run, steady_mask
 from exoctl.config.settings import load_config

@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 import pytest
-from busutil import Client, start_motorsim
+from support.canclient import CanClient as Client
+from support.procs import start_motorsim
 
 from exoctl.core.model import EXO_PARAMS, LegModel
 from exoctl.record.mcaplog import is_complete, read_messages

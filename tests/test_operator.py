@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 import pytest
-from busutil import Proc
-from busutil import wait_mode as wait_client_mode
 from conftest import CONFIG, exe
+from support.procs import Proc
+from support.rig import wait_mode as wait_client_mode
 
 from exoctl.config.settings import load_config
 from exoctl.record.mcaplog import is_complete, read_messages

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
-from busutil import Client as CanClient
-from busutil import wait_mode
+from support.canclient import CanClient
+from support.rig import wait_mode
 
 from exoctl.record.mcaplog import read_messages
 from exoctl.record.score import load_session

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from busutil import wait_mode
 from conftest import CONFIG, ROOT, exe
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from support.rig import wait_mode
 
 from exoctl.core.untrusted import BadInput, clean_text, parse_object
 from exoctl.record.mcaplog import read_messages
@@ -50,7 +50,7 @@ HOSTILE = [
 @pytest.fixture
 def bus():
     """The bus plays no part in these attacks: the host-local one only (not again in vcan-vm)."""
-    from busutil import BusUnderTest
+    from support.bus import BusUnderTest
 
     return BusUnderTest.make("udp")
 

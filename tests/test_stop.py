@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from busutil import wait_mode
+from support.rig import wait_mode
 
 from exoctl.config.settings import load_config
 from exoctl.core.modes import ModeMachine

@@ -1,277 +1,33 @@
-"""Test-side bus plumbing: per-test bus settings, the real processes, a protocol client.
-
-The client below is a test instrument (enter motor mode, send torques, read replies),
-not a second controller.
-"""
+"""One hardware-in-the-loop setup (its own bus, Zenoh port, files, overlays), and waiting on it."""
 
 from __future__ import annotations
 
-import json
 import os
-import random
-import re
-import signal
-import socket
 import subprocess
-import sys
-import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from conftest import CONFIG, ROOT, exe, has_vcan0
+from conftest import CONFIG, ROOT, exe
 
 from exoctl.app.demo import rig_cpu
 from exoctl.config.settings import load_config
 from exoctl.remote.zenoh_link import free_loopback_port, write_loopback_config
-from exoctl.wire.bus import BusSettings, CanLink, open_bus
-from exoctl.wire.protocol import (
-    AK80_9,
-    ENTER_MOTOR_MODE,
-    EXIT_MOTOR_MODE,
-    Command,
-    Reply,
-    decode_reply,
-    encode_command,
-    encode_torque,
+from support.bus import BusUnderTest
+from support.host import (
+    COMPUTE_PROBE_MS,
+    OVERLOAD_OVERRUN_FRACTION,
+    OVERLOAD_PROBE_LATE,
+    OVERLOAD_STEAL,
+    OVERLOAD_WORK_OF_PERIOD,
+    SLOW_HOST_PROBE_RATIO,
+    SLOW_HOST_WORK_OF_PERIOD,
+    compute_probe_ms,
+    cpu_times,
+    loop_figures,
+    probe_host,
 )
-
-MOTORSIM_CONFIG = ROOT / "config" / "motorsim.toml"
-
-
-def free_udp_port() -> int:
-    """A UDP port nobody on this host is bound to (each test its own bus)."""
-    for _ in range(100):
-        port = random.randint(40000, 60000)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("", port))
-            except OSError:
-                continue
-            return port
-    raise RuntimeError("no free UDP port")
-
-
-@dataclass
-class BusUnderTest:
-    """One bus for one test: its environment for child processes and its settings."""
-
-    kind: str  # "udp" | "socketcan"
-    port: int = 0
-    channel: str = "vcan0"
-    env: dict[str, str] = field(default_factory=dict)
-
-    @classmethod
-    def make(cls, kind: str) -> BusUnderTest:
-        if kind == "udp":
-            port = free_udp_port()
-            return cls(
-                "udp",
-                port,
-                "239.74.163.2",
-                {"CAN_INTERFACE": "udp_multicast", "CAN_CONFIG": json.dumps({"port": port})},
-            )
-        return cls("socketcan", 0, "vcan0", {"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan0"})
-
-    def settings(self) -> BusSettings:
-        if self.kind == "udp":
-            return BusSettings("udp_multicast", self.channel, {"port": self.port, "hop_limit": 0, "fd": False})
-        return BusSettings("socketcan", self.channel, {"fd": False})
-
-    def child_env(self, **extra: str) -> dict[str, str]:
-        env = dict(os.environ)
-        for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
-            env.pop(k, None)
-        env.update(self.env)
-        env.update(extra)
-        env["PYTHONUNBUFFERED"] = "1"
-        return env
-
-
-BUS_KINDS = ["udp", "socketcan"]
-
-
-class Proc:
-    """A child process whose stderr is collected in the background."""
-
-    def __init__(self, args: list[str], env: dict[str, str], cwd: Path = ROOT) -> None:
-        self.args = args
-        self.p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.err_lines: list[str] = []
-        self.out_lines: list[str] = []
-        self._threads = [
-            threading.Thread(target=self._pump, args=(self.p.stderr, self.err_lines), daemon=True),
-            threading.Thread(target=self._pump, args=(self.p.stdout, self.out_lines), daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
-
-    @staticmethod
-    def _pump(stream, sink: list[str]) -> None:
-        for line in stream:
-            sink.append(line.rstrip("\n"))
-
-    @property
-    def stderr(self) -> str:
-        return "\n".join(self.err_lines)
-
-    def wait_for(self, needle: str, timeout_s: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if any(needle in line for line in self.err_lines + self.out_lines):
-                return
-            if self.p.poll() is not None:
-                time.sleep(0.1)
-                raise AssertionError(f"{self.args[0]} exited {self.p.returncode} before '{needle}':\n{self.stderr}")
-            time.sleep(0.01)
-        raise AssertionError(f"no '{needle}' from {self.args[0]} within {timeout_s} s:\n{self.stderr}")
-
-    def signal(self, sig: int) -> None:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-
-    def stop(self, timeout_s: float = 10.0) -> int:
-        """SIGTERM, wait; SIGKILL if it does not go."""
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGTERM)
-            try:
-                self.p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        for t in self._threads:
-            t.join(2)
-        return self.p.returncode
-
-    def wait_exit(self, timeout_s: float) -> int:
-        """Its exit code, once it has exited by itself (and its output is all in)."""
-        self.p.wait(timeout_s)
-        for t in self._threads:
-            t.join(2)
-        return self.p.returncode
-
-    def kill(self) -> None:
-        if self.p.poll() is None:
-            self.p.kill()
-            self.p.wait(5)
-
-
-def start_motorsim(
-    bus: BusUnderTest, *sets: str, truth: Path | None = None, stats: Path | None = None, config: Path = MOTORSIM_CONFIG
-) -> Proc:
-    args = [exe("exo-motorsim"), "--config", str(config)]
-    for s in sets:
-        args += ["--set", s]
-    if truth:
-        args += ["--truth", str(truth)]
-    if stats:
-        args += ["--stats", str(stats)]
-    proc = Proc(args, bus.child_env())
-    proc.wait_for("ready on")
-    return proc
-
-
-class Client:
-    """Speaks MIT mode to the emulated drivers over the real bus (a test instrument)."""
-
-    def __init__(self, bus: BusUnderTest) -> None:
-        self.link: CanLink = open_bus(bus.settings(), tag="testclient")
-
-    def close(self) -> None:
-        self.link.close()
-
-    def send(self, motor_id: int, data: bytes) -> None:
-        assert self.link.send(motor_id, data)
-
-    def replies(self, timeout_s: float) -> Iterator[tuple[float, Reply]]:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            msg = self.link.recv(left)
-            if msg is None:
-                return
-            if msg.arbitration_id == 0 and len(msg.data) in (6, 8):
-                yield time.monotonic(), decode_reply(bytes(msg.data), AK80_9)
-
-    def exchange(self, motor_id: int, data: bytes, timeout_s: float = 0.2) -> Reply | None:
-        """Send one frame, return that motor's reply (None if none came)."""
-        self.send(motor_id, data)
-        for _, r in self.replies(timeout_s):
-            if r.motor_id == motor_id:
-                return r
-        return None
-
-    def enter(self, motor_id: int, tries: int = 50) -> Reply:
-        for _ in range(tries):
-            r = self.exchange(motor_id, ENTER_MOTOR_MODE, 0.1)
-            if r is not None:
-                return r
-        raise AssertionError(f"motor {motor_id} never answered")
-
-    def torque(self, motor_id: int, tau_nm: float, timeout_s: float = 0.2) -> Reply | None:
-        return self.exchange(motor_id, encode_torque(tau_nm, AK80_9), timeout_s)
-
-    def command(self, motor_id: int, cmd: Command) -> Reply | None:
-        return self.exchange(motor_id, encode_command(cmd, AK80_9))
-
-    def exit(self, motor_id: int) -> Reply | None:
-        return self.exchange(motor_id, EXIT_MOTOR_MODE)
-
-
-def bus_param(request) -> BusUnderTest:
-    if request.param == "socketcan" and not has_vcan0():
-        import pytest
-
-        pytest.skip("no SocketCAN vcan0 on this kernel (tools/dev.py test runs these inside vcan-vm)")
-    return BusUnderTest.make(request.param)
-
-
-__all__ = ["BusUnderTest", "Proc", "Client", "start_motorsim", "BUS_KINDS", "bus_param", "CONFIG"]
-
-
-class NotifyListener:
-    """A stand-in for systemd's NOTIFY_SOCKET: collects sd_notify datagrams."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.2)
-        self.messages: list[tuple[float, str]] = []
-        self._stop = False
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data = self.sock.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            for line in data.decode().splitlines():
-                self.messages.append((time.monotonic(), line))
-
-    def wait_for(self, text: str, timeout_s: float) -> float:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for t, m in self.messages:
-                if m == text:
-                    return t
-            time.sleep(0.02)
-        raise AssertionError(f"no {text} on NOTIFY_SOCKET within {timeout_s} s: {self.messages[-5:]}")
-
-    def count(self, text: str) -> int:
-        return sum(1 for _, m in self.messages if m == text)
-
-    def close(self) -> None:
-        self._stop = True
-        self.sock.close()
-
+from support.notify import NotifyListener
+from support.procs import Proc
 
 # One CPU for daemon, emulator and test, in a guest whose syscalls are slow (vcan-vm:
 # a CAN frame costs ~100 µs there): measured, the 1 kHz loop overruns a third of its
@@ -287,80 +43,6 @@ SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n[realt
 SINGLE_CPU_TRUTH_HZ = 50.0
 # On two CPUs the ground truth at 250 Hz, not 1 kHz: at 1 kHz the rig no longer fits a slowed host.
 HOST_TRUTH_HZ = 250.0
-
-
-# When a host is too starved for a hardware-in-the-loop test to judge the code (docs/testing.md,
-# "The host check", says what these were measured against):
-OVERLOAD_OVERRUN_FRACTION = 0.01  # the daemon overran more than this of its cycles
-OVERLOAD_WORK_OF_PERIOD = 0.75  # ...or its median work took more than this of the period
-OVERLOAD_PROBE_LATE = 0.02  # a bare sleeper at the loop's rate woke over half a period late this often
-SLOW_HOST_WORK_OF_PERIOD = 0.45  # a host at about half speed (the rig then does not fit) ...
-COMPUTE_PROBE_MS = 12.0  # ... confirmed by a fixed pure-Python workload (best of 5, a good spell)
-SLOW_HOST_PROBE_RATIO = 1.5  # taking this many times COMPUTE_PROBE_MS, so a slow cycle of ours still fails
-
-
-def compute_probe_ms() -> float:
-    """The best of five timings of a fixed pure-Python workload, in ms."""
-    best = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
-        x = 0
-        for i in range(100_000):
-            x += i * i % 7
-        best = min(best, time.perf_counter() - t0)
-    return best * 1e3
-
-
-# The hypervisor's steal time, as a share of all CPUs' time over the test: 0 % on healthy
-# runs here; 14-25 % in three runs of a bad spell here, whose loops overran 11-21 % of their
-# cycles (a SCHED_FIFO process stolen from mid-cycle).
-OVERLOAD_STEAL = 0.05
-
-
-def cpu_times() -> tuple[int, int]:
-    """(all CPUs' time, the part the hypervisor took: steal), in clock ticks since boot."""
-    try:
-        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    except (OSError, ValueError):
-        return 0, 0
-    return sum(fields[:8]), fields[7] if len(fields) > 7 else 0
-
-
-_PROBE = """
-import os, sys, time
-try:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-except OSError:
-    pass
-period = int(sys.argv[2]) * 1000
-t0 = time.monotonic_ns()
-lates = []
-for k in range(1, int(sys.argv[1]) + 1):
-    deadline = t0 + k * period
-    time.sleep(max(0, deadline - time.monotonic_ns()) * 1e-9)
-    lates.append(time.monotonic_ns() - deadline)
-print(sum(late > period // 2 for late in lates) / len(lates), max(lates) / 1e6)
-"""
-
-
-def probe_host(period_us: int = 1000, seconds: float = 3.0) -> tuple[float, float]:
-    """(fraction of a bare SCHED_FIFO sleeper's wake-ups, one per period, later than half a
-    period; its worst lateness in ms)."""
-    wakes = str(int(seconds * 1e6 / period_us))
-    out = subprocess.run(
-        [sys.executable, "-c", _PROBE, wakes, str(period_us)], capture_output=True, text=True, timeout=30 + seconds
-    )
-    late, worst = out.stdout.split()
-    return float(late), float(worst)
-
-
-def loop_figures(stderr: str) -> tuple[int, int, float] | None:
-    """(cycles, overruns, work p50 in µs) from exoctld's last loop line, if it printed one."""
-    found = re.findall(r"loop: (\d+) cycles, (\d+) overruns.*?work p50 (\d+)", stderr)
-    if not found:
-        return None
-    cycles, overruns, work = found[-1]
-    return int(cycles), int(overruns), float(work)
 
 
 class Rig:
