@@ -32,10 +32,8 @@ import json  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
 import signal  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from collections import deque  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -44,14 +42,15 @@ from typing import Any
 from exoctl import __version__  # noqa: E402
 from exoctl.config.settings import ExoConfig, default_config_path, load_config  # noqa: E402
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.modes import TORQUE_MODES, Request  # noqa: E402
+from exoctl.core.modes import Request  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
 from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
 from exoctl.record.records import PHASES, STOP_PHASES, pack_row  # noqa: E402
-from exoctl.runtime.ipc import H, Region, pack, unpack  # noqa: E402
+from exoctl.runtime.ipc import H, Region, unpack  # noqa: E402
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
+from exoctl.runtime.supervisor import InterfaceSupervisor  # noqa: E402
 from exoctl.wire.bus import BusError, CanLink, open_bus, resolve  # noqa: E402
 from exoctl.wire.motors import HandshakeError, MotorClient  # noqa: E402
 
@@ -59,11 +58,6 @@ log = logging.getLogger("exoctld")
 
 REQUESTS_PER_CYCLE = 4
 HOUSEKEEPING_S = 0.1
-# At the end, the interface may be behind (a starved CPU): it is waited for while it records,
-# killed after this long without progress (its record then ends at its last chunk), or this long in all.
-INTERFACE_STALL_S = 15.0
-INTERFACE_FINISH_MAX_S = 180.0
-STARTUP_S = 60.0  # an interface process not up after this is killed and started again
 
 
 class LoopProcess:
@@ -81,22 +75,17 @@ class LoopProcess:
         self.motors: MotorClient = None  # type: ignore[assignment]
         self.exit_code = 0
         self.region: Region = None  # type: ignore[assignment]
-        self.iface: subprocess.Popen | None = None
+        self.iface: InterfaceSupervisor = None  # type: ignore[assignment]
         self.iface_wanted = cfg.telemetry.zenoh or cfg.telemetry.mcap
         self.realtime: dict[str, Any] = {}
         self.shutdown_by: str | None = None
         self.reload_pending = False
         self._shutdown_sent = False
-        self._events_kept: deque[tuple[int, str, str]] = deque(maxlen=2000)  # when no interface runs
         self._next_housekeeping = 0.0
         self._next_watchdog = 0.0
         self._next_status = 0.0
-        self._iface_down_since: float | None = None
-        self._iface_restart_at = 0.0
-        self._stop_asked_for_outage = False
         self._handoff_ns = 0
-        self._generation = 0
-        self._iface_spawned_ns = 0
+        self._pending: list[Request] = []
         self._t_wall0 = time.monotonic()
 
     # -- life cycle -------------------------------------------------------------------------
@@ -129,6 +118,9 @@ class LoopProcess:
             lateness=self.hist["lateness_us"],
             work=self.hist["work_us"],
         )
+        self.iface = InterfaceSupervisor(
+            self.cfg, self.args, r, self.out, self.rows, self.counters, self.notifier, self._greeting
+        )
 
     def hello(self) -> dict[str, Any]:
         assert self.motors is not None and self.link is not None
@@ -144,80 +136,55 @@ class LoopProcess:
             "started_ns": time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9),
         }
 
-    def spawn_interface(self) -> None:
-        """Start the interface process on the shared memory (it inherits the fd)."""
-        assert self.region is not None
-        self._generation += 1
-        self.region.header[H["interface_generation"]] = self._generation
-        self.region.header[H["interface_heartbeat_ns"]] = 0  # it beats once it is up
-        self._iface_spawned_ns = time.monotonic_ns()
-        cmd = [
-            sys.executable,
-            "-m",
-            "exoctl.runtime.interface",
-            "--fd",
-            str(self.region.fd),
-            "--parent",
-            str(os.getpid()),
-            "--generation",
-            str(self._generation),
-        ]
-        for p in self.cfg.paths:
-            cmd += ["--config", p]
-        a = self.args
-        if a.mcap:
-            cmd += ["--mcap", a.mcap]
-        if a.log_dir:
-            cmd += ["--log-dir", a.log_dir]
-        if not self.cfg.telemetry.mcap:
-            cmd.append("--no-mcap")
-        if not self.cfg.telemetry.zenoh:
-            cmd.append("--no-zenoh")
-        if a.verbose:
-            cmd.append("-v")
-        os.set_inheritable(self.region.fd, True)
-        self.iface = subprocess.Popen(cmd, pass_fds=(self.region.fd,), stdin=subprocess.DEVNULL, close_fds=True)
-        if self.motors is not None:  # the first one is told once the motors answered
-            self._greet_interface()
-
-    def _greet_interface(self) -> None:
-        self._send(("hello", self.hello()))
-        self._send(("state", self.core.state(), self.core.params))
-        while self._events_kept:  # what happened while none ran goes into the new one's record
-            stamp, level, message = self._events_kept[0]
-            if not self._send(("event", stamp, level, message)):
-                break
-            self._events_kept.popleft()
+    def _greeting(self) -> list[tuple[Any, ...]]:
+        """What a new interface is told first: who we are, and the state now."""
+        return [("hello", self.hello()), ("state", self.core.state(), self.core.params)]
 
     def run(self) -> int:
+        """configure → activate → run → deactivate → clean up (ros2_control's names)."""
+        warnings = self._configure()
+        if self.iface_wanted:
+            # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
+            # takes seconds on a small or loaded computer, and once the loop runs it gets
+            # only what the loop leaves of the CPU.
+            self.iface.spawn()
+            self.iface.wait_up(lambda: self.shutdown_by is not None)
+            if self.iface.refused_to_start:  # its one line is on stderr already
+                log.error("the interface process could not open the command channel: not starting")
+                self.notifier.notify("STATUS=no command channel")
+                return EXIT_USAGE
+        if self.shutdown_by:
+            self._end_interface()
+            return 0
+        code = self._activate(warnings)
+        if code is not None:
+            return code
+        self.loop.run(self._cycle, idle=self.motors.wait_and_take)
+        self._deactivate()
+        self._cleanup()
+        return self.exit_code
+
+    def _configure(self) -> list[str]:
+        """The shared memory, the interface's supervisor, real-time scheduling (its warnings)."""
         self.share()
         self.realtime, warnings = apply_realtime(
             self.cfg.loop.sched_fifo, self.cfg.loop.priority, self.cfg.loop.cpu_affinity, self.cfg.loop.mlockall
         )
         for w in warnings:
             log.warning("%s", w)
+        rt = self.realtime
         log.info(
             "loop: %s priority %s, mlockall %s, CPUs %s",
-            self.realtime["policy"],
-            self.realtime["priority"],
-            self.realtime["mlockall"],
-            self.realtime["cpu_affinity"],
+            rt["policy"],
+            rt["priority"],
+            rt["mlockall"],
+            rt["cpu_affinity"],
         )
-        if self.iface_wanted:
-            # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
-            # takes seconds on a small or loaded computer, and once the loop runs it gets
-            # only what the loop leaves (measured in vcan-vm's one CPU: 20 s and more).
-            self.spawn_interface()
-            self._wait_interface_up()
-            if self.iface is not None and self.iface.poll() == EXIT_USAGE:
-                # its one line (a broken [remote], no Zenoh session, no key) is on stderr already
-                log.error("the interface process could not open the command channel: not starting")
-                self.notifier.notify("STATUS=no command channel")
-                self._close_bus()
-                return EXIT_USAGE
-        if self.shutdown_by:
-            self._end_interface()
-            return 0
+        return warnings
+
+    def _activate(self, warnings: list[str]) -> int | None:
+        """The bus and the motors' handshake, the interface told, fresh feedback, READY=1; an
+        exit code if the motors cannot be had."""
         try:
             self.open_bus()
         except HandshakeError as exc:
@@ -231,8 +198,9 @@ class LoopProcess:
             self._end_interface()
             self._close_bus()
             raise
-        if self.iface is not None:
-            self._greet_interface()
+        self.iface.greet_on_spawn = True  # a restarted interface is greeted at once from now on
+        if self.iface.proc is not None:
+            self.iface.greet()
         for w in warnings:
             self._event("warning", w)
         self._event(
@@ -248,10 +216,8 @@ class LoopProcess:
         self.motors.wait_replies(self.cfg.safety.feedback_timeout_ms * 1e-3)
         self.motors.forget_unanswered()
         self.notifier.notify("READY=1", f"STATUS=idle, {self.motors.describe()}")
-        self._pending: list[Request] = [Request("start", by="--autostart")] if self.args.autostart else []
-        self.loop.run(self._cycle, idle=self.motors.wait_and_take)
-        self._shutdown()
-        return self.exit_code
+        self._pending = [Request("start", by="--autostart")] if self.args.autostart else []
+        return None
 
     # -- the cycle ----------------------------------------------------------------------------
     def _cycle(self, k: int, t_s: float) -> bool:
@@ -319,7 +285,7 @@ class LoopProcess:
             m.send_ns * 1e-3,
             self._handoff_ns * 1e-3,
         )
-        if self.iface is None:  # else the interface builds these histograms from the rows
+        if self.iface.proc is None:  # else the interface builds these histograms from the rows
             for hist, value in zip(self._phase_hists, phases):
                 hist.add(value)
         phase = self.core.machine.stop_phase
@@ -385,131 +351,42 @@ class LoopProcess:
         c.bus_undecodable, c.bus_send_errors = link.undecodable, link.send_errors
         c.replies = self.motors.counts["replies"]
         if self.iface_wanted:
-            self._supervise(time.monotonic(), out)
+            stop = self.iface.supervise(time.monotonic(), out.mode, self._shutdown_sent)
+            if stop is not None:
+                self._pending.append(stop)
         if t_s >= self._next_status and self.notifier.enabled:
             self._next_status = t_s + 1.0
             m = self.core.machine
             fault = f" ({m.fault.cause})" if m.fault else ""
             self.notifier.notify(f"STATUS={m.mode.value}{fault}; cycles {c.cycles}, overruns {c.overruns}")
 
-    def _supervise(self, now_s: float, out: Output) -> None:
-        """Restart a dead or stuck interface; stop a walk after too long without one."""
-        r = self.region
-        cfg = self.cfg.interface
-        p = self.iface
-        if p is not None:
-            code = p.poll()
-            if code is None:
-                beat = r.header[H["interface_heartbeat_ns"]]
-                if beat:
-                    silent_s, limit_s, what = (time.monotonic_ns() - beat) * 1e-9, cfg.stuck_after_s, "silent"
-                else:  # still starting (imports, Zenoh, the record): a loaded host takes seconds
-                    silent_s, limit_s, what = (time.monotonic_ns() - self._iface_spawned_ns) * 1e-9, STARTUP_S, "not up"
-                if silent_s > limit_s:
-                    self._event("error", f"interface process {p.pid} {what} after {silent_s:.1f} s: killed, restarting")
-                    p.kill()
-                return
-            self.iface = None
-            self._iface_down_since = now_s
-            self._iface_restart_at = now_s + cfg.restart_after_s
-            self._event(
-                "error",
-                f"interface process {p.pid} exited (code {code}); restarting in "
-                f"{cfg.restart_after_s:g} s (the loop walks on)",
-            )
-            return
-        if self._shutdown_sent:
-            return
-        down = now_s - (self._iface_down_since or now_s)
-        if down >= cfg.max_outage_s and out.mode in TORQUE_MODES and not self._stop_asked_for_outage:
-            self._stop_asked_for_outage = True
-            self._pending.append(
-                Request("stop", {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
-            )
-        if now_s >= self._iface_restart_at:
-            self.counters.interface_restarts += 1
-            self.spawn_interface()
-            self._iface_down_since = None
-            self._stop_asked_for_outage = False
-            self._event("info", f"interface process restarted (generation {self._generation})")
-
     def _send(self, msg: tuple[Any, ...]) -> bool:
-        if self.iface is None:
-            return False
-        return self.out.put(pack(msg))
+        return self.iface is not None and self.iface.send(msg)
 
     def _event(self, level: str, message: str) -> None:
-        stamp = time.time_ns()
-        if not self._send(("event", stamp, level, message)):
-            self._events_kept.append((stamp, level, message))
-
-    def _wait_interface_up(self) -> None:
-        """Until the interface's first heartbeat, its exit, a signal or [interface] ready_wait_s."""
-        assert self.region is not None and self.iface is not None
-        self.notifier.notify("STATUS=starting the interface process")
-        t0 = time.monotonic()
-        deadline = t0 + self.cfg.interface.ready_wait_s
-        while not self.region.header[H["interface_heartbeat_ns"]]:
-            if self.iface.poll() is not None or self.shutdown_by:
-                return  # exited: supervised (restarted) once the loop runs
-            if time.monotonic() >= deadline:
-                log.warning(
-                    "interface process not up after %.0f s: going on (the loop runs without it meanwhile)",
-                    time.monotonic() - t0,
-                )
-                return
-            time.sleep(0.02)
-        log.debug("interface process up after %.2f s", time.monotonic() - t0)
+        if self.iface is not None:
+            self.iface.event(level, message)
+        else:  # before the shared memory exists
+            getattr(log, level if level != "fatal" else "critical")("%s", message)
 
     def _end_interface(self, summary: dict[str, Any] | None = None) -> None:
         """Tell the interface the session ended (it closes the record) and wait for it."""
-        if self.iface is not None and self.iface.poll() is None:
-            self._send(("bye", summary if summary is not None else self.summary(), self.core.state()))
-            self._await_interface()
-        for _stamp, level, message in self._events_kept:  # no interface ran: say them now
-            getattr(log, level if level != "fatal" else "critical")("%s", message)
-        self._events_kept.clear()
-
-    def _await_interface(self) -> None:
-        """Wait for the interface to record what it has yet to, as long as it gets on with it:
-        a starved one may be seconds behind, and killing it then truncates the record."""
-        assert self.iface is not None
-        t0 = last_progress = time.monotonic()
-        behind = self.rows.backlog
-        while True:
-            try:
-                self.iface.wait(0.5)
-                return
-            except subprocess.TimeoutExpired:
-                pass
-            now = time.monotonic()
-            if self.rows.backlog < behind:
-                behind, last_progress = self.rows.backlog, now
-                # systemd's TimeoutStopSec would kill it mid-record: the stop is extended while it writes
-                self.notifier.notify(
-                    f"EXTEND_TIMEOUT_USEC={int(INTERFACE_STALL_S * 1e6)}",
-                    "WATCHDOG=1",
-                    f"STATUS=finishing the record: {behind} cycles to write",
-                )
-            if now - last_progress >= INTERFACE_STALL_S or now - t0 >= INTERFACE_FINISH_MAX_S:
-                log.warning(
-                    "interface process did not finish in %.0f s (%d cycles unrecorded, no progress for %.0f s): killed",
-                    now - t0,
-                    self.rows.backlog,
-                    now - last_progress,
-                )
-                self.iface.kill()
-                self.iface.wait()
-                return
+        if self.iface is not None:
+            self.iface.end(lambda: ("bye", summary if summary is not None else self.summary(), self.core.state()))
 
     # -- shutdown ------------------------------------------------------------------------------
-    def _shutdown(self) -> None:
+    def _deactivate(self) -> None:
+        """The motors released (zero torque, out of motor mode), the record closed."""
         if self.motors is not None:
             self.motors.release()
-        summary = self.summary()
+        self._summary = summary = self.summary()
         self._event("info", f"stopped after {summary['cycles']} cycles; overruns {summary['overruns']}")
         self._end_interface(summary)
+
+    def _cleanup(self) -> None:
+        """The bus closed, the statistics written and said."""
         self._close_bus()
+        summary = self._summary
         lat, work = summary["lateness_us"], summary["work_us"]
         if self.args.stats:
             Path(self.args.stats).write_text(json.dumps(summary, indent=2) + "\n")

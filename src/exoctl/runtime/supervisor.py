@@ -1,0 +1,217 @@
+"""The interface process as the loop process sees it: started, greeted, watched, restarted
+and ended. Everything the loop says to it goes through the shared ring and never waits;
+what happens while none runs is kept and told to the next one."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from exoctl.config.settings import ExoConfig
+from exoctl.core.errors import EXIT_USAGE
+from exoctl.core.modes import TORQUE_MODES, Mode, Request
+from exoctl.runtime.ipc import H, Region, pack
+from exoctl.runtime.loop import Counters
+from exoctl.runtime.sdnotify import Notifier
+
+log = logging.getLogger("exoctld")
+
+# At the end, the interface may be behind (a starved CPU): it is waited for while it records,
+# killed after this long without progress (its record then ends at its last chunk), or this long in all.
+INTERFACE_STALL_S = 15.0
+INTERFACE_FINISH_MAX_S = 180.0
+STARTUP_S = 60.0  # an interface process not up after this is killed and started again
+
+
+class InterfaceSupervisor:
+    """The interface process of one daemon: its process, its generation, the messages to it."""
+
+    def __init__(
+        self,
+        cfg: ExoConfig,
+        args: argparse.Namespace,
+        region: Region,
+        ring: Any,
+        rows: Any,
+        counters: Counters,
+        notifier: Notifier,
+        greeting: Callable[[], list[tuple[Any, ...]]],
+    ) -> None:
+        """ring: the loop's messages to it (the loop's writer of it); rows: the cycle rows'
+        ring, for how far behind it is."""
+        self.cfg = cfg
+        self.args = args
+        self.region = region
+        self.ring = ring
+        self.rows = rows
+        self.counters = counters
+        self.notifier = notifier
+        self.greeting = greeting  # the hello and the state a new interface is told first
+        self.proc: subprocess.Popen | None = None
+        self.generation = 0
+        self.greet_on_spawn = False  # once the motors answered, a new interface is greeted at once
+        self._kept: deque[tuple[int, str, str]] = deque(maxlen=2000)  # events while none runs
+        self._spawned_ns = 0
+        self._down_since: float | None = None
+        self._restart_at = 0.0
+        self._stop_asked = False
+
+    # -- talking to it ---------------------------------------------------------------------------
+    def send(self, msg: tuple[Any, ...]) -> bool:
+        """Put a message in the ring (False: none runs, or the ring is full)."""
+        if self.proc is None:
+            return False
+        return self.ring.put(pack(msg))
+
+    def event(self, level: str, message: str) -> None:
+        stamp = time.time_ns()
+        if not self.send(("event", stamp, level, message)):
+            self._kept.append((stamp, level, message))
+
+    def greet(self) -> None:
+        """The hello, the state, and what happened while no interface ran."""
+        for msg in self.greeting():
+            self.send(msg)
+        while self._kept:
+            stamp, level, message = self._kept[0]
+            if not self.send(("event", stamp, level, message)):
+                break
+            self._kept.popleft()
+
+    # -- its life ----------------------------------------------------------------------------------
+    def spawn(self) -> None:
+        """Start the interface process on the shared memory (it inherits the fd)."""
+        r = self.region
+        self.generation += 1
+        r.header[H["interface_generation"]] = self.generation
+        r.header[H["interface_heartbeat_ns"]] = 0  # it beats once it is up
+        self._spawned_ns = time.monotonic_ns()
+        os.set_inheritable(r.fd, True)
+        self.proc = subprocess.Popen(self._command(), pass_fds=(r.fd,), stdin=subprocess.DEVNULL, close_fds=True)
+        if self.greet_on_spawn:
+            self.greet()
+
+    def _command(self) -> list[str]:
+        a, t = self.args, self.cfg.telemetry
+        cmd = [sys.executable, "-m", "exoctl.runtime.interface", "--fd", str(self.region.fd)]
+        cmd += ["--parent", str(os.getpid()), "--generation", str(self.generation)]
+        for p in self.cfg.paths:
+            cmd += ["--config", p]
+        cmd += ["--mcap", a.mcap] if a.mcap else []
+        cmd += ["--log-dir", a.log_dir] if a.log_dir else []
+        cmd += [] if t.mcap else ["--no-mcap"]
+        cmd += [] if t.zenoh else ["--no-zenoh"]
+        cmd += ["-v"] if a.verbose else []
+        return cmd
+
+    def wait_up(self, stopping: Callable[[], bool]) -> None:
+        """Until its first heartbeat, its exit, a stop or [interface] ready_wait_s."""
+        assert self.proc is not None
+        self.notifier.notify("STATUS=starting the interface process")
+        t0 = time.monotonic()
+        deadline = t0 + self.cfg.interface.ready_wait_s
+        while not self.region.header[H["interface_heartbeat_ns"]]:
+            if self.proc.poll() is not None or stopping():
+                return  # exited: supervised (restarted) once the loop runs
+            if time.monotonic() >= deadline:
+                log.warning(
+                    "interface process not up after %.0f s: going on (the loop runs without it meanwhile)",
+                    time.monotonic() - t0,
+                )
+                return
+            time.sleep(0.02)
+        log.debug("interface process up after %.2f s", time.monotonic() - t0)
+
+    @property
+    def refused_to_start(self) -> bool:
+        """It exited as a usage error: no command channel (a broken [remote], no Zenoh, no key)."""
+        return self.proc is not None and self.proc.poll() == EXIT_USAGE
+
+    def supervise(self, now_s: float, mode: Mode, ending: bool) -> Request | None:
+        """Restart a dead or stuck interface; after too long without one, the stop to ask for."""
+        cfg = self.cfg.interface
+        p = self.proc
+        if p is not None:
+            code = p.poll()
+            if code is None:
+                beat = self.region.header[H["interface_heartbeat_ns"]]
+                if beat:
+                    silent_s, limit_s, what = (time.monotonic_ns() - beat) * 1e-9, cfg.stuck_after_s, "silent"
+                else:  # still starting (imports, Zenoh, the record): a loaded host takes seconds
+                    silent_s, limit_s, what = (time.monotonic_ns() - self._spawned_ns) * 1e-9, STARTUP_S, "not up"
+                if silent_s > limit_s:
+                    self.event("error", f"interface process {p.pid} {what} after {silent_s:.1f} s: killed, restarting")
+                    p.kill()
+                return None
+            self.proc = None
+            self._down_since = now_s
+            self._restart_at = now_s + cfg.restart_after_s
+            self.event(
+                "error",
+                f"interface process {p.pid} exited (code {code}); restarting in "
+                f"{cfg.restart_after_s:g} s (the loop walks on)",
+            )
+            return None
+        if ending:
+            return None
+        stop = None
+        down = now_s - (self._down_since or now_s)
+        if down >= cfg.max_outage_s and mode in TORQUE_MODES and not self._stop_asked:
+            self._stop_asked = True
+            stop = Request("stop", {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
+        if now_s >= self._restart_at:
+            self.counters.interface_restarts += 1
+            self.spawn()
+            self._down_since = None
+            self._stop_asked = False
+            self.event("info", f"interface process restarted (generation {self.generation})")
+        return stop
+
+    def end(self, bye: Callable[[], tuple[Any, ...]]) -> None:
+        """Tell it the session ended (it closes the record) and wait for it; then say what
+        no interface recorded."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.send(bye())
+            self._await()
+        for _stamp, level, message in self._kept:
+            getattr(log, level if level != "fatal" else "critical")("%s", message)
+        self._kept.clear()
+
+    def _await(self) -> None:
+        """Wait while it records what it has yet to: a starved one may be seconds behind, and
+        killing it then truncates the record."""
+        assert self.proc is not None
+        t0 = last_progress = time.monotonic()
+        behind = self.rows.backlog
+        while True:
+            try:
+                self.proc.wait(0.5)
+                return
+            except subprocess.TimeoutExpired:
+                pass
+            now = time.monotonic()
+            if self.rows.backlog < behind:
+                behind, last_progress = self.rows.backlog, now
+                # systemd's TimeoutStopSec would kill it mid-record: the stop is extended while it writes
+                self.notifier.notify(
+                    f"EXTEND_TIMEOUT_USEC={int(INTERFACE_STALL_S * 1e6)}",
+                    "WATCHDOG=1",
+                    f"STATUS=finishing the record: {behind} cycles to write",
+                )
+            if now - last_progress >= INTERFACE_STALL_S or now - t0 >= INTERFACE_FINISH_MAX_S:
+                log.warning(
+                    "interface process did not finish in %.0f s (%d cycles unrecorded, no progress for %.0f s): killed",
+                    now - t0,
+                    self.rows.backlog,
+                    now - last_progress,
+                )
+                self.proc.kill()
+                self.proc.wait()
+                return
