@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from exoctl.config.settings import load_config  # noqa: E402
-from exoctl.core.modes import Request  # noqa: E402
+from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from firmware_sim.inproc import InProcessRig  # noqa: E402
 
 COLOURS = {
@@ -43,13 +43,13 @@ def scenarios() -> dict[str, dict]:
             "release once relaxed",
             "sets": push,
             "seconds": 16.0,
-            "requests": {5.0: [Request("stop", None, "therapist", 2)]},
+            "requests": {5.0: [Request(RequestKind.STOP, None, "therapist", 2)]},
         },
         "release": {
             "title": "exoctl stop --release while the patient pushes (eq. 33): into the drivers' damping",
             "sets": eq33,
             "seconds": 14.0,
-            "requests": {5.0: [Request("stop", {"release": True}, "therapist", 2)]},
+            "requests": {5.0: [Request(RequestKind.STOP, {"release": True}, "therapist", 2)]},
         },
         "fault": {
             "title": "a fault (knee position limit tightened to 0.5 rad): a damped fall, the estimate void",
@@ -62,7 +62,7 @@ def scenarios() -> dict[str, dict]:
             "title": "exoctl estop while walking with eq. 33: no torque at once, the drivers' damping, latched",
             "sets": eq33,
             "seconds": 12.0,
-            "requests": {6.0: [Request("estop", None, "therapist", 2)]},
+            "requests": {6.0: [Request(RequestKind.ESTOP, None, "therapist", 2)]},
         },
     }
 
@@ -75,7 +75,7 @@ def run(name: str, sc: dict, tmp: Path) -> InProcessRig:
         paths.append(extra)
     rig = InProcessRig(load_config(paths), list(sc["sets"]))
     rig.handshake()
-    rig.run(sc["seconds"], {0.0: [Request("start", None, "therapist", 1)], **sc["requests"]})
+    rig.run(sc["seconds"], {0.0: [Request(RequestKind.START, None, "therapist", 1)], **sc["requests"]})
     return rig
 
 

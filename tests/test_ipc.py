@@ -133,3 +133,30 @@ def test_byte_ring_rejects_a_bad_capacity() -> None:
     with pytest.raises(ValueError):
         ByteRing(buf, 0, 100)
     RowRing(buf, 0, 32, 4)
+
+
+def test_the_channel_carries_data_and_the_projects_classes_never_a_callable() -> None:
+    """A message is data: an unpickler that let `builtins.eval` or an exoctl function through
+    would run code in the loop process."""
+    import pickle
+
+    from exoctl.core.modes import Request, RequestKind
+    from exoctl.runtime.ipc import Answer, Event, pack, unpack
+
+    for msg in (Event(1, "info", "x"), Answer(7, {"ok": True, "q": [0.1, float("inf")]}), Request(RequestKind.STOP)):
+        assert unpack(pack(msg)) == msg
+    assert unpack(pack({"a": {1, 2}, "b": frozenset({3}), "c": complex(1, 2)})) == {"a": {1, 2}, "b": {3}, "c": 1 + 2j}
+
+    class Evil:
+        def __reduce__(self):
+            return (eval, ("__import__('os').getpid()",))
+
+    class Calls:
+        def __reduce__(self):
+            from exoctl.runtime.ipc import pack as a_function
+
+            return (a_function, (1,))
+
+    for hostile in (Evil(), Calls()):
+        with pytest.raises(pickle.UnpicklingError, match="not allowed"):
+            unpack(pickle.dumps(hostile))

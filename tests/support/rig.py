@@ -300,7 +300,8 @@ def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
     st: dict = {}
     while time.monotonic() < deadline:
         st = c.status() or {}
-        if st.get("mode") == mode:
+        # a status from before the interface heard the loop's hello knows no motors (and says idle)
+        if st.get("mode") == mode and st.get("motors"):
             return st
         time.sleep(0.1)
     raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('fault')}; {st.get('note')})")

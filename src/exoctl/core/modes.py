@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any
 
 from exoctl.core.vocabulary import Pair
@@ -71,14 +71,36 @@ class Verdict:
     kind: str
 
 
+class RequestKind(StrEnum):
+    """What an operator (or a signal) may ask of the loop."""
+
+    START = "start"
+    STOP = "stop"
+    ESTOP = "estop"
+    RESET = "reset"
+    SET = "set"
+    SHUTDOWN = "shutdown"
+
+
+class StopPhase(StrEnum):
+    """The phases of a stop: blend to standing, hold while the patient pushes, release into damping."""
+
+    BLEND = "blend"
+    HOLD = "hold"
+    RELEASE = "release"
+
+
 @dataclass(frozen=True)
 class Request:
     """Something an operator (or a signal) asks of the loop; `id` matches the answer."""
 
-    kind: str  # start | stop | estop | reset | set | shutdown
+    kind: RequestKind
     payload: Any = None
     by: str = "local"
     id: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", RequestKind(self.kind))  # a kind the loop does not know fails here
 
 
 @dataclass(frozen=True)
@@ -132,7 +154,7 @@ class _Stop:
     """A stop under way: its phase (blend, hold, release), its deadlines, and what it ends in."""
 
     then: str  # "idle" | "exit"
-    phase: str  # "blend" | "hold" | "release"
+    phase: StopPhase
     t0_s: float  # start of the phase
     blend_deadline_s: float
     release_when_standing: bool = False
@@ -225,7 +247,7 @@ class ModeMachine:
         return d
 
     @property
-    def stop_phase(self) -> str | None:
+    def stop_phase(self) -> StopPhase | None:
         return self._stop.phase if self._stop is not None else None
 
     def set_walk_mode(self, mode: Mode, why: str) -> None:
@@ -267,10 +289,10 @@ class ModeMachine:
         if self.mode in (Mode.STOPPING, Mode.HOLDING) and self._stop is not None:
             if not release:
                 return self._answer(req, True, note="already stopping")
-            if self._stop.phase == "blend":
+            if self._stop.phase == StopPhase.BLEND:
                 self._stop.release_when_standing = True
                 return self._answer(req, True, note="releasing once standing")
-            if self._stop.phase == "hold":
+            if self._stop.phase == StopPhase.HOLD:
                 self._begin_release(t, f"released by {req.by}")
             return self._answer(req, True, note="releasing")
         self._answer(req, True, note="not walking")
@@ -297,7 +319,7 @@ class ModeMachine:
         elif self._stop is not None:
             s = self._stop
             s.then, s.bounded = "exit", "shutdown"
-            if s.phase == "hold":
+            if s.phase == StopPhase.HOLD:
                 s.hold_until_s = min(s.hold_until_s, t + self.rules.shutdown_hold_s)
             self._dec.events.append(("info", f"shutdown ({req.by}): the stop under way ends the session"))
         self._dec.changed = True
@@ -306,7 +328,7 @@ class ModeMachine:
     def _begin_stop(self, t: float, then: str, why: str, release: bool) -> None:
         self._stop = _Stop(
             then=then,
-            phase="blend",
+            phase=StopPhase.BLEND,
             t0_s=t,
             blend_deadline_s=t + self.rules.blend_bound_s,
             release_when_standing=release,
@@ -318,7 +340,7 @@ class ModeMachine:
     def _begin_release(self, t: float, why: str) -> None:
         s = self._stop
         assert s is not None
-        s.phase = "release"
+        s.phase = StopPhase.RELEASE
         s.t0_s = t
         s.why = why
         self._dec.events.append(("info", f"releasing: {why}"))
@@ -329,20 +351,20 @@ class ModeMachine:
         assert s is not None
         t = facts.t_s
         r = self.rules
-        if s.phase == "blend" and (facts.stop_settled or t >= s.blend_deadline_s):
+        if s.phase == StopPhase.BLEND and (facts.stop_settled or t >= s.blend_deadline_s):
             s.hold_until_s = t + (r.shutdown_hold_s if s.bounded else r.hold_max_s)  # the bound runs from standing
             if s.release_when_standing:
                 self._set(Mode.HOLDING, "standing")
                 self._begin_release(t, "release asked")
                 return
-            s.phase, s.t0_s = "hold", t
+            s.phase, s.t0_s = StopPhase.HOLD, t
             self._set(
                 Mode.HOLDING,
                 f"standing; holding until the patient's torque stays below "
                 f"{max(r.release_below_nm):g} N·m for {r.release_after_s:g} s",
             )
             return
-        if s.phase == "hold":
+        if s.phase == StopPhase.HOLD:
             est = facts.estimate_nm
             if facts.estimate_valid:
                 s.valid_at_s = t
@@ -369,7 +391,7 @@ class ModeMachine:
                 )
                 self._begin_release(t, f"{why}, {state}; releasing into damping")
             return
-        if s.phase == "release" and t - s.t0_s >= r.ramp_down_s:
+        if s.phase == StopPhase.RELEASE and t - s.t0_s >= r.ramp_down_s:
             self._stop = None
             if s.then == "exit":
                 self._dec.finished = True
@@ -387,7 +409,7 @@ class ModeMachine:
         if self.mode == Mode.IDLE:
             return r.idle_drive, 0.0, False
         s = self._stop
-        if s is not None and s.phase == "release":
+        if s is not None and s.phase == StopPhase.RELEASE:
             ramp = r.ramp_down_s
             scale = max(0.0, 1.0 - (t - s.t0_s) / ramp) if ramp > 0.0 else 0.0
             return Drive.CONTROL, scale, True
@@ -446,13 +468,13 @@ class ModeMachine:
         s = self._stop
         if self.mode in LATCHED and self.fault is not None:
             return f"{self.mode.value}: {self.fault.cause}"
-        if s is not None and s.phase == "hold":
+        if s is not None and s.phase == StopPhase.HOLD:
             r = self.rules
             return (
                 f"holding until the patient's torque stays below {max(r.release_below_nm):g} N·m "
                 f"for {r.release_after_s:g} s"
             )
-        if s is not None and s.phase == "release":
+        if s is not None and s.phase == StopPhase.RELEASE:
             return f"releasing: {s.why}"
         if self.mode == Mode.IDLE and facts.not_ready:
             return f"not ready: {facts.not_ready}"

@@ -42,11 +42,11 @@ from typing import Any
 from exoctl import __version__  # noqa: E402
 from exoctl.config.settings import ExoConfig, default_config_path, load_config  # noqa: E402
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.modes import Request  # noqa: E402
+from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
 from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
 from exoctl.record.records import PHASES, STOP_PHASES, pack_row  # noqa: E402
-from exoctl.runtime.ipc import H, Region, unpack  # noqa: E402
+from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, State, unpack  # noqa: E402
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
@@ -136,9 +136,9 @@ class LoopProcess:
             "started_ns": time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9),
         }
 
-    def _greeting(self) -> list[tuple[Any, ...]]:
+    def _greeting(self) -> list[Message]:
         """What a new interface is told first: who we are, and the state now."""
-        return [("hello", self.hello()), ("state", self.core.state(), self.core.params)]
+        return [Hello(self.hello()), State(self.core.state(), self.core.params)]
 
     def run(self) -> int:
         """configure → activate → run → deactivate → clean up (ros2_control's names)."""
@@ -216,7 +216,7 @@ class LoopProcess:
         self.motors.wait_replies(self.cfg.safety.feedback_timeout_ms * 1e-3)
         self.motors.forget_unanswered()
         self.notifier.notify("READY=1", f"STATUS=idle, {self.motors.describe()}")
-        self._pending = [Request("start", by="--autostart")] if self.args.autostart else []
+        self._pending = [Request(RequestKind.START, by="--autostart")] if self.args.autostart else []
         return None
 
     # -- the cycle ----------------------------------------------------------------------------
@@ -230,10 +230,10 @@ class LoopProcess:
         for level, message in d.events:
             self._event(level, message)
         if d.changed or out.params_changed:  # before the answers: a client that asks next sees it
-            self._send(("state", self.core.state(), self.core.params if out.params_changed else None))
+            self._send(State(self.core.state(), self.core.params if out.params_changed else None))
         for rid, body in d.answers:
             if rid:
-                self._send(("answer", rid, body))
+                self._send(Answer(rid, body))
             elif not body["ok"]:  # nobody waits for this answer (--autostart, a signal): say it
                 self._event("warning", f"request refused: {body.get('error')}")
         self._handoff_ns = time.perf_counter_ns() - t0
@@ -258,11 +258,11 @@ class LoopProcess:
         if self.shutdown_by is not None and not self._shutdown_sent:
             self._shutdown_sent = True
             self.notifier.notify("STOPPING=1", f"STATUS=stopping ({self.shutdown_by})")
-            reqs.append(Request("shutdown", by=self.shutdown_by))
+            reqs.append(Request(RequestKind.SHUTDOWN, by=self.shutdown_by))
         elif self.args.duration is not None and t_s >= self.args.duration and not self._shutdown_sent:
             self._shutdown_sent = True
             self.notifier.notify("STOPPING=1", f"STATUS=stopping (--duration {self.args.duration:g} s)")
-            reqs.append(Request("shutdown", by=f"--duration {self.args.duration:g} s reached"))
+            reqs.append(Request(RequestKind.SHUTDOWN, by=f"--duration {self.args.duration:g} s reached"))
         return reqs
 
     def _record(self, k: int, t_s: float, out: Output) -> None:
@@ -338,7 +338,7 @@ class LoopProcess:
             self._next_watchdog = t_s + self.watchdog_s
         if self.reload_pending:
             self.reload_pending = False
-            if not self._send(("reload", "SIGHUP")):
+            if not self._send(Reload("SIGHUP")):
                 self._event("warning", "reload (SIGHUP) needs the interface process, which is not running")
         if t_s < self._next_housekeeping:
             return
@@ -360,7 +360,7 @@ class LoopProcess:
             fault = f" ({m.fault.cause})" if m.fault else ""
             self.notifier.notify(f"STATUS={m.mode.value}{fault}; cycles {c.cycles}, overruns {c.overruns}")
 
-    def _send(self, msg: tuple[Any, ...]) -> bool:
+    def _send(self, msg: Message) -> bool:
         return self.iface is not None and self.iface.send(msg)
 
     def _event(self, level: str, message: str) -> None:
@@ -372,7 +372,7 @@ class LoopProcess:
     def _end_interface(self, summary: dict[str, Any] | None = None) -> None:
         """Tell the interface the session ended (it closes the record) and wait for it."""
         if self.iface is not None:
-            self.iface.end(lambda: ("bye", summary if summary is not None else self.summary(), self.core.state()))
+            self.iface.end(lambda: Bye(summary if summary is not None else self.summary(), self.core.state()))
 
     # -- shutdown ------------------------------------------------------------------------------
     def _deactivate(self) -> None:

@@ -36,7 +36,7 @@ from exoctl import __version__
 from exoctl.config.params import LiveParams, ParamError, apply_changes
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.modes import Request
+from exoctl.core.modes import Request, RequestKind
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
@@ -60,7 +60,7 @@ from exoctl.record.records import (
 )
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
 from exoctl.remote.zenoh_link import URGENT
-from exoctl.runtime.ipc import H, Region, pack, unpack
+from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, pack, unpack
 from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 
@@ -338,32 +338,30 @@ class Interface:
             except Exception as exc:
                 log.error("dropped a malformed message from the loop: %s", exc)
                 continue
-            kind = msg[0]
-            if kind == "event":
-                _, stamp, level, text = msg
-                self.event(level, text, stamp)
-            elif kind == "answer":
-                _, rid, body = msg
-                p = self.pending.pop(rid, None)
+            if isinstance(msg, Event):
+                self.event(msg.level, msg.message, msg.stamp_ns)
+            elif isinstance(msg, Answer):
+                p = self.pending.pop(msg.request_id, None)
                 if p is not None:
                     if answers is None:
-                        p.on_answer(body)
+                        p.on_answer(msg.body)
                     else:
-                        answers.append((p, body))
-            elif kind == "state":
-                _, state, params = msg
-                self.state = state
-                if params is not None:
-                    self.params = params
+                        answers.append((p, msg.body))
+            elif isinstance(msg, State):
+                self.state = msg.state
+                if msg.params is not None:
+                    self.params = msg.params
                 self._status_dirty = True
-            elif kind == "hello":
-                self.hello = msg[1]
+            elif isinstance(msg, Hello):
+                self.hello = msg.info
                 self._status_dirty = True
-            elif kind == "reload":
-                self.reload(msg[1])
-            elif kind == "bye":
-                self._bye = (msg[1], msg[2])
-                self.state = msg[2]
+            elif isinstance(msg, Reload):
+                self.reload(msg.by)
+            elif isinstance(msg, Bye):
+                self._bye = (msg.summary, msg.state)
+                self.state = msg.state
+            else:
+                log.error("dropped a message of unknown type from the loop: %s", type(msg).__name__)
         return done
 
     def _expire(self, now: float) -> None:
@@ -523,7 +521,7 @@ class Interface:
             rid = self._next_id
             self._next_id += 1
             self.pending[rid] = Pending(time.monotonic() + self.cfg.interface.answer_timeout_s, on_answer)
-            if not self.inbox.put(pack(Request(kind, payload, by, rid))):
+            if not self.inbox.put(pack(Request(RequestKind(kind), payload, by, rid))):
                 del self.pending[rid]
                 return "busy: the control loop's request queue is full"
         return None

@@ -342,12 +342,69 @@ class RowRing:
 
 
 # -- messages ----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """Loop → interface, first: who the daemon is (version, robot, bus, motors, start time)."""
+
+    info: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """Loop → interface, on every change: the mode, the stop, the drivers; the live parameters
+    when they changed (else None)."""
+
+    state: dict[str, Any]
+    params: Any = None
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Loop → interface: a line for the log, the record and the events feed."""
+
+    stamp_ns: int
+    level: str
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class Answer:
+    """Loop → interface: the answer to the request of that id."""
+
+    request_id: int
+    body: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class Reload:
+    """Loop → interface: SIGHUP came; read the config files again."""
+
+    by: str
+
+
+@dataclass(frozen=True, slots=True)
+class Bye:
+    """Loop → interface, last: the session ended (the loop's summary and final state)."""
+
+    summary: dict[str, Any]
+    state: dict[str, Any]
+
+
+Message = Hello | State | Event | Answer | Reload | Bye
+# The builtins a message's data may name (pickle's opcodes cover the rest): never a callable.
+_BUILTINS = frozenset({"set", "frozenset", "complex", "bytearray", "slice", "range"})
+
+
 class _Unpickler(pickle.Unpickler):
-    """Only the project's own value types and builtins: the channel carries data, not code."""
+    """Only the project's own classes and plain data: the channel carries data, never code."""
 
     def find_class(self, module: str, name: str) -> Any:
-        if module.split(".")[0] in ("exoctl", "builtins") and not name.startswith("_"):
+        if module == "builtins" and name in _BUILTINS:
             return super().find_class(module, name)
+        if module.split(".")[0] == "exoctl" and not name.startswith("_"):
+            found = super().find_class(module, name)
+            if isinstance(found, type):
+                return found
         raise pickle.UnpicklingError(f"{module}.{name} is not allowed on the exoctld channel")
 
 

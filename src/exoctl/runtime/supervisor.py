@@ -16,8 +16,8 @@ from typing import Any
 
 from exoctl.config.settings import ExoConfig
 from exoctl.core.errors import EXIT_USAGE
-from exoctl.core.modes import TORQUE_MODES, Mode, Request
-from exoctl.runtime.ipc import H, Region, pack
+from exoctl.core.modes import TORQUE_MODES, Mode, Request, RequestKind
+from exoctl.runtime.ipc import Bye, Event, H, Message, Region, pack
 from exoctl.runtime.loop import Counters
 from exoctl.runtime.sdnotify import Notifier
 
@@ -42,7 +42,7 @@ class InterfaceSupervisor:
         rows: Any,
         counters: Counters,
         notifier: Notifier,
-        greeting: Callable[[], list[tuple[Any, ...]]],
+        greeting: Callable[[], list[Message]],
     ) -> None:
         """ring: the loop's messages to it (the loop's writer of it); rows: the cycle rows'
         ring, for how far behind it is."""
@@ -64,7 +64,7 @@ class InterfaceSupervisor:
         self._stop_asked = False
 
     # -- talking to it ---------------------------------------------------------------------------
-    def send(self, msg: tuple[Any, ...]) -> bool:
+    def send(self, msg: Message) -> bool:
         """Put a message in the ring (False: none runs, or the ring is full)."""
         if self.proc is None:
             return False
@@ -72,7 +72,7 @@ class InterfaceSupervisor:
 
     def event(self, level: str, message: str) -> None:
         stamp = time.time_ns()
-        if not self.send(("event", stamp, level, message)):
+        if not self.send(Event(stamp, level, message)):
             self._kept.append((stamp, level, message))
 
     def greet(self) -> None:
@@ -81,7 +81,7 @@ class InterfaceSupervisor:
             self.send(msg)
         while self._kept:
             stamp, level, message = self._kept[0]
-            if not self.send(("event", stamp, level, message)):
+            if not self.send(Event(stamp, level, message)):
                 break
             self._kept.popleft()
 
@@ -165,7 +165,7 @@ class InterfaceSupervisor:
         down = now_s - (self._down_since or now_s)
         if down >= cfg.max_outage_s and mode in TORQUE_MODES and not self._stop_asked:
             self._stop_asked = True
-            stop = Request("stop", {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
+            stop = Request(RequestKind.STOP, {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
         if now_s >= self._restart_at:
             self.counters.interface_restarts += 1
             self.spawn()
@@ -174,7 +174,7 @@ class InterfaceSupervisor:
             self.event("info", f"interface process restarted (generation {self.generation})")
         return stop
 
-    def end(self, bye: Callable[[], tuple[Any, ...]]) -> None:
+    def end(self, bye: Callable[[], Bye]) -> None:
         """Tell it the session ended (it closes the record) and wait for it; then say what
         no interface recorded."""
         if self.proc is not None and self.proc.poll() is None:
