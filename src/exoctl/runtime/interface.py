@@ -22,21 +22,17 @@ import argparse
 import json
 import logging
 import os
-import queue
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from exoctl import __version__
-from exoctl.config.params import LiveParams, ParamError, apply_changes
+from exoctl.config.params import LiveParams
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.modes import Request, RequestKind
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
@@ -59,9 +55,10 @@ from exoctl.record.records import (
     row_tuple_to_dict,
 )
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
-from exoctl.remote.zenoh_link import URGENT
-from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, pack, unpack
+from exoctl.runtime.gate import Pending, RequestGate
+from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, unpack
 from exoctl.runtime.loop import Counters, Histogram
+from exoctl.runtime.setter import ParamSetter
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 
 log = logging.getLogger("exoctld")
@@ -79,57 +76,10 @@ CHANNELS = {
     TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", STATUS_SCHEMA),
     TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", PARAMS_SCHEMA),
 }
-RESTART_NEEDED = (
-    "bus",
-    "motors",
-    "loop",
-    "model",
-    "observer",
-    "controller",
-    "robot",
-    "motor_limits",
-    "sheso",
-    "eso",
-    "smc",
-    "telemetry",
-    "interface",
-    "stop",
-    "friction",
-    "remote",  # its endpoints and ACL; roles.toml and revoked.toml are re-read on SIGHUP
-)
-
-
-LOCAL_SHARE = 4  # all local clients together: this many times one client's rate and burst
 
 
 class CommandChannelError(ExoError):
     """The interface could not open its Zenoh session (the daemon's command channel)."""
-
-
-class TokenBucket:
-    """A rate limit: `rate` takes a second, up to `burst` at once."""
-
-    __slots__ = ("rate", "burst", "tokens", "t")
-
-    def __init__(self, rate: float, burst: int) -> None:
-        self.rate, self.burst, self.tokens, self.t = rate, burst, float(burst), time.monotonic()
-
-    def take(self) -> bool:
-        now = time.monotonic()
-        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
-        self.t = now
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
-            return True
-        return False
-
-
-@dataclass
-class Pending:
-    """A request handed to the loop, and what to do with its answer."""
-
-    deadline: float
-    on_answer: Callable[[dict[str, Any]], None]
 
 
 class Interface:
@@ -138,7 +88,6 @@ class Interface:
     def __init__(self, args: argparse.Namespace, cfg: ExoConfig, region: Region) -> None:
         self.args = args
         self.cfg = cfg
-        self.envelope = cfg.safety
         self.region = region
         self.header = region.header
         self.counters = Counters(COUNTERS, region.counters())
@@ -156,18 +105,10 @@ class Interface:
         self._handed_at = 0.0
         self._row_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
         self._last_estimate: tuple[float, list[float]] = (-1e9, [0.0, 0.0])  # (when seen, the last valid one)
-        self.pending: dict[int, Pending] = {}
-        self._in_lock = threading.Lock()
-        self._next_id = (self.generation << 24) + 1
-        self._buckets: dict[str, TokenBucket] = {}
-        # Every local client together: the tag that tells them apart is theirs to choose.
-        self._local_bucket = TokenBucket(
-            LOCAL_SHARE * cfg.interface.client_rate_hz, LOCAL_SHARE * cfg.interface.client_burst
-        )
+        self.gate = RequestGate(cfg.interface, self.inbox, self.generation)
         self._status_json = b"{}"
         self._status_dirty = True
         self._next_status = 0.0
-        self._setter_q: queue.Queue[tuple[str, Any, Any, str]] = queue.Queue(maxsize=cfg.interface.max_pending)
         self._stop = False
         self._bye: tuple[dict[str, Any], dict[str, Any]] | None = None
         self.key = DaemonKey()
@@ -182,8 +123,7 @@ class Interface:
             except Exception as exc:
                 raise CommandChannelError(f"zenoh: {exc}") from None
         self.mcap = self._open_mcap() if not args.no_mcap else None
-        self._setter = threading.Thread(target=self._set_worker, name="params", daemon=True)
-        self._setter.start()
+        self.setter = ParamSetter(cfg, self)
 
     def _open_mcap(self) -> McapLogger:
         t = self.cfg.telemetry
@@ -232,7 +172,7 @@ class Interface:
                 if os.getppid() != parent:
                     self.event("error", "the loop process is gone: closing the record")
                     break
-            self._expire(now)
+            self.gate.expire(now)
             if self._status_dirty or now >= self._next_status:
                 self._publish_status(now)
             if not busy:
@@ -341,7 +281,7 @@ class Interface:
             if isinstance(msg, Event):
                 self.event(msg.level, msg.message, msg.stamp_ns)
             elif isinstance(msg, Answer):
-                p = self.pending.pop(msg.request_id, None)
+                p = self.gate.take(msg.request_id)
                 if p is not None:
                     if answers is None:
                         p.on_answer(msg.body)
@@ -364,15 +304,6 @@ class Interface:
                 log.error("dropped a message of unknown type from the loop: %s", type(msg).__name__)
         return done
 
-    def _expire(self, now: float) -> None:
-        if not self.pending:
-            return
-        late = [rid for rid, p in self.pending.items() if p.deadline < now]
-        for rid in late:
-            p = self.pending.pop(rid, None)
-            if p is not None:
-                p.on_answer({"ok": False, "error": "the control loop did not answer in time"})
-
     def finish(self) -> None:
         """What the loop wrote is all recorded; the record gets its summary."""
         quiet = 0
@@ -388,9 +319,7 @@ class Interface:
         self._hand_over(time.monotonic(), force=True)
         self._pump_messages(100_000)
         self._publish_status(time.monotonic(), final=True)
-        for p in list(self.pending.values()):
-            p.on_answer({"ok": False, "error": "exoctld is shutting down"})
-        self.pending.clear()
+        self.gate.fail_all("exoctld is shutting down")
         if self.zenoh is not None:
             self.zenoh.close()
         if self.mcap is not None:
@@ -500,124 +429,28 @@ class Interface:
 
     # -- requests ------------------------------------------------------------------------------------
     def admit(self, client: str) -> bool:
-        """A query from this client may be served now: its own token bucket has one, and,
-        for a local client, so has the bucket all local clients share (a client that
-        changes its tag gets a fresh bucket of its own, never a fresh share)."""
-        b = self._buckets.get(client)
-        if b is None:
-            if len(self._buckets) > 1000:
-                self._buckets.clear()
-            b = self._buckets[client] = TokenBucket(self.cfg.interface.client_rate_hz, self.cfg.interface.client_burst)
-        if not b.take():
-            return False
-        return not client.startswith("local:") or self._local_bucket.take()
+        return self.gate.admit(client)
 
     def forward(self, kind: str, payload: Any, by: str, on_answer: Callable[[dict[str, Any]], None]) -> str | None:
-        """Hand a request to the loop; on_answer gets its answer (on the pump thread). A
-        reason is returned instead when it cannot be taken now (busy)."""
-        with self._in_lock:
-            if len(self.pending) >= self.cfg.interface.max_pending and kind not in URGENT:
-                return f"busy: {len(self.pending)} requests are waiting for the control loop"
-            rid = self._next_id
-            self._next_id += 1
-            self.pending[rid] = Pending(time.monotonic() + self.cfg.interface.answer_timeout_s, on_answer)
-            if not self.inbox.put(pack(Request(RequestKind(kind), payload, by, rid))):
-                del self.pending[rid]
-                return "busy: the control loop's request queue is full"
-        return None
+        return self.gate.forward(kind, payload, by, on_answer)
 
     def submit_set(self, changes: Any, by: str, reply: Callable[[dict[str, Any]], None]) -> str | None:
-        try:
-            self._setter_q.put_nowait(("set", changes, reply, by))
-        except queue.Full:
-            return "busy: parameter changes are queued; retry in a moment"
-        return None
+        return self.setter.submit(changes, by, reply)
 
     def reload(self, by: str) -> None:
-        try:
-            self._setter_q.put_nowait(("reload", None, None, by))
-        except queue.Full:
-            self.event("warning", "reload refused: parameter changes are queued; send SIGHUP again")
+        self.setter.reload(by)
 
-    def _set_worker(self) -> None:
-        """Parameter sets and reloads, one at a time: each is checked against the
-        parameters the previous one left, so none is lost between two."""
-        while True:
-            kind, changes, reply, by = self._setter_q.get()
-            try:
-                if kind == "reload":
-                    self._reload(by)
-                    continue
-                try:
-                    new = apply_changes(self.params, changes, self.envelope)
-                except ParamError as exc:
-                    self.counters.iface_refused += 1
-                    reply({"ok": False, "error": str(exc)})
-                    continue
-                self._apply(new, by, reply)
-            except Exception as exc:  # this thread serves every later set and reload: it must not die
-                log.error("parameter %s by %s failed: %s: %s", kind, by, type(exc).__name__, exc)
-                self.counters.iface_refused += 1
-                if reply is not None:
-                    reply({"ok": False, "error": "refused, nothing changed: the request could not be handled"})
+    def record_params(self, record: dict[str, Any]) -> None:
+        """An applied set: into the record and onto the events feed."""
+        payload = json.dumps(record).encode()
+        if self.mcap is not None:
+            self.mcap.log(TOPIC_PARAMS, payload, record["stamp_ns"])
+        if self.zenoh is not None:
+            self.zenoh.publish("params", payload)
 
-    def _apply(
-        self,
-        new: LiveParams,
-        by: str,
-        reply: Callable[[dict[str, Any]], None] | None,
-        extra: dict[str, Any] | None = None,
-    ) -> None:
-        done = threading.Event()
-        result: dict[str, Any] = {}
-
-        def on_answer(body: dict[str, Any]) -> None:
-            result.update(body)
-            if body.get("ok"):
-                self.params = new
-                record = {
-                    "v": 1,
-                    "stamp_ns": time.time_ns(),
-                    "by": by,
-                    "changed": body.get("changed", {}),
-                    "params": body.get("params", new.as_dict()),
-                }
-                if self.mcap is not None:
-                    self.mcap.log(TOPIC_PARAMS, json.dumps(record).encode(), record["stamp_ns"])
-                if self.zenoh is not None:
-                    self.zenoh.publish("params", json.dumps(record).encode())
-            done.set()
-
-        busy = self.forward("set", new, by, on_answer)
-        if busy:
-            if reply:
-                reply({"ok": False, "busy": True, "error": busy})
-            return
-        done.wait(self.cfg.interface.answer_timeout_s + 1.0)
-        if reply:
-            reply({**result, **(extra or {})} if result else {"ok": False, "error": "the control loop did not answer"})
-
-    def _reload(self, by: str) -> None:
-        try:
-            fresh = load_config(list(self.cfg.paths) or self.cfg.path)
-        except ConfigError as exc:
-            self.event("error", f"reload refused, parameters unchanged: {exc}")
-            return
-        needs = [name for name in RESTART_NEEDED if getattr(fresh, name) != getattr(self.cfg, name)]
-        if needs:
-            self.event("warning", f"reload: {', '.join(needs)} changed; those need a restart")
-        self.envelope = fresh.safety
+    def reload_roles(self) -> None:
         if self.zenoh is not None and self.cfg.remote.enabled:
             self.event(*self.zenoh.reload_roles())
-        live = LiveParams.from_config(fresh, mode=self.params.mode)
-
-        def done(body: dict[str, Any]) -> None:
-            if body.get("ok"):
-                self.event(
-                    "info", f"parameters reloaded from {self.cfg.path} ({by}): {body.get('changed') or 'no change'}"
-                )
-
-        self._apply(live, f"{by} (reload)", done)
 
 
 def keep_off_loop_cpus(share: bool = False) -> None:
