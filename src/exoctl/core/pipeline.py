@@ -77,8 +77,10 @@ class ControlPipeline:
         self.gait = gait
         self.observer = observer
         self.watchers = tuple(watchers)
+        self._observers = (observer, *self.watchers)  # fed alike; built once, not per measurement
         self.admittance = admittance
         self.controller = controller
+        self._uses_gains = isinstance(controller, (Asmc, Smc))  # the offline PD baseline takes no flags
         # friction feed-forward; None when off, so the cycle pays nothing for it
         self.friction = friction if friction is not None and friction.active else None
         self.walk_mode = "active"
@@ -154,7 +156,7 @@ class ControlPipeline:
         missed = max(0, int(round(dt / self.period_s)) - 1)
         if not self._observer_ready:
             t_meas, q0, dq0 = measurements[-1][:3] if measurements else (t_s, q, dq)
-            for o in (obs, *self.watchers):
+            for o in self._observers:
                 o.reset(q0, dq0)
             self._observer_ready = True
             self._obs_t_s = t_meas
@@ -182,10 +184,10 @@ class ControlPipeline:
         ctl = self.controller
         if not self.walking:
             tau: Pair = (0.0, 0.0)
-        elif isinstance(ctl, ComputedTorquePd):  # the offline baseline: it uses no estimate
+        elif self._uses_gains:
+            tau = ctl.torque(q_r, q, dq, est, dt, acting, gain_scale)  # type: ignore[call-arg]
+        else:  # the offline baseline: it uses no estimate
             tau = ctl.torque(q_r, q, dq, est, dt)
-        else:
-            tau = ctl.torque(q_r, q, dq, est, dt, acting, gain_scale)
         if self.walking and self.friction is not None:
             tau = self.friction.fed_forward(tau, dq)
         if isinstance(ctl, Asmc):
@@ -205,15 +207,18 @@ class ControlPipeline:
         obs_missed = int(round(obs_dt / self.period_s)) - 1
         if self._reseat_pending or obs_missed >= self.RESEAT_AFTER_MISSED:
             self._reseat_pending = False
-            for o in (obs, *self.watchers):
+            for o in self._observers:
                 o.reseat(q, dq)
             self.reseats += 1
             self.observer_since_s = t_meas
         else:
             if self.friction is not None:
                 tau_applied_nm = self.friction.taken_out(tau_applied_nm, dq)
-            for o in (obs, *self.watchers):
-                o.update(q, dq, tau_applied_nm, obs_dt, self.period_s)
+            if self.watchers:
+                for o in self._observers:
+                    o.update(q, dq, tau_applied_nm, obs_dt, self.period_s)
+            else:
+                obs.update(q, dq, tau_applied_nm, obs_dt, self.period_s)
         self._obs_t_s = t_meas
 
     def coast(self) -> None:
