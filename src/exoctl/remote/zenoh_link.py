@@ -242,20 +242,14 @@ class Client:
             )
             for reply in replies:
                 sample = reply.ok
-                if sample is None:
-                    if self.trusted is None:  # the TLS link is the daemon's own
-                        err = reply.err
-                        return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
+                if sample is None and self.trusted is None:  # the TLS link is the daemon's own
+                    err = reply.err
+                    return {"ok": False, "error": err.payload.to_string() if err else "error reply"}
+                body = self._daemons(sample, nonce, asked, sent)
+                if body is None:
                     foreign += 1
                     self.foreign_replies += 1
                     continue
-                body = sample.payload.to_bytes()
-                if self.trusted is not None:
-                    att = sample.attachment
-                    if att is None or not self.trusted.verify(att.to_bytes(), nonce, asked, sent, body):
-                        foreign += 1
-                        self.foreign_replies += 1
-                        continue
                 try:
                     answer = json.loads(body)
                 except ValueError:
@@ -271,6 +265,16 @@ class Client:
                 "error": f"NOT confirmed by the daemon: {foreign} answer(s) came from others, ignored ({why})",
             }
         return None
+
+    def _daemons(self, sample: Any, nonce: bytes, asked: str, sent: bytes) -> bytes | None:
+        """The reply's payload if it is the daemon's own (signed over this query), else None."""
+        if sample is None:
+            return None
+        body = sample.payload.to_bytes()
+        if self.trusted is None:
+            return body
+        att = sample.attachment
+        return body if att is not None and self.trusted.verify(att.to_bytes(), nonce, asked, sent, body) else None
 
     def status(self) -> dict[str, Any] | None:
         return self.query(self.k["status"])

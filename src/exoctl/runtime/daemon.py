@@ -160,8 +160,7 @@ class LoopProcess:
         if code is not None:
             return code
         self.loop.run(self._cycle, idle=self.motors.wait_and_take)
-        self._deactivate()
-        self._cleanup()
+        self._cleanup(self._deactivate())
         return self.exit_code
 
     def _configure(self) -> list[str]:
@@ -375,18 +374,18 @@ class LoopProcess:
             self.iface.end(lambda: Bye(summary if summary is not None else self.summary(), self.core.state()))
 
     # -- shutdown ------------------------------------------------------------------------------
-    def _deactivate(self) -> None:
-        """The motors released (zero torque, out of motor mode), the record closed."""
+    def _deactivate(self) -> dict[str, Any]:
+        """The motors released (zero torque, out of motor mode), the record closed; the summary."""
         if self.motors is not None:
             self.motors.release()
-        self._summary = summary = self.summary()
+        summary = self.summary()
         self._event("info", f"stopped after {summary['cycles']} cycles; overruns {summary['overruns']}")
         self._end_interface(summary)
+        return summary
 
-    def _cleanup(self) -> None:
+    def _cleanup(self, summary: dict[str, Any]) -> None:
         """The bus closed, the statistics written and said."""
         self._close_bus()
-        summary = self._summary
         lat, work = summary["lateness_us"], summary["work_us"]
         if self.args.stats:
             Path(self.args.stats).write_text(json.dumps(summary, indent=2) + "\n")
