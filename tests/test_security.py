@@ -92,6 +92,23 @@ def test_only_the_daemons_key_checks_and_only_from_a_folder_none_else_may_write(
         key.publish(run, "leg1")
 
 
+def test_a_key_file_planted_as_a_link_is_not_trusted_and_publishing_replaces_the_link(tmp_path: Path) -> None:
+    run, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
+    run.mkdir(mode=0o755)
+    elsewhere.mkdir()
+    impostor, daemon = DaemonKey(), DaemonKey()
+    (elsewhere / "k.pub").write_text(impostor.public_bytes.hex() + "\n")
+    (run / "leg1.pub").symlink_to(elsewhere / "k.pub")
+    nonce = os.urandom(16)
+    forged = impostor.sign(nonce, "exo/leg1/cmd/estop", b"{}", b'{"ok": true}')
+    assert not TrustedKey(run, "leg1").verify(forged, nonce, "exo/leg1/cmd/estop", b"{}", b'{"ok": true}')
+    daemon.publish(run, "leg1")  # the link is replaced, never written through
+    assert not (run / "leg1.pub").is_symlink()
+    assert (elsewhere / "k.pub").read_text().strip() == impostor.public_bytes.hex()
+    signed = daemon.sign(nonce, "exo/leg1/cmd/estop", b"{}", b'{"ok": true}')
+    assert TrustedKey(run, "leg1").verify(signed, nonce, "exo/leg1/cmd/estop", b"{}", b'{"ok": true}')
+
+
 def test_revocation_is_by_serial_and_a_name_is_never_silently_reused(tmp_path: Path) -> None:
     """Row 3: a stolen, revoked certificate of anna stays revoked when anna is issued anew."""
     d = tmp_path / "certs"
