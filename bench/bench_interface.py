@@ -70,7 +70,7 @@ def run_once(n_rows: int, tmp: Path) -> dict:
                 region.buf[off : off + ROW_STRUCT.size] = raw[k % len(raw)]
                 ring.commit(off)
             while ring.backlog > 0:
-                if not iface._pump_rows(512):
+                if not iface.pump.pump(512):
                     time.sleep(0.0005)  # the writer's queue is full: it drains
             written += chunk
         mcap = iface.mcap

@@ -293,7 +293,7 @@ def test_a_driver_dropping_out_of_motor_mode_while_walking_faults_within_20_cycl
     assert 0 < first - drop <= 20, first - drop
     k_hat = rig.trace.array("k_hat")[:, 1]
     assert abs(k_hat[first] - k_hat[drop]) < 0.01  # no wind-up while the torque did not act
-    assert not rig.core.ready[1] and rig.core.ready[0]
+    assert not rig.core.motor_mode[1] and rig.core.motor_mode[0]
     # active or passive with a motor that applies no torque: under 20 ms
     assert (first - drop) * rig.period_s <= 0.020
 

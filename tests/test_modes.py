@@ -78,7 +78,7 @@ def test_start_walks_in_the_parameters_mode_or_the_one_asked() -> None:
     "facts, reason",
     [
         (
-            {"not_ready": "knee motor 2 is not in motor mode: run exoctl reset"},
+            {"out_of_motor_mode": "knee motor 2 is not in motor mode: run exoctl reset"},
             "knee motor 2 is not in motor mode: run exoctl reset",
         ),
         ({"start_blocker": "knee at 1.62 rad, outside [-0.45, 1.50] rad"}, "cannot start: knee at 1.62 rad"),
@@ -130,9 +130,9 @@ def test_a_reset_whose_drivers_never_answer_is_refused_after_its_window() -> Non
 def test_reset_in_idle_enters_motor_mode_for_a_driver_that_restarted() -> None:
     m = Driver()
     r = m.req("reset")
-    m.cycle(r, not_ready="knee motor 2 is not in motor mode: run exoctl reset")
+    m.cycle(r, out_of_motor_mode="knee motor 2 is not in motor mode: run exoctl reset")
     assert Action.ENTER_MOTOR_MODE in m.actions
-    m.cycle(motors_entered=True, not_ready=None)
+    m.cycle(motors_entered=True, out_of_motor_mode=None)
     assert m.answers[r.id] == {"ok": True, "mode": "idle", "note": "motor mode entered"}
     r = m.req("reset")
     m.cycle(r)

@@ -92,7 +92,7 @@ def format_status(st: dict[str, Any]) -> str:
             f"q̇ {(m.get('velocity_radps') or 0.0):+.2f} rad/s, τ {(m.get('torque_nm') or 0.0):+.2f} N·m, "
             f"{m.get('temperature_c')} °C, error {m.get('error')}, "
             f"reply {'—' if age is None else f'{age:.1f} ms'} ago"
-            + ("" if m.get("motor_mode", True) else f"; NOT in motor mode ({m.get('not_ready')})")
+            + ("" if m.get("motor_mode", True) else f"; NOT in motor mode ({m.get('out_of_motor_mode')})")
         )
     for f in st.get("faults", [])[-5:]:
         lines.append(f"  fault at {f.get('t_s', 0):.2f} s: {f.get('cause')}")

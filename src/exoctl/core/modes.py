@@ -128,7 +128,7 @@ class Facts:
     estimate_nm: Pair = (0.0, 0.0)
     estimate_valid: bool = False
     walk_mode: Mode = Mode.ACTIVE  # what a start without a mode walks in
-    not_ready: str | None = None  # why the drivers cannot walk now (refuses a start)
+    out_of_motor_mode: str | None = None  # why the drivers cannot walk now (refuses a start)
     start_blocker: str | None = None  # why the leg cannot start from where it is
     reset_blocker: str | None = None  # why a reset cannot succeed now (a motor still silent)
     motors_entered: bool = False  # every motor answered since the last ENTER_MOTOR_MODE
@@ -266,8 +266,8 @@ class ModeMachine:
             return self._answer(req, False, error=f"already {self.mode.value}")
         if self._reset is not None:
             return self._answer(req, False, error="a reset is under way")
-        if facts.not_ready:
-            return self._answer(req, False, error=facts.not_ready)
+        if facts.out_of_motor_mode:
+            return self._answer(req, False, error=facts.out_of_motor_mode)
         if facts.start_blocker:
             return self._answer(req, False, error=f"cannot start: {facts.start_blocker}")
         walk = Mode(req.payload) if req.payload else facts.walk_mode
@@ -302,7 +302,7 @@ class ModeMachine:
             return self._answer(req, False, error="a reset is under way")
         if self.mode in TORQUE_MODES:
             return self._answer(req, True, note="nothing to reset")
-        if self.mode not in LATCHED and not facts.not_ready:
+        if self.mode not in LATCHED and not facts.out_of_motor_mode:
             return self._answer(req, True, note="nothing to reset")
         if facts.reset_blocker:
             return self._answer(req, False, error=f"cannot reset: {facts.reset_blocker}")
@@ -445,7 +445,7 @@ class ModeMachine:
             return self._answer(p.request, True, note="motor mode entered")
         if facts.t_s >= p.deadline_s:
             self._reset = None
-            why = facts.reset_blocker or facts.not_ready or "a motor did not answer the enter-motor-mode frame"
+            why = facts.reset_blocker or facts.out_of_motor_mode or "a motor did not answer the enter-motor-mode frame"
             self._answer(p.request, False, error=f"cannot reset: {why}")
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -476,6 +476,6 @@ class ModeMachine:
             )
         if s is not None and s.phase == StopPhase.RELEASE:
             return f"releasing: {s.why}"
-        if self.mode == Mode.IDLE and facts.not_ready:
-            return f"not ready: {facts.not_ready}"
+        if self.mode == Mode.IDLE and facts.out_of_motor_mode:
+            return f"out of motor mode: {facts.out_of_motor_mode}"
         return ""

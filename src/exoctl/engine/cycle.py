@@ -44,7 +44,7 @@ from exoctl.engine.safety import LimpDetector, SafetySupervisor
 from exoctl.wire.motors import JointFeedback, Measurement
 from exoctl.wire.protocol import DriverError
 
-READY, NOT_READY = 1, 0
+IN_MOTOR_MODE, OUT_OF_MOTOR_MODE = 1, 0
 STALE_PERIODS = 2.5  # a reply older than this (and none this cycle): stale
 MAX_CATCH_UP = 3  # periods the control time may advance in one cycle
 ENCODER_MARGIN_RAD = 0.05
@@ -92,7 +92,7 @@ class Output:
     enter: bool = False  # send enter-motor-mode frames instead of commands
     tau_nm: Pair = (0.0, 0.0)  # t_ff per joint
     kd_nms: Pair = (0.0, 0.0)  # the drivers' damping per joint
-    live: tuple[bool, bool] = (True, True)  # False: a zero frame to this joint's driver (not ready)
+    live: tuple[bool, bool] = (True, True)  # False: a zero frame to this joint's driver (out of motor mode)
     mode: Mode = Mode.IDLE
     result: StepResult | None = None
     q: Pair = (0.0, 0.0)
@@ -104,7 +104,7 @@ class Output:
     t_ctrl_s: float = 0.0
     estimate_valid: bool = False
     acting: tuple[bool, bool] = (False, False)
-    ready: tuple[int, int] = (READY, READY)
+    motor_mode: tuple[int, int] = (IN_MOTOR_MODE, IN_MOTOR_MODE)
     decision: Decision = field(default_factory=Decision)
     params_changed: bool = False
     models_ns: int = 0
@@ -155,8 +155,8 @@ class ControlCore:
         self.pipeline.set_walk_mode(self.params.mode)
         self.machine = ModeMachine(stop_rules(cfg))
         self.motor_ids = tuple(cfg.motor(j).id for j in JOINTS)
-        self.ready = [False, False]
-        self.not_ready_why = ["no handshake yet", "no handshake yet"]
+        self.motor_mode = [False, False]
+        self.out_of_motor_mode_why = ["no handshake yet", "no handshake yet"]
         self.stale_cycles = 0
         self.out = Output()
         self._sent = ((0.0, 0.0), (0.0, 0.0))  # (two cycles ago, last cycle) as the drivers decode them
@@ -175,15 +175,20 @@ class ControlCore:
         self._prev_wake_ns: int | None = None
         self._interval_peak_s = period_s
         self.gain_scale = 1.0
-        self._not_ready_text: str | None = self._not_ready()
+        self._out_of_motor_mode_text: str | None = self._out_of_motor_mode()
         self._c = _Cycle(STALE_PERIODS * period_s * 1e3)
+
+    @property
+    def sent_nm(self) -> tuple[float, float]:
+        """The torque of the last cycle's frames, as the drivers decode them (N·m)."""
+        return self._sent[1]
 
     # -- start-up ----------------------------------------------------------------------------
     def handshake_done(self) -> None:
         """Every driver answered the enter-motor-mode frames of the start-up handshake."""
-        self.ready = [True, True]
-        self.not_ready_why = ["", ""]
-        self._not_ready_text = None
+        self.motor_mode = [True, True]
+        self.out_of_motor_mode_why = ["", ""]
+        self._out_of_motor_mode_text = None
 
     # -- the cycle -----------------------------------------------------------------------------
     def update(
@@ -255,11 +260,11 @@ class ControlCore:
         m, facts = self.machine, self._facts
         facts.t_s = c.t_s
         facts.verdict = None
-        facts.not_ready = self._not_ready_text
+        facts.out_of_motor_mode = self._out_of_motor_mode_text
         if requests or m.reset_pending:  # what only a start or a reset needs
             facts.walk_mode = self._walk_mode
             facts.reset_blocker = self._reset_blocker(fb, silence_ms)
-            facts.motors_entered = self._enter_sent_ns is not None and self.ready[0] and self.ready[1]
+            facts.motors_entered = self._enter_sent_ns is not None and self.motor_mode[0] and self.motor_mode[1]
         self.out.params_changed = False
         for req in requests:
             if req.kind == "set":
@@ -301,7 +306,7 @@ class ControlCore:
                 limp = self.limp.verdict(j, self.motor_ids[j], last[j], f.torque_nm)
                 if limp is not None:
                     verdict = verdict or limp
-                    self._mark_not_ready(j, "applied no torque when commanded (limp)", d)
+                    self._mark_out_of_motor_mode(j, "applied no torque when commanded (limp)", d)
         return verdict
 
     def _validity(self, c: _Cycle, fb: Sequence[JointFeedback], ms: Sequence[Measurement]) -> None:
@@ -397,7 +402,7 @@ class ControlCore:
     ) -> Output:
         """The cycle's output: the command above, and what the row records of it."""
         out, m = self.out, self.machine
-        out.live = (self.ready[0], self.ready[1])
+        out.live = (self.motor_mode[0], self.motor_mode[1])
         out.mode = m.mode
         out.result = res
         out.q, out.dq = c.q, c.dq
@@ -408,7 +413,10 @@ class ControlCore:
         out.t_ctrl_s = c.t_ctrl
         out.estimate_valid = c.valid and m.mode in TORQUE_MODES
         out.acting = c.acting
-        out.ready = (READY if self.ready[0] else NOT_READY, READY if self.ready[1] else NOT_READY)
+        out.motor_mode = (
+            IN_MOTOR_MODE if self.motor_mode[0] else OUT_OF_MOTOR_MODE,
+            IN_MOTOR_MODE if self.motor_mode[1] else OUT_OF_MOTOR_MODE,
+        )
         out.decision = d
         return out
 
@@ -500,7 +508,7 @@ class ControlCore:
             prev = self._prev_pos[j]
             if f.fresh:
                 self._prev_pos[j] = (f.sampled_ns, f.position_rad, f.velocity_radps)
-            if self.ready[j]:
+            if self.motor_mode[j]:
                 why = None
                 if silence_ms[j] > timeout:
                     why = f"silent {silence_ms[j]:.0f} ms (it may have restarted)"
@@ -514,7 +522,7 @@ class ControlCore:
                         why = f"position jumped {step:.3f} rad in {dt_s * 1e3:.1f} ms (a restarted driver?)"
                         jump = Verdict(f"feedback jump: {JOINTS[j]} motor {self.motor_ids[j]} {why}", "feedback")
                 if why:
-                    self._mark_not_ready(j, why, d)
+                    self._mark_out_of_motor_mode(j, why, d)
             elif (
                 self._enter_sent_ns is not None
                 and f.fresh
@@ -522,27 +530,27 @@ class ControlCore:
                 and not f.error
                 and silence_ms[j] <= timeout
             ):
-                self.ready[j] = True
-                self.not_ready_why[j] = ""
-                self._not_ready_text = self._not_ready()
+                self.motor_mode[j] = True
+                self.out_of_motor_mode_why[j] = ""
+                self._out_of_motor_mode_text = self._out_of_motor_mode()
                 d.changed = True
         return jump
 
-    def _mark_not_ready(self, j: int, why: str, d: Decision) -> None:
-        if not self.ready[j]:
+    def _mark_out_of_motor_mode(self, j: int, why: str, d: Decision) -> None:
+        if not self.motor_mode[j]:
             return
-        self.ready[j] = False
-        self.not_ready_why[j] = why
-        self._not_ready_text = self._not_ready()
+        self.motor_mode[j] = False
+        self.out_of_motor_mode_why[j] = why
+        self._out_of_motor_mode_text = self._out_of_motor_mode()
         self._enter_sent_ns = None
         d.events.append(
             ("warning", f"{JOINTS[j]} motor {self.motor_ids[j]} {why}: taken as out of motor mode until `exoctl reset`")
         )
         d.changed = True
 
-    def _not_ready(self) -> str | None:
+    def _out_of_motor_mode(self) -> str | None:
         for j in (0, 1):
-            if not self.ready[j]:
+            if not self.motor_mode[j]:
                 return f"{JOINTS[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
         return None
 
@@ -580,7 +588,11 @@ class ControlCore:
             "note": m.note,
             "exiting": m.exiting,
             "drivers": {
-                JOINTS[j]: {"id": self.motor_ids[j], "motor_mode": self.ready[j], "why": self.not_ready_why[j]}
+                JOINTS[j]: {
+                    "id": self.motor_ids[j],
+                    "motor_mode": self.motor_mode[j],
+                    "why": self.out_of_motor_mode_why[j],
+                }
                 for j in (0, 1)
             },
             "params": self.params.as_dict(),

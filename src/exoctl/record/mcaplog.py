@@ -265,6 +265,12 @@ class McapLogger:
                     log.error("closing %s: %s", self._file.path, exc)
                 self._file = None
 
+    def __enter__(self) -> McapLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self, timeout_s: float = 10.0) -> None:
         """Write what is queued, then the summary; returns when the file is complete (or the
         writer wrote nothing for timeout_s)."""

@@ -35,6 +35,7 @@ import signal  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
+from contextlib import ExitStack  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any
@@ -45,9 +46,10 @@ from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
 from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
-from exoctl.record.records import PHASES, STOP_PHASES, pack_row  # noqa: E402
+from exoctl.record.records import PHASES  # noqa: E402
 from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, State, unpack  # noqa: E402
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
+from exoctl.runtime.recorder import CycleRecorder  # noqa: E402
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
 from exoctl.runtime.supervisor import InterfaceSupervisor  # noqa: E402
@@ -73,6 +75,7 @@ class LoopProcess:
         # set by setup(), before any cycle; None until then (the shutdown paths check)
         self.link: CanLink = None  # type: ignore[assignment]
         self.motors: MotorClient = None  # type: ignore[assignment]
+        self.recorder: CycleRecorder = None  # type: ignore[assignment]
         self.exit_code = 0
         self.region: Region = None  # type: ignore[assignment]
         self.iface: InterfaceSupervisor = None  # type: ignore[assignment]
@@ -89,20 +92,21 @@ class LoopProcess:
         self._t_wall0 = time.monotonic()
 
     # -- life cycle -------------------------------------------------------------------------
-    def open_bus(self) -> None:
-        """Bus and handshake; raises BusError / HandshakeError / OSError."""
+    def open_bus(self, ends: ExitStack) -> None:
+        """Bus and handshake (the bus closed with `ends`); raises BusError / HandshakeError / OSError."""
         settings = resolve(self.cfg.bus)
         log.info("exoctld %s: bus %s (%s)", __version__, settings.describe(), settings.reason)
-        self.link = open_bus(settings, tag="exoctld")
+        self.link = ends.enter_context(open_bus(settings, tag="exoctld"))
         self.motors = MotorClient(self.link, self.cfg.motors, self.cfg.motor_limits)
         self.notifier.notify(f"STATUS=handshake with {self.motors.describe()}")
         self.motors.handshake(self.cfg.safety.start_timeout_s)
         self.core.handshake_done()
         log.info("motors answered: %s", self.motors.describe())
+        self.recorder = CycleRecorder(self.rows, self.core, self.motors, self.loop, self.counters, self._phase_hists)
 
-    def share(self) -> None:
-        """The shared memory, its counters, histograms and rings."""
-        self.region = r = Region.create(shared_layout(self.cfg))
+    def share(self, ends: ExitStack) -> None:
+        """The shared memory (closed with `ends`), its counters, histograms and rings."""
+        self.region = r = ends.enter_context(Region.create(shared_layout(self.cfg)))
         r.header[H["loop_pid"]] = os.getpid()
         self.counters = Counters(COUNTERS, r.counters())
         hists = [Histogram(*r.histogram_buffers(i)) for i in range(len(HISTOGRAMS))]
@@ -141,31 +145,33 @@ class LoopProcess:
         return [Hello(self.hello()), State(self.core.state(), self.core.params)]
 
     def run(self) -> int:
-        """configure → activate → run → deactivate → clean up (ros2_control's names)."""
-        warnings = self._configure()
-        if self.iface_wanted:
-            # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
-            # takes seconds on a small or loaded computer, and once the loop runs it gets
-            # only what the loop leaves of the CPU.
-            self.iface.spawn()
-            self.iface.wait_up(lambda: self.shutdown_by is not None)
-            if self.iface.refused_to_start:  # its one line is on stderr already
-                log.error("the interface process could not open the command channel: not starting")
-                self.notifier.notify("STATUS=no command channel")
-                return EXIT_USAGE
-        if self.shutdown_by:
-            self._end_interface()
-            return 0
-        code = self._activate(warnings)
-        if code is not None:
-            return code
-        self.loop.run(self._cycle, idle=self.motors.wait_and_take)
-        self._cleanup(self._deactivate())
+        """configure → activate → run → deactivate → clean up (ros2_control's names); what
+        was opened (the shared memory, the interface, the bus) is closed on every way out."""
+        with ExitStack() as ends:
+            warnings = self._configure(ends)
+            ends.callback(self._end_interface)  # the record closed, whatever ends the session
+            if self.iface_wanted:
+                # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
+                # takes seconds on a small or loaded computer, and once the loop runs it gets
+                # only what the loop leaves of the CPU.
+                self.iface.spawn()
+                self.iface.wait_up(lambda: self.shutdown_by is not None)
+                if self.iface.refused_to_start:  # its one line is on stderr already
+                    log.error("the interface process could not open the command channel: not starting")
+                    self.notifier.notify("STATUS=no command channel")
+                    return EXIT_USAGE
+            if self.shutdown_by:
+                return 0
+            code = self._activate(warnings, ends)
+            if code is not None:
+                return code
+            self.loop.run(self._cycle, idle=self.motors.wait_and_take)
+            self._cleanup(self._deactivate())
         return self.exit_code
 
-    def _configure(self) -> list[str]:
+    def _configure(self, ends: ExitStack) -> list[str]:
         """The shared memory, the interface's supervisor, real-time scheduling (its warnings)."""
-        self.share()
+        self.share(ends)
         self.realtime, warnings = apply_realtime(
             self.cfg.loop.sched_fifo, self.cfg.loop.priority, self.cfg.loop.cpu_affinity, self.cfg.loop.mlockall
         )
@@ -181,22 +187,16 @@ class LoopProcess:
         )
         return warnings
 
-    def _activate(self, warnings: list[str]) -> int | None:
+    def _activate(self, warnings: list[str], ends: ExitStack) -> int | None:
         """The bus and the motors' handshake, the interface told, fresh feedback, READY=1; an
         exit code if the motors cannot be had."""
         try:
-            self.open_bus()
+            self.open_bus(ends)
         except HandshakeError as exc:
             log.error("%s", exc)
             self.notifier.notify(f"STATUS=no motors: {exc}")
             self._event("error", f"no motors: {exc}")
-            self._end_interface()
-            self._close_bus()
             return 1
-        except (BusError, OSError):
-            self._end_interface()
-            self._close_bus()
-            raise
         self.iface.greet_on_spawn = True  # a restarted interface is greeted at once from now on
         if self.iface.proc is not None:
             self.iface.greet()
@@ -224,7 +224,7 @@ class LoopProcess:
         requests = self._requests(t_s)
         out = run_cycle(self.core, self.motors, t_s, now, requests, self.counters.consecutive_overruns)
         t0 = time.perf_counter_ns()
-        self._record(k, t_s, out)
+        self.recorder.record(t_s, out, self._handoff_ns, fill_histograms=self.iface.proc is None)
         d = out.decision
         for level, message in d.events:
             self._event(level, message)
@@ -263,69 +263,6 @@ class LoopProcess:
             self.notifier.notify("STOPPING=1", f"STATUS=stopping (--duration {self.args.duration:g} s)")
             reqs.append(Request(RequestKind.SHUTDOWN, by=f"--duration {self.args.duration:g} s reached"))
         return reqs
-
-    def _record(self, k: int, t_s: float, out: Output) -> None:
-        rows = self.rows
-        off = rows.reserve()
-        if off < 0:
-            return  # counted by the ring: the interface is behind or gone
-        res = out.result
-        assert res is not None
-        m = self.motors
-        fb0, fb1 = m.ordered[0].feedback, m.ordered[1].feedback
-        sent = self.core._sent[1]
-        loop = self.loop
-        phases = (
-            m.recv_ns * 1e-3,
-            m.decode_ns * 1e-3,
-            out.models_ns * 1e-3,
-            out.safety_ns * 1e-3,
-            m.encode_ns * 1e-3,
-            m.send_ns * 1e-3,
-            self._handoff_ns * 1e-3,
-        )
-        if self.iface.proc is None:  # else the interface builds these histograms from the rows
-            for hist, value in zip(self._phase_hists, phases):
-                hist.add(value)
-        phase = self.core.machine.stop_phase
-        pack_row(
-            rows.buf,
-            off,
-            seq=self.counters.cycles,
-            t_s=t_s,
-            stamp_ns=time.time_ns(),
-            mode=out.mode.code,
-            stop_phase=STOP_PHASES.index(phase) if phase else 0,
-            q_d_rad=res.q_d,
-            dq_d_radps=res.q_d[2:4],
-            q_r_rad=res.q_r,
-            dq_r_radps=res.q_r[2:4],
-            q_rad=out.q,
-            dq_radps=out.dq,
-            tau_cmd_nm=res.tau_nm,
-            tau_sent_nm=sent,
-            kd_sent_nms=out.kd_nms,
-            tau_acted_nm=out.acted_nm,
-            tau_ext_hat_nm=res.tau_ext_nm,
-            estimate_valid=out.estimate_valid,
-            k_hat_nm=res.k_hat_nm,
-            s2=res.s2,
-            feedback_age_ms=out.ages_ms,
-            silence_ms=out.silence_ms,
-            stale=out.stale,
-            t_ctrl_s=out.t_ctrl_s,
-            acting=out.acting,
-            motor_mode=out.ready,
-            temperature_c=(
-                fb0.temperature_c if fb0.temperature_c is not None else -1,
-                fb1.temperature_c if fb1.temperature_c is not None else -1,
-            ),
-            driver_error=(fb0.error & 0xFF, fb1.error & 0xFF),
-            lateness_us=loop.last_lateness_us,
-            work_us=loop.last_work_us,
-            phase_us=phases,
-        )
-        rows.commit(off)
 
     def _housekeeping(self, t_s: float, now_ns: int, out: Output) -> None:
         r = self.region
@@ -375,17 +312,16 @@ class LoopProcess:
 
     # -- shutdown ------------------------------------------------------------------------------
     def _deactivate(self) -> dict[str, Any]:
-        """The motors released (zero torque, out of motor mode), the record closed; the summary."""
+        """The motors out of motor mode (a zero-torque frame first), the record closed; the summary."""
         if self.motors is not None:
-            self.motors.release()
+            self.motors.leave_motor_mode()
         summary = self.summary()
         self._event("info", f"stopped after {summary['cycles']} cycles; overruns {summary['overruns']}")
         self._end_interface(summary)
         return summary
 
     def _cleanup(self, summary: dict[str, Any]) -> None:
-        """The bus closed, the statistics written and said."""
-        self._close_bus()
+        """The statistics written and said (the bus and the shared memory close after)."""
         lat, work = summary["lateness_us"], summary["work_us"]
         if self.args.stats:
             Path(self.args.stats).write_text(json.dumps(summary, indent=2) + "\n")
@@ -422,11 +358,6 @@ class LoopProcess:
             }
         )
         return out
-
-    def _close_bus(self) -> None:
-        if self.link is not None:
-            self.link.close()
-            self.link = None  # type: ignore[assignment]
 
 
 def check_ways_in(cfg: ExoConfig) -> None:

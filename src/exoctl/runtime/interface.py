@@ -3,12 +3,13 @@
 Started by the loop process (`python -m exoctl.runtime.interface --fd N ...`) on the shared
 memory of ipc.py, it:
   - reads the cycle rows and turns them into exoctl.Cycle JSON for Zenoh (decimated)
-    and the MCAP record (every cycle);
+    and the MCAP record (every cycle): rowpump.py;
   - logs the loop's events (stderr, MCAP, Zenoh) and keeps its state;
   - serves the Zenoh queryables: status (from a snapshot rebuilt a few times a second
     and on every change, never per query), params (get; set: checked here, one at a
-    time, and applied by the loop all or nothing), commands; each client is bounded
-    (queries per second, then a "busy" answer), and so is what waits for the loop;
+    time, and applied by the loop all or nothing: setter.py), commands; each client is
+    bounded (queries per second, then a "busy" answer), and so is what waits for the
+    loop (gate.py);
   - on SIGHUP (or the loop's "reload"), reads the config files and hands the loop the
     new live parameters.
 It ends when the loop says so (its MCAP then complete), or when the loop process is
@@ -26,6 +27,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -41,34 +43,25 @@ from exoctl.record.records import (
     LOG_SCHEMA,
     PARAMS_SCHEMA,
     PHASES,
-    ROW_INDEX,
-    ROW_STRUCT,
     STATUS_SCHEMA,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
     TOPIC_JOINTS,
     TOPIC_PARAMS,
     TOPIC_STATUS,
-    cycle_json,
-    joint_states_json,
     log_record,
-    row_tuple_to_dict,
 )
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
 from exoctl.runtime.gate import Pending, RequestGate
 from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, unpack
 from exoctl.runtime.loop import Counters, Histogram
+from exoctl.runtime.rowpump import RowPump
 from exoctl.runtime.setter import ParamSetter
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 
 log = logging.getLogger("exoctld")
 # The pump's sleep when the rings are empty: rows wait in shared memory, so it only delays answers.
 POLL_S = 0.005
-# Rows go to the MCAP writer in batches at most this old (a wake-up per record is dear); a kill loses as much.
-HANDOVER_S = 0.05
-HANDOVER_RECORDS = 512  # or this many (two per row)
-# How long one pass records before it reads the loop's messages (answers, state, events).
-PUMP_SLICE_NS = 20_000_000
 CHANNELS = {
     TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", CYCLE_SCHEMA),
     TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
@@ -92,7 +85,6 @@ class Interface:
         self.header = region.header
         self.counters = Counters(COUNTERS, region.counters())
         self.hist = {name: Histogram(*region.histogram_buffers(i)) for i, name in enumerate(HISTOGRAMS)}
-        self._phase_hists = [self.hist[f"{p}_us"] for p in PHASES]  # filled here, from the rows
         self.rows = region.rows()
         self.out = region.out_ring()
         self.inbox = region.in_ring()
@@ -100,11 +92,6 @@ class Interface:
         self.hello: dict[str, Any] = {}
         self.state: dict[str, Any] = {}
         self.params: LiveParams = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
-        self._row: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
-        self._records: list[tuple[str, int, bytes]] = []  # encoded, for the writer's next batch
-        self._handed_at = 0.0
-        self._row_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
-        self._last_estimate: tuple[float, list[float]] = (-1e9, [0.0, 0.0])  # (when seen, the last valid one)
         self.gate = RequestGate(cfg.interface, self.inbox, self.generation)
         self._status_json = b"{}"
         self._status_dirty = True
@@ -114,6 +101,7 @@ class Interface:
         self.key = DaemonKey()
         self.mcap: McapLogger | None = None
         self.zenoh = None
+        self._closing = ExitStack()  # the Zenoh session and the record, closed by finish()
         if not args.no_zenoh:  # before the record: a daemon without its command channel does not start
             from exoctl.runtime.zenoh_front import DaemonZenoh
 
@@ -122,7 +110,11 @@ class Interface:
                 self.zenoh = DaemonZenoh(self, cfg)
             except Exception as exc:
                 raise CommandChannelError(f"zenoh: {exc}") from None
-        self.mcap = self._open_mcap() if not args.no_mcap else None
+            self._closing.callback(self.zenoh.close)
+        if not args.no_mcap:
+            self.mcap = self._closing.enter_context(self._open_mcap())
+        phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
+        self.pump = RowPump(cfg.telemetry, self.rows, self.header, self.counters, phase_hists, self.mcap, self.zenoh)
         self.setter = ParamSetter(cfg, self)
 
     def _open_mcap(self) -> McapLogger:
@@ -158,7 +150,7 @@ class Interface:
         next_parent_check = 0.0
         while not self._stop:
             answers: list[tuple[Pending, dict[str, Any]]] = []
-            busy = self._pump_rows(512) + self._pump_messages(256, answers)
+            busy = self.pump.pump(512) + self._pump_messages(256, answers)
             now = time.monotonic()
             if answers:  # the status a client asks for next already shows what it did
                 self._publish_status(now)
@@ -179,92 +171,6 @@ class Interface:
                 time.sleep(POLL_S)
         self.finish()
         return 0
-
-    def _pump_rows(self, n: int) -> int:
-        """Record (and publish) up to n rows, for at most PUMP_SLICE_NS: then the messages' turn
-        (answers, state), so that a starved interface catching up still answers its clients."""
-        if self.rows.backlog <= 0 and not self._records:
-            return 0  # nothing to do, and no clock read for it
-        mcap, z = self.mcap, self.zenoh
-        if mcap is not None and mcap.error is None:  # rows the writer has no room for wait in the ring
-            n = min(n, (mcap.room - len(self._records)) // 2)
-        decim = self.cfg.telemetry.decimation
-        live_ns = int(self.cfg.telemetry.live_within_ms * 1e6)
-        # A cycle this old is history: recorded in full, but a live feed that shows it now
-        # would show the past (an interface starved of CPU catches up faster without it).
-        stale_before_ns = time.time_ns() - live_ns if live_ns and z is not None else -1
-        unpack = ROW_STRUCT.unpack
-        seq_i, stamp_i, valid_i, tau_i = (ROW_INDEX[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
-        ph = ROW_INDEX["phase_us"]
-        phase_hists = tuple(enumerate(self._phase_hists, ph))
-        shed = done = 0
-        v: tuple[Any, ...] | None = None
-        header, beat = self.header, H["interface_heartbeat_ns"]
-        add = self._records.append
-        now_ns = time.monotonic_ns()
-        until_ns = now_ns + PUMP_SLICE_NS
-        while done < n:
-            # a clock read per 64 rows, not per row: where there is no vDSO each is a syscall
-            rows = self.rows.read(min(64, n - done))
-            if not rows:
-                break
-            estimate = None
-            for raw in rows:
-                v = unpack(raw)
-                for i, hist in phase_hists:
-                    hist.add(v[i])
-                payload = cycle_json(v)
-                stamp = v[stamp_i]
-                if mcap is not None:
-                    add((TOPIC_CYCLE, stamp, payload))
-                    add((TOPIC_JOINTS, stamp, joint_states_json(v)))
-                if z is not None and v[seq_i] % decim == 0:
-                    if stamp >= stale_before_ns:
-                        z.publish("telemetry", payload)
-                    else:
-                        shed += 1
-                if v[valid_i]:
-                    estimate = [v[tau_i], v[tau_i + 1]]
-            done += len(rows)
-            now_ns = time.monotonic_ns()
-            header[beat] = now_ns  # alive while it catches up
-            if estimate is not None:
-                self._last_estimate = (now_ns * 1e-9, estimate)
-            if now_ns >= until_ns:
-                break
-        if v is not None:
-            self._row = v
-        self._hand_over(now_ns * 1e-9)
-        if not done:
-            return 0
-        c = self.counters
-        c.iface_rows += done
-        if shed:
-            c.iface_shed += shed
-        if mcap is not None:
-            c.iface_mcap_written, c.iface_mcap_dropped = mcap.written, mcap.dropped
-        if z is not None:
-            c.iface_published, c.iface_publish_errors = z.published, z.publish_errors
-        return done
-
-    def _hand_over(self, now: float, force: bool = False) -> None:
-        """The encoded rows to the writer, in one batch, when it is big or old enough."""
-        recs = self._records
-        if recs and (force or len(recs) >= HANDOVER_RECORDS or now - self._handed_at >= HANDOVER_S):
-            if self.mcap is not None:
-                self.mcap.log_many(recs)
-            self._records = []
-            self._handed_at = now
-
-    @property
-    def row(self) -> dict[str, Any] | None:
-        """The latest cycle as its payload's dict (decoded when asked: status, not every row)."""
-        v = self._row
-        seen, d = self._row_dict
-        if v is not seen:
-            d = None if v is None else row_tuple_to_dict(v)
-            self._row_dict = (v, d)
-        return d
 
     def _pump_messages(self, n: int, answers: list[tuple[Pending, dict[str, Any]]] | None = None) -> int:
         done = 0
@@ -308,7 +214,7 @@ class Interface:
         """What the loop wrote is all recorded; the record gets its summary."""
         quiet = 0
         while quiet < 50:  # the last rows (a weakly ordered CPU may show them a moment later)
-            if self._pump_rows(100_000):
+            if self.pump.pump(100_000):
                 quiet = 0
                 continue
             if self.rows.backlog <= 0:
@@ -316,14 +222,11 @@ class Interface:
             writing = self.mcap is not None and self.mcap.room <= 2 and self.mcap.error is None
             quiet += not writing  # a writer still busy with the last rows is not quiet
             time.sleep(0.002)
-        self._hand_over(time.monotonic(), force=True)
+        self.pump.hand_over(time.monotonic(), force=True)
         self._pump_messages(100_000)
         self._publish_status(time.monotonic(), final=True)
         self.gate.fail_all("exoctld is shutting down")
-        if self.zenoh is not None:
-            self.zenoh.close()
-        if self.mcap is not None:
-            self.mcap.close()
+        self._closing.close()
 
     # -- events and status -----------------------------------------------------------------------
     def event(self, level: str, message: str, stamp_ns: int | None = None) -> None:
@@ -369,7 +272,7 @@ class Interface:
 
     def status(self, final: bool = False) -> dict[str, Any]:
         st = self.state
-        row = self.row or {}
+        row = self.pump.latest_dict or {}
         motors: dict[str, Any] = {}
         for j, (joint, m) in enumerate(self.hello.get("motors", {}).items()):
             drv = st.get("drivers", {}).get(joint, {})
@@ -383,11 +286,11 @@ class Interface:
                 "error": row.get("driver_error", [0, 0])[j],
                 "feedback_age_ms": row.get("feedback_age_ms", [None, None])[j],
                 "motor_mode": drv.get("motor_mode"),
-                "not_ready": drv.get("why") or None,
+                "out_of_motor_mode": drv.get("why") or None,
             }
         note = st.get("note", "")
         if st.get("stop_phase") == "hold":
-            seen, est = self._last_estimate
+            seen, est = self.pump.last_estimate
             note = (
                 f"holding: patient torque {max(abs(est[0]), abs(est[1])):.1f} N·m"
                 if time.monotonic() - seen < 0.5

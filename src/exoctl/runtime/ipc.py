@@ -186,11 +186,17 @@ class Region:
     def in_ring(self) -> ByteRing:
         return ByteRing(self.buf, self.layout.in_off, self.layout.in_bytes)
 
+    def __enter__(self) -> Region:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         """Release the views and the mapping (the fd stays the caller's)."""
-        self.header.release()
-        self.buf.release()
         try:
+            self.header.release()
+            self.buf.release()
             self.map.close()
         except BufferError:  # a view someone still holds: the mapping goes with the process
             pass
@@ -270,7 +276,8 @@ class ByteRing:
     def pending_bytes(self) -> int:
         return self._h[0] - self._h[1]
 
-    def release(self) -> None:
+    def close(self) -> None:
+        """Let go of the views into the region (before the region itself closes)."""
         self._h.release()
         self._data.release()
 
@@ -337,7 +344,8 @@ class RowRing:
     def backlog(self) -> int:
         return self._h[0] - self._h[1]
 
-    def release(self) -> None:
+    def close(self) -> None:
+        """Let go of the view into the region (before the region itself closes)."""
         self._h.release()
 
 

@@ -222,6 +222,12 @@ class CanLink:
     def fileno(self) -> int:
         return self.bus.fileno()
 
+    def __enter__(self) -> CanLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         try:
             self.bus.shutdown()

@@ -382,8 +382,8 @@ class MotorClient:
                 if ch.feedback.unanswered_since_ns is None:
                     ch.feedback.unanswered_since_ns = now
 
-    def release(self) -> None:
-        """The stop sequence: a zero-torque frame, then exit motor mode, on every motor."""
+    def leave_motor_mode(self) -> None:
+        """The end of a session: a zero-torque frame, then exit motor mode, on every motor."""
         for ch in self.ordered:
             self.link.send(ch.cfg.id, ch.encoder.zero)
         time.sleep(0.002)
