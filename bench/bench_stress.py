@@ -512,6 +512,9 @@ def run_demos(n: int, hog: bool, tmp: Path) -> list[dict[str, Any]]:
     return out
 
 
+TWO_KHZ = '[loop]\nperiod_us = 500\nspin_us = 50\n[bus]\ninterface = "udp_multicast"\nbitrate = 0\n'
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="walk per long run (default 60)")
@@ -538,13 +541,13 @@ def main() -> int:
         "runs": {},
     }
     T = args.seconds
+    local_env = dict(env, CAN_INTERFACE=env.get("CAN_INTERFACE", "udp_multicast"))  # both processes on one bus
     with tempfile.TemporaryDirectory(prefix="exoctl-stress-") as d:
         tmp = Path(d)
         plan = {
             "quiet": lambda: run_walk(tmp, "quiet", env, shared, T),
-            "2khz": lambda: run_walk(
-                tmp, "2khz", env, shared, T, "[loop]\nperiod_us = 500\nspin_us = 50\n", period_us=500
-            ),
+            # two motors at 2 kHz need 104 % of a 1 Mbit/s CAN bus: a host-local bus only (no bit rate)
+            "2khz": lambda: run_walk(tmp, "2khz", local_env, shared, T, TWO_KHZ, period_us=500),
             "hogs": lambda: run_walk(tmp, "hogs", env, shared, T, during=during_hogs(T)),
             "flood": lambda: run_walk(tmp, "flood", env, shared, 20.0, during=during_flood()),
             "subscribers": lambda: run_walk(tmp, "subscribers", env, shared, 40.0, during=during_subscribers()),

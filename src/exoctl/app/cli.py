@@ -96,6 +96,37 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_config_check(args: argparse.Namespace) -> int:
+    """The config as the daemon would load it (exit 2, one line, if it would refuse it), and each bus's load."""
+    from exoctl.config.legs import bus_loads, bus_name
+    from exoctl.wire.budget import MAX_LOAD
+    from exoctl.wire.selection import BusError, resolve_buses
+
+    args.config = (args.config or []) + (args.check_config or [])
+    cfg = _load(args)
+    legs = cfg.robot_legs()
+    print(f"{' + '.join(cfg.paths)}: ok")
+    hz = 1e6 / cfg.loop.period_us
+    named = f"{len(legs)} legs ({', '.join(leg.name for leg in legs)})" if len(legs) > 1 else "one leg"
+    print(f"robot {cfg.robot.name}: {named}, joints {', '.join(cfg.joint_names)}; loop {hz:g} Hz")
+    loads = {load.bus: load for load in bus_loads(legs, cfg.loop.period_us)}
+    for leg in legs:
+        name = bus_name(leg.bus)
+        load = loads.pop(name, None)
+        if load is not None:
+            print(f"  {load.describe()}")
+        elif not any(bus_name(other.bus) == name for other in legs[: legs.index(leg)]):
+            print(f"  bus {name}: {leg.bus.interface}, no bit rate (host-local): not budgeted")
+    print(f"  (each motor: a command and a reply per cycle, ~2 × 130 bits; limit {100 * MAX_LOAD:.0f} % of a bus)")
+    try:
+        opened = resolve_buses([leg.bus for leg in legs])
+    except BusError as exc:
+        raise ExoError(str(exc), EXIT_USAGE) from None
+    for leg, bus in zip(legs, opened):
+        print(f"  {leg.name or 'the leg'}: opens {bus.describe()} ({bus.reason})")
+    return EXIT_OK
+
+
 # -- operator commands (Zenoh) --------------------------------------------------------------
 def _client(args: argparse.Namespace):
     from exoctl.app.operator import connect
@@ -453,6 +484,11 @@ def _admin_commands(sub: Any) -> None:
     q.add_argument("dir", metavar="DIR")
     q.add_argument("--force", action="store_true", help="overwrite files already there")
     q.set_defaults(func=cmd_config_init)
+    q = csub.add_parser("check", help="validate a config as exoctld would, and print each bus's load")
+    q.add_argument(
+        "--config", dest="check_config", action="append", metavar="FILE", help="config file; repeat to layer"
+    )
+    q.set_defaults(func=cmd_config_check)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -23,6 +23,8 @@ SHIPPED_FILES = (
     "motorsim.toml",
     "shared-host.toml",
     "shared-host-motorsim.toml",
+    "bilateral.toml",
+    "bilateral-one-bus.toml",
     "zenoh.json5",
     "exo.dbc",
     "exoctld.service",
@@ -54,15 +56,37 @@ def merge_tables(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any
     return out
 
 
-def layer_files(paths: Iterable[str | os.PathLike[str]], reserved: tuple[str, ...] = ()) -> dict[str, Any]:
+def layer_files(
+    paths: Iterable[str | os.PathLike[str]],
+    reserved: tuple[str, ...] = (),
+    supersedes: tuple[tuple[str, str], ...] = (),
+    _within: tuple[Path, ...] = (),
+) -> dict[str, Any]:
     """The files read in order, each overriding the keys it sets; `reserved` keys
-    (filled in on load) may appear in none of them."""
+    (filled in on load) may appear in none of them. A file's `base = "FILE"` (relative to
+    it) is read first, under it: an overlay that names what it overlays. (new, old) in
+    `supersedes`: a file that sets `new` drops the `old` of the files under it, and may not
+    set both."""
     table: dict[str, Any] = {}
     for p in paths:
         layer = read_toml(p)
         for key in reserved:
             if key in layer:
                 raise ConfigError(f"{p}: {key}: unknown key")
+        if "base" in layer:
+            base = layer.pop("base")
+            if not isinstance(base, str) or not base:
+                raise ConfigError(f"{p}: base: expected a file name, got {base!r}")
+            base_path = Path(p).parent / base
+            here = Path(p).resolve()
+            if base_path.resolve() in (*_within, here):
+                raise ConfigError(f"{p}: base: {base} is based on {Path(p).name} again (a loop)")
+            table = merge_tables(table, layer_files([base_path], reserved, supersedes, (*_within, here)))
+        for new, old in supersedes:
+            if new in layer:
+                if old in layer:
+                    raise ConfigError(f"{p}: {old}: not beside {new} (each of the {new} has its own)")
+                table.pop(old, None)
         table = merge_tables(table, layer)
     return table
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from exoctl.config.files import find_config, layer_files, read_toml
+from exoctl.config.legs import Leg, LegConfig, bus_loads, check_buses
 from exoctl.core.admittance import AdmittanceParams
 from exoctl.core.control import AsmcParams, SmcParams
 from exoctl.core.friction import Friction
@@ -246,6 +247,7 @@ class ExoConfig:
     bus: BusConfig = spec(factory=BusConfig)
     motor_models: str = spec("motor_models.toml", doc="table of motor models (relative: to this file)")
     motors: tuple[MotorConfig, ...] = spec((MotorConfig("hip", 1), MotorConfig("knee", 2)))
+    legs: tuple[LegConfig, ...] = spec((), doc="two or more legs, each with its motors and bus (none: one leg)")
     safety: SafetyConfig = spec(factory=SafetyConfig)
     stop: StopConfig = spec(factory=StopConfig)
     interface: InterfaceConfig = spec(factory=InterfaceConfig)
@@ -259,6 +261,41 @@ class ExoConfig:
 
     def __post_init__(self) -> None:
         check_motors(self.motors)
+        names = [leg.name for leg in self.legs]
+        if len(self.legs) == 1:
+            raise ConfigError(
+                "legs: one [[legs]] entry; a one-leg robot uses [[motors]] and [bus] (its joints: hip, knee)"
+            )
+        if len(set(names)) != len(names):
+            raise ConfigError(f"legs: names must differ, got {names}")
+        for leg in self.legs:
+            if leg.params and leg.params not in self.model.sets:
+                have = ", ".join(sorted(self.model.sets))
+                raise ConfigError(f"legs ({leg.name}).params: no set named {leg.params!r} (have: {have})")
+        check_buses(self.robot_legs())
+
+    def robot_legs(self) -> tuple[Leg, ...]:
+        """The legs with every default filled in; the one-leg robot's single leg is named ""."""
+        s = self.safety
+        if not self.legs:
+            return (Leg("", self.motors, self.bus, self.model.params, 0.0, s.position_min_rad, s.position_max_rad),)
+        return tuple(
+            Leg(
+                leg.name,
+                leg.motors,
+                leg.bus or self.bus,
+                leg.params or self.model.params,
+                leg.phase_offset,
+                leg.position_min_rad or s.position_min_rad,
+                leg.position_max_rad or s.position_max_rad,
+            )
+            for leg in self.legs
+        )
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Every joint's name in every output, leg by leg (hip, knee on a one-leg robot)."""
+        return tuple(j for leg in self.robot_legs() for j in leg.joints)
 
     def motor(self, joint: str) -> MotorConfig:
         return next(m for m in self.motors if m.joint == joint)
@@ -301,13 +338,18 @@ def load_config(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]])
     against the first file's folder.
     """
     paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
-    table = layer_files(paths, reserved=("path", "paths", "motor_limits"))
+    table = layer_files(paths, reserved=("path", "paths", "motor_limits"), supersedes=(("legs", "motors"),))
     where = " + ".join(str(p) for p in paths)
     try:
         cfg = build(ExoConfig, table)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     cfg = replace(cfg, path=str(paths[0]))
+    for load in bus_loads(cfg.robot_legs(), cfg.loop.period_us):
+        if not load.fits:
+            raise ConfigError(f"{where}: {load.refusal()}")
+    for leg in cfg.legs:
+        motor_limits_for(leg.motors, cfg.resolve(cfg.motor_models), f"{where}: legs ({leg.name})")
     limits = motor_limits_for(cfg.motors, cfg.resolve(cfg.motor_models), where)
     for j, joint in enumerate(JOINTS):
         if cfg.safety.torque_max_nm[j] > limits[joint].t_max_nm:

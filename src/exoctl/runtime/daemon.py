@@ -413,6 +413,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"exoctld: {exc}", file=sys.stderr)
         return 2
+    legs = cfg.robot_legs()
+    if len(legs) > 1:
+        print(
+            f"exoctld: legs: {len(legs)} legs configured ({', '.join(leg.name for leg in legs)}); this exoctld "
+            "drives one leg (`exoctl config check` validates a bilateral config)",
+            file=sys.stderr,
+        )
+        return 2
     if cfg.telemetry.zenoh and not args.no_zenoh:
         try:
             check_ways_in(cfg)  # the certificates, the endpoints, the key's folder: before any motor moves

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from exoctl.core.spec import spec
+from exoctl.core.spec import ConfigError, spec
 
 INTERFACES = ("auto", "socketcan", "udp_multicast", "virtual")
 
@@ -28,6 +28,22 @@ class BusConfig:
     udp_group: str = spec("239.74.163.2", doc="IPv4 multicast group of the host-local bus")
     udp_port: int = spec(43113, lo=1024, hi=65535)
     hop_limit: int = spec(0, choices=(0,), doc="0 only: frames never leave the host")
+    bitrate: int = spec(
+        1_000_000,
+        lo=0,
+        hi=1_000_000,
+        doc="the bus's bit rate (classic CAN), for its load at the loop's rate (0: a host-local bus "
+        "with no bit rate, interface udp_multicast or virtual only)",
+    )
+
+    def __post_init__(self) -> None:
+        if self.bitrate == 0 and self.interface not in ("udp_multicast", "virtual"):
+            raise ConfigError(
+                f"bus.bitrate: 0 (no bit rate) is for udp_multicast or virtual only, not {self.interface}"
+            )
+        if 0 < self.bitrate < 10_000:
+            raise ConfigError(f"bus.bitrate: at least 10000 bit/s, got {self.bitrate}")
+
     kwargs: dict[str, Any] = spec(factory=dict, doc="extra python-can keyword arguments")
 
 
@@ -94,6 +110,24 @@ def resolve(cfg: BusConfig, environ: Mapping[str, str] | None = None) -> BusSett
     if interface == "socketcan":
         kwargs.setdefault("fd", False)
     return BusSettings(interface, channel, kwargs, reason)
+
+
+def resolve_buses(cfgs: list[BusConfig], environ: Mapping[str, str] | None = None) -> list[BusSettings]:
+    """Every bus of a robot: CAN_INTERFACE applies to each; CAN_CHANNEL and CAN_CONFIG name
+    one bus, so a robot with two or more refuses them (they would put both legs on one bus)."""
+    env = os.environ if environ is None else environ
+    distinct: list[BusConfig] = []
+    for c in cfgs:
+        if c not in distinct:  # BusConfig holds a dict: compared, not hashed
+            distinct.append(c)
+    if len(distinct) > 1:
+        for var in ("CAN_CHANNEL", "CAN_CONFIG"):
+            if env.get(var):
+                raise BusError(
+                    f"{var} names one bus and this robot has {len(distinct)}: unset it and give each leg its "
+                    "bus in [[legs]] (CAN_INTERFACE still applies to all)"
+                )
+    return [resolve(c, env) for c in cfgs]
 
 
 def _is_ipv4_multicast(text: str) -> bool:

@@ -1,0 +1,149 @@
+"""The robot's legs from config: the one-leg case unchanged, two legs on two buses or one,
+each bus's load at the loop's rate, and every config a bus cannot carry refused in one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from exoctl.config import files
+from exoctl.config.legs import bus_loads
+from exoctl.config.settings import load_config
+from exoctl.core.spec import ConfigError
+from exoctl.wire.budget import BusLoad
+from exoctl.wire.selection import BusConfig, BusError, resolve_buses
+
+SHIPPED = files.shipped_dir()
+LEG = """
+[[legs]]
+name = "{name}"
+{extra}
+[[legs.motors]]
+joint = "hip"
+id = {hip}
+[[legs.motors]]
+joint = "knee"
+id = {knee}
+"""
+
+
+def leg(name: str, hip: int, knee: int, extra: str = "") -> str:
+    return LEG.format(name=name, hip=hip, knee=knee, extra=extra)
+
+
+def overlay(tmp_path: Path, text: str, name: str = "over.toml") -> list[Path]:
+    p = tmp_path / name
+    p.write_text(text)
+    return [SHIPPED / "exo.toml", p]
+
+
+def test_a_one_leg_config_is_one_leg_named_hip_and_knee_at_52_percent_of_its_bus() -> None:
+    cfg = load_config(SHIPPED / "exo.toml")
+    (only,) = cfg.robot_legs()
+    assert only.name == "" and only.joints == ("hip", "knee") and cfg.joint_names == ("hip", "knee")
+    assert only.motors == cfg.motors and only.bus == cfg.bus
+    (load,) = bus_loads(cfg.robot_legs(), cfg.loop.period_us)
+    assert load.bus == "vcan0" and load.motors == 2 and load.load == pytest.approx(0.52)
+
+
+def test_the_shipped_bilateral_configs_load_with_four_joints_and_fit_their_buses() -> None:
+    two = load_config(SHIPPED / "bilateral.toml")
+    assert two.joint_names == ("left_hip", "left_knee", "right_hip", "right_knee")
+    assert [leg.phase_offset for leg in two.robot_legs()] == [0.0, 0.5]
+    assert two.asmc == load_config(SHIPPED / "exo.toml").asmc  # `base = "exo.toml"`: the tuned values kept
+    loads = bus_loads(two.robot_legs(), two.loop.period_us)
+    assert [(x.bus, x.motors, round(x.load, 2)) for x in loads] == [("vcan0", 2, 0.52), ("vcan1", 2, 0.52)]
+    one = load_config(SHIPPED / "bilateral-one-bus.toml")
+    (load,) = bus_loads(one.robot_legs(), one.loop.period_us)
+    assert (load.motors, load.period_us, round(load.load, 2), load.min_period_us) == (4, 2000, 0.52, 1300)
+
+
+def test_four_motors_on_one_bus_at_1_khz_are_refused_in_one_line_naming_the_bus_and_the_way_out(
+    tmp_path: Path,
+) -> None:
+    paths = [SHIPPED / "bilateral-one-bus.toml", tmp_path / "1k.toml"]
+    paths[1].write_text("[loop]\nperiod_us = 1000\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(paths)
+    text = str(exc.value)
+    assert "\n" not in text and "bus vcan0: 4 motors at 1000 Hz need 1040 kbit/s, 104 %" in text
+    assert "second bus" in text and "period_us to at least 1300" in text
+    # three motors at 1 kHz are 78 %: they fit (DESIGN.md: "at most 3 motors at 1 kHz with room")
+    assert BusLoad("can0", 3, 1000, 1_000_000).fits and not BusLoad("can0", 4, 1000, 1_000_000).fits
+    assert BusLoad("can0", 2, 1000, 500_000).load == pytest.approx(1.04)
+
+
+def test_a_bus_budget_applies_to_one_leg_too_and_a_host_local_bus_may_have_no_bit_rate(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="bus vcan0: 2 motors at 4000 Hz .* at least 650"):
+        load_config(overlay(tmp_path, "[loop]\nperiod_us = 250\nspin_us = 50\n"))
+    fast_local = '[loop]\nperiod_us = 250\nspin_us = 50\n[bus]\ninterface = "udp_multicast"\nbitrate = 0\n'
+    assert bus_loads(load_config(overlay(tmp_path, fast_local)).robot_legs(), 250) == []
+    with pytest.raises(ConfigError, match="bus.bitrate: 0 .* udp_multicast or virtual only, not auto"):
+        load_config(overlay(tmp_path, "[bus]\nbitrate = 0\n"))
+
+
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        (leg("left", 1, 2), "one \\[\\[legs\\]\\] entry"),
+        (leg("left", 1, 2) + leg("left", 3, 4), "names must differ"),
+        (leg("Left", 1, 2) + leg("right", 3, 4), "legs.name: lower-case"),
+        (leg("left", 1, 2) + leg("right", 2, 3), "motor ids on bus vcan0 must differ, got \\[1, 2, 2, 3\\]"),
+        (leg("left", 1, 2) + leg("right", 3, 4, 'params = "nope"'), "legs \\(right\\).params: no set named 'nope'"),
+        (
+            leg("left", 1, 2, '[legs.bus]\nchannel = "can0"') + leg("right", 1, 2, '[legs.bus]\nchannel = "can1"'),
+            "buses can0 and can1 would both be the host-local bus udp 239.74.163.2:43113",
+        ),
+        (
+            leg("left", 1, 2, "position_min_rad = [0.5, 0.0]\nposition_max_rad = [0.4, 1.0]") + leg("right", 3, 4),
+            "legs \\(left\\).position_min_rad\\[0\\]: must be below",
+        ),
+        ('[[motors]]\njoint = "hip"\nid = 1\n' + leg("left", 1, 2) + leg("right", 3, 4), "motors: not beside legs"),
+    ],
+)
+def test_a_broken_legs_config_is_refused_in_one_line(tmp_path: Path, text: str, error: str) -> None:
+    with pytest.raises(ConfigError, match=error) as exc:
+        load_config(overlay(tmp_path, text))
+    assert "\n" not in str(exc.value)
+
+
+def test_a_base_that_loops_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n')
+    with pytest.raises(ConfigError, match="a loop"):
+        load_config(tmp_path / "a.toml")
+
+
+def test_python_cans_one_bus_variables_are_refused_for_a_robot_with_two_buses() -> None:
+    a, b = BusConfig(channel="vcan0", udp_port=43113), BusConfig(channel="vcan1", udp_port=43114)
+    for env in ({"CAN_CHANNEL": "vcan0"}, {"CAN_CONFIG": '{"port": 45000}'}):
+        with pytest.raises(BusError, match="names one bus and this robot has 2"):
+            resolve_buses([a, b], env)
+    both = resolve_buses([a, b], {"CAN_INTERFACE": "udp_multicast"})
+    assert [s.kwargs["port"] for s in both] == [43113, 43114]  # CAN_INTERFACE applies to each, ports kept
+    (one,) = resolve_buses([a], {"CAN_CONFIG": '{"port": 45000}'})  # one bus: as before
+    assert one.kwargs["port"] == 45000
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_config_check_prints_each_bus_and_exoctld_refuses_an_over_budget_config_the_same_way(tmp_path: Path) -> None:
+    ok = run("exoctl.app.cli", "config", "check", "--config", str(SHIPPED / "bilateral.toml"))
+    assert ok.returncode == 0, ok.stderr
+    assert "joints left_hip, left_knee, right_hip, right_knee" in ok.stdout
+    assert "bus vcan0: 2 motors at 1000 Hz need 520 kbit/s, 52 %" in ok.stdout
+    assert "bus vcan1: 2 motors" in ok.stdout
+    over = tmp_path / "1k.toml"
+    over.write_text("[loop]\nperiod_us = 1000\n")
+    base = str(SHIPPED / "bilateral-one-bus.toml")
+    check = run("exoctl.app.cli", "config", "check", "--config", base, "--config", str(over))
+    daemon = run("exoctl.runtime.daemon", "--config", base, "--config", str(over), "--no-zenoh", "--no-mcap")
+    for p, prog in ((check, "exoctl"), (daemon, "exoctld")):
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1, p.stderr
+        assert lines[0].startswith(f"{prog}: ") and "bus vcan0: 4 motors at 1000 Hz need 1040 kbit/s, 104 %" in lines[0]
