@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from exoctl.config import files
@@ -147,3 +149,41 @@ def test_config_check_prints_each_bus_and_exoctld_refuses_an_over_budget_config_
         lines = p.stderr.strip().splitlines()
         assert p.returncode == 2 and len(lines) == 1, p.stderr
         assert lines[0].startswith(f"{prog}: ") and "bus vcan0: 4 motors at 1000 Hz need 1040 kbit/s, 104 %" in lines[0]
+
+
+# -- two legs offline: the gait and the patient half a cycle apart, the same pipeline on each -----
+def test_a_leg_half_a_cycle_behind_follows_the_same_gait_half_a_hip_cycle_later() -> None:
+    from exoctl.core.gait import PAPER_HIP, GaitGenerator
+    from exoctl.core.patient import PaperEq33
+
+    left, right = GaitGenerator(), GaitGenerator(phase_offset=0.5)
+    left.walk_now(0.0)
+    right.walk_now(0.0)
+    half_s = 0.5 * PAPER_HIP.cycle_s
+    assert half_s == pytest.approx(14.45, abs=0.01)  # the hip's fundamental, 0.2174 rad/s
+    for t in (0.0, 3.3, 20.0):
+        assert right.evaluate(t + half_s) == pytest.approx(left.evaluate(t), abs=1e-12)
+    assert abs(right.evaluate(0.0)[0] - left.evaluate(0.0)[0]) > 0.05  # not the same pose now
+    eq33, behind = PaperEq33(start_s=0.0), PaperEq33(start_s=0.0, lag=0.5)
+    for t in (1.0, 7.5):
+        assert behind(t + np.pi, (0, 0), (0, 0)) == pytest.approx(eq33(t, (0, 0), (0, 0)), abs=1e-12)
+    with pytest.raises(ValueError, match="phase_offset must be in"):
+        GaitGenerator(phase_offset=1.0)
+
+
+@pytest.mark.slow
+def test_the_tracking_experiment_on_two_legs_is_the_one_leg_run_on_the_left_and_as_good_on_the_right() -> None:
+    from exoctl.core.model import EXO_PARAMS
+    from exoctl.sim.offline import SimSettings, paper_tracking, paper_tracking_legs
+
+    s = SimSettings(link=EXO_PARAMS, duration_s=12.0)
+    one, _ = paper_tracking(s, jobs=1)
+    two, records = paper_tracking_legs([("left", s), ("right", replace(s, phase_offset=0.5))], jobs=1)
+    assert two["joints"] == ["left_hip", "left_knee", "right_hip", "right_knee"] and set(records) == {"left", "right"}
+    a1, a2 = one["controllers"]["asmc"], two["controllers"]["asmc"]
+    assert a2["tracking_rmse_rad"][:2] == a1["tracking_rmse_rad"]  # the same code, the same numbers
+    assert a2["estimation_rmse_nm"][:2] == a1["estimation_rmse_nm"]
+    for j in (0, 1):  # the right leg, half a cycle on: as well tracked, ASMC still ahead of SMC
+        assert a2["tracking_rmse_rad"][2 + j] < 2 * a1["tracking_rmse_rad"][j]
+        assert a2["tracking_rmse_rad"][2 + j] < 0.3 * two["controllers"]["smc"]["tracking_rmse_rad"][2 + j]
+        assert a2["estimation_rmse_nm"][2 + j] < 0.2

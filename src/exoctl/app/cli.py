@@ -34,7 +34,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from exoctl.app.plots import estimate_figures, observer_figures, tracking_figures
     from exoctl.app.progress import ProgressLine
     from exoctl.app.tables import table1, tracking_table
-    from exoctl.sim.offline import SimSettings, run_scenario
+    from exoctl.sim.offline import SimSettings, paper_tracking_legs, run_scenario
 
     cfg = _load(args)
     model_cfg = cfg.model
@@ -62,15 +62,21 @@ def cmd_sim(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         raise ExoError(str(exc), EXIT_USAGE) from None
-    bar = ProgressLine(f"{args.scenario} ({model_cfg.params})")
+    legs = _sim_legs(cfg, settings, args) if args.legs == 2 else None
+    bar = ProgressLine(f"{args.scenario} ({model_cfg.params}{', two legs' if legs else ''})")
     try:
-        metrics, records = run_scenario(args.scenario, settings, progress=bar, jobs=args.jobs)
+        if legs:
+            metrics, per_leg = paper_tracking_legs(legs, progress=bar, jobs=args.jobs)
+            records = per_leg[legs[0][0]]  # the figures: the first leg's
+        else:
+            metrics, records = run_scenario(args.scenario, settings, progress=bar, jobs=args.jobs)
     except FloatingPointError as exc:
         bar.done()
         raise ExoError(str(exc)) from None
     bar.done()
     metrics["params_set"] = model_cfg.params
-    out = Path(args.out) if args.out else Path("out") / f"sim-{args.scenario}-{model_cfg.params}"
+    legs_tag = "-legs2" if legs else ""
+    out = Path(args.out) if args.out else Path("out") / f"sim-{args.scenario}-{model_cfg.params}{legs_tag}"
     figures: list[Path] = []
     if not args.no_figures:
         if args.scenario == "paper-observer":
@@ -94,6 +100,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"metrics and {len(figures)} figures in {out}/"
         )
     return EXIT_OK
+
+
+def _sim_legs(cfg: ExoConfig, settings: Any, args: argparse.Namespace) -> list[tuple[str, Any]]:
+    """Two legs for `exoctl sim --legs 2`: the config's, or left and right half a cycle apart."""
+    if args.scenario != "paper-tracking":
+        raise ExoError("--legs 2: the paper-tracking scenario only (the observer's runs are one leg's)", EXIT_USAGE)
+    robot = cfg.robot_legs()
+    if len(robot) == 2:
+        legs = [(leg.name, leg.phase_offset, args.params or leg.params) for leg in robot]
+    else:
+        legs = [("left", 0.0, args.params or cfg.model.params), ("right", 0.5, args.params or cfg.model.params)]
+    return [(name, replace(settings, link=cfg.model.sets[params], phase_offset=off)) for name, off, params in legs]
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
@@ -372,6 +390,13 @@ def _offline_commands(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print metrics.json instead of the table")
     p.add_argument("--jobs", type=int, default=None, help="processes for independent runs (default: up to 2)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--legs",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="2: the tracking experiment on both legs (the config's, or left and right half a cycle apart)",
+    )
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("demo", help="run exo-motorsim + exoctld on the default bus for a session, then report")

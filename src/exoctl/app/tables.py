@@ -34,9 +34,12 @@ def table1(metrics: Mapping[str, Any], with_paper: bool = True) -> str:
 
 
 def tracking_table(metrics: Mapping[str, Any]) -> str:
-    """Tracking errors q_r − q of ASMC vs SMC and SHESO's estimation error."""
+    """Tracking errors q_r − q of ASMC vs SMC and SHESO's estimation error, per joint."""
     ctl = metrics["controllers"]
-    head = f"{'Controller':<12}{'RMSE hip':>12}{'RMSE knee':>12}{'max hip':>12}{'max knee':>12}   (rad)"
+    joints = list(metrics.get("joints", ("hip", "knee")))
+    w = max(12, max(len(j) for j in joints) + 6)
+    head = f"{'Controller':<12}" + "".join(f"{'RMSE ' + j:>{w}}" for j in joints)
+    head += "".join(f"{'max ' + j:>{w}}" for j in joints) + "   (rad)"
     lines = [
         f"Tracking of q_r ({metrics['duration_s']:g} s, eq. 33 from 5 s, admittance on SHESO)",
         head,
@@ -45,12 +48,13 @@ def tracking_table(metrics: Mapping[str, Any]) -> str:
     for name in ("asmc", "smc"):
         if name in ctl:
             c = ctl[name]
-            r, m = c["tracking_rmse_rad"], c["tracking_max_rad"]
-            lines.append(f"{name.upper():<12}{r[0]:>12.5f}{r[1]:>12.5f}{m[0]:>12.5f}{m[1]:>12.5f}")
+            values = [*c["tracking_rmse_rad"], *c["tracking_max_rad"]]
+            lines.append(f"{name.upper():<12}" + "".join(f"{v:>{w}.5f}" for v in values))
     if "asmc" in ctl and "smc" in ctl:
         ra, rs = ctl["asmc"]["tracking_rmse_rad"], ctl["smc"]["tracking_rmse_rad"]
-        lines.append(f"{'ASMC/SMC':<12}{ra[0] / rs[0]:>12.3f}{ra[1] / rs[1]:>12.3f}")
+        lines.append(f"{'ASMC/SMC':<12}" + "".join(f"{a / b:>{w}.3f}" for a, b in zip(ra, rs)))
     est = ctl.get("asmc", {}).get("estimation_rmse_nm")
     if est:
-        lines.append(f"SHESO estimation RMSE after the 5 s step: hip {est[0]:.4f} N·m, knee {est[1]:.4f} N·m")
+        per_joint = ", ".join(f"{j} {e:.4f} N·m" for j, e in zip(joints, est))
+        lines.append(f"SHESO estimation RMSE after the 5 s step: {per_joint}")
     return "\n".join(lines)

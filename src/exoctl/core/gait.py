@@ -32,6 +32,11 @@ class FourierSeries:
         )
         object.__setattr__(self, "_base_radps", w1 if harmonic else None)
 
+    @property
+    def cycle_s(self) -> float:
+        """The period of its fundamental, in seconds of gait at speed 1."""
+        return 2.0 * math.pi / self.terms[0][0] if self.terms else math.inf
+
     def evaluate(self, phase_s: float) -> tuple[float, float, float]:
         """(q, dq/dφ, d²q/dφ²) at phase φ (seconds of gait at speed 1)."""
         q = self.a0
@@ -107,9 +112,12 @@ class GaitPattern:
         amplitude: float,
         transition_s: float,
         t_s: float = 0.0,
+        phase_offset_s: float = 0.0,
     ) -> None:
+        """phase_offset_s: this leg's gait runs this far behind phase 0 (seconds of gait at speed 1)."""
         self.hip = hip
         self.knee = knee
+        self.phase_offset_s = phase_offset_s
         self.speed = SmoothSetpoint(speed, transition_s, t_s)
         self.amplitude = SmoothSetpoint(amplitude, transition_s, t_s)
         self._phase_origin = self.speed.integral(t_s)
@@ -119,7 +127,7 @@ class GaitPattern:
         self._phase_origin = self.speed.integral(t_s)
 
     def phase_s(self, t_s: float) -> float:
-        return self.speed.integral(t_s) - self._phase_origin
+        return self.speed.integral(t_s) - self._phase_origin - self.phase_offset_s
 
     def evaluate(self, t_s: float) -> JointTrajectory:
         phase = self.phase_s(t_s)
@@ -199,7 +207,11 @@ class GaitGenerator:
         stand_rad: tuple[float, float] = (0.0, 0.0),
         hip: FourierSeries = PAPER_HIP,
         knee: FourierSeries = PAPER_KNEE,
+        phase_offset: float = 0.0,
     ) -> None:
+        """phase_offset: in gait cycles, this leg behind the other (0.5: half a cycle). The
+        paper's hip and knee series have different fundamentals (0.2174 and 0.3142 rad/s, no
+        common stride): a cycle here is the hip's, 28.9 s at speed 1."""
         for name, value in (
             ("speed", speed),
             ("amplitude", amplitude),
@@ -209,7 +221,9 @@ class GaitGenerator:
         ):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"gait {name} must be finite and positive, got {value!r}")
-        self.pattern = GaitPattern(hip, knee, speed, amplitude, transition_s)
+        if not (math.isfinite(phase_offset) and 0.0 <= phase_offset < 1.0):
+            raise ValueError(f"gait phase_offset must be in [0, 1) cycles, got {phase_offset!r}")
+        self.pattern = GaitPattern(hip, knee, speed, amplitude, transition_s, phase_offset_s=phase_offset * hip.cycle_s)
         self.start_s = start_s
         self.stop_s = stop_s
         self.stand_rad = stand_rad
@@ -233,7 +247,7 @@ class GaitGenerator:
         self._walking = True
 
     def start(self, t_s: float, pose_rad: tuple[float, float]) -> None:
-        """Blend from `pose_rad` (at rest) into the gait's phase 0 over start_s."""
+        """Blend from `pose_rad` (at rest) into the gait's phase 0 (this leg's offset) over start_s."""
         self.pattern.restart(t_s)
         self._current = Blend(Hold(*pose_rad), self.pattern, t_s, self.start_s)
         self._walking = True

@@ -64,17 +64,20 @@ class PaperEq32:
 
 @dataclass(frozen=True)
 class PaperEq33:
-    """Eq. 33 from `start_s` (until `end_s`): f1 = 3cos t + 2sin 2t + sin t, f2 = 3cos t + sin 2t + 2sin t."""
+    """Eq. 33 from `start_s` (until `end_s`): f1 = 3cos t + 2sin 2t + sin t, f2 = 3cos t + sin 2t + 2sin t;
+    `lag` (in its 2π s cycles) delays it for the other leg (0.5: half a cycle apart)."""
 
     start_s: float = 5.0
     end_s: float = math.inf
+    lag: float = 0.0
 
     def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
         if t_s < self.start_s or t_s >= self.end_s:
             return 0.0, 0.0
-        c = 3.0 * math.cos(t_s)
-        s1 = math.sin(t_s)
-        s2 = math.sin(2.0 * t_s)
+        t = t_s - 2.0 * math.pi * self.lag
+        c = 3.0 * math.cos(t)
+        s1 = math.sin(t)
+        s2 = math.sin(2.0 * t)
         return c + 2.0 * s2 + s1, c + s2 + 2.0 * s1
 
 

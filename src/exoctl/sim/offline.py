@@ -27,6 +27,7 @@ from exoctl.core.model import LegModel, LinkParams
 from exoctl.core.observer import EsoGains, ShesoGains, make_observer
 from exoctl.core.patient import PaperEq32, PaperEq33, PatientTorque
 from exoctl.core.pipeline import ControlPipeline
+from exoctl.core.vocabulary import JOINTS
 from exoctl.wire.protocol import MotorLimits, float_to_uint, uint_to_float
 
 Progress = Callable[[float], None]  # fraction done, 0..1
@@ -57,6 +58,7 @@ class SimSettings:
     plant_viscous_nms: tuple[float, float] = (0.0, 0.0)  # joint friction of the plant, unknown to the model
     plant_coulomb_nm: tuple[float, float] = (0.0, 0.0)
     friction_ff: Friction | None = None  # the remedy: a friction model fed forward and taken out of τ̂
+    phase_offset: float = 0.0  # this leg's gait and eq. 33, in their cycles behind the other leg's
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "control_dt_s", "plant_dt_s"):
@@ -144,7 +146,7 @@ def simulate(
     has_friction = plant_friction.active
     ff = settings.friction_ff
 
-    gait = GaitGenerator()
+    gait = GaitGenerator(phase_offset=settings.phase_offset)
     if not observers:
         raise ValueError("simulate: at least one observer (the first feeds admittance and controller)")
     obs_list = [make_observer(name, model, settings.sheso, settings.eso) for name in observers]
@@ -287,7 +289,8 @@ def paper_observer(settings: SimSettings, progress: Progress | None = None) -> t
 def _tracking_run(
     settings: SimSettings, controller: str, start_s: float, progress: Progress | None = None
 ) -> SimRecord:
-    return simulate(settings, PaperEq33(start_s=start_s), controller, ("sheso",), admittance_on=True, progress=progress)
+    patient = PaperEq33(start_s=start_s, lag=settings.phase_offset)
+    return simulate(settings, patient, controller, ("sheso",), admittance_on=True, progress=progress)
 
 
 def _tracking_worker(settings: SimSettings, controller: str, start_s: float, slot: int, shared, conn) -> None:
@@ -377,6 +380,34 @@ def paper_tracking(
         "wall_s": time.perf_counter() - t_wall,
     }
     return metrics, records
+
+
+def paper_tracking_legs(
+    legs: Sequence[tuple[str, SimSettings]], progress: Progress | None = None, jobs: int | None = None
+) -> tuple[dict, dict[str, dict[str, SimRecord]]]:
+    """The tracking experiment on each leg (its own model, gait phase and eq. 33), one after
+    the other; every per-joint figure a list in `joints` order (LEG_JOINT)."""
+    t_wall = time.perf_counter()
+    per_leg: dict[str, tuple[dict, dict[str, SimRecord]]] = {}
+    for i, (name, settings) in enumerate(legs):
+        sub = None if progress is None else (lambda f, i=i: progress((i + f) / len(legs)))
+        per_leg[name] = paper_tracking(settings, sub, jobs=jobs)
+    first = per_leg[legs[0][0]][0]
+    controllers: dict[str, dict[str, Any]] = {}
+    for ctl in first["controllers"]:
+        merged: dict[str, Any] = {}
+        for key in first["controllers"][ctl]:
+            values = [per_leg[name][0]["controllers"][ctl][key] for name, _ in legs]
+            merged[key] = None if any(v is None for v in values) else [x for v in values for x in v]
+        controllers[ctl] = merged
+    metrics = {
+        **first,
+        "joints": [f"{name}_{j}" for name, _ in legs for j in JOINTS],
+        "legs": {name: {"phase_offset": s.phase_offset, "params": s.link.source} for name, s in legs},
+        "controllers": controllers,
+        "wall_s": time.perf_counter() - t_wall,
+    }
+    return metrics, {name: recs for name, (_, recs) in per_leg.items()}
 
 
 def run_scenario(
