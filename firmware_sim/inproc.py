@@ -23,7 +23,8 @@ import numpy as np
 from exoctl.config.files import shipped_dir
 from exoctl.config.settings import ExoConfig
 from exoctl.core.modes import Request
-from exoctl.engine.cycle import ControlCore, Output, run_cycle
+from exoctl.engine.cycle import Output
+from exoctl.engine.robot import Robot, RobotDecision
 from exoctl.wire.motors import MotorClient
 
 from .config import MotorsimConfig, load_motorsim_config
@@ -111,7 +112,15 @@ class Trace:
 
     rows: dict[str, list[Any]] = field(default_factory=lambda: collections.defaultdict(list))
 
-    def add(self, t_s: float, out: Output, truth_tau: tuple[float, float], plant_x: Sequence[float]) -> None:
+    def add(
+        self,
+        t_s: float,
+        out: Output,
+        truth_tau: tuple[float, float],
+        plant_x: Sequence[float],
+        decision: Any = None,
+    ) -> None:
+        """decision: where the cycle's events and answers are (the robot's; default the leg's own)."""
         r = self.rows
         res = out.result
         assert res is not None
@@ -130,8 +139,9 @@ class Trace:
         r["truth_tau"].append(truth_tau)
         r["plant_q"].append(tuple(plant_x[:2]))
         r["plant_dq"].append(tuple(plant_x[2:4]))
-        r["events"].extend(out.decision.events)
-        r["answers"].extend(out.decision.answers)
+        d = decision if decision is not None else out.decision
+        r["events"].extend(d.events)
+        r["answers"].extend(d.answers)
 
     def array(self, key: str) -> np.ndarray:
         return np.asarray(self.rows[key])
@@ -145,37 +155,27 @@ class Trace:
         return list(self.rows["answers"])
 
 
-class InProcessRig:
-    """The loop's cycle against the emulated drivers and leg, in one process."""
+_NO_DECISION = RobotDecision()  # the other legs' traces: the robot's events and answers are the first's
 
-    def __init__(
-        self,
-        cfg: ExoConfig,
-        sim_sets: Iterable[str] = (),
-        latency_s: float = 2e-4,
-        sim_config: Sequence[Path] | None = None,
-    ) -> None:
-        self.cfg = cfg
-        self.period_s = cfg.loop.period_us * 1e-6
-        self.clock = VirtualClock()
-        self.bus = InProcessBus(self.clock, latency_s)
-        self.sim_cfg: MotorsimConfig = load_motorsim_config(
-            [str(p) for p in (sim_config or [shipped_dir() / "motorsim.toml"])], list(sim_sets)
-        )
-        self.emulator = Emulator(self.sim_cfg, self.bus.drivers)  # type: ignore[arg-type]
+
+class RigLeg:
+    """One leg on its own in-process bus: the emulated drivers and leg, the daemon's client."""
+
+    def __init__(self, clock: VirtualClock, cfg: ExoConfig, sim_cfg: MotorsimConfig, latency_s: float) -> None:
+        """cfg: the leg's one-leg config (ExoConfig.leg_config)."""
+        self.clock = clock
+        self.bus = InProcessBus(clock, latency_s)
+        self.sim_cfg = sim_cfg
+        self.emulator = Emulator(sim_cfg, self.bus.drivers)  # type: ignore[arg-type]
         self.motors = MotorClient(
             self.bus.host,  # type: ignore[arg-type]  # the in-process bus end: CanLink's methods, no socket
             cfg.motors,
             cfg.motor_limits,
-            clock_ns=self.clock.now_ns,
+            clock_ns=clock.now_ns,
             arrival_ns=lambda msg, now: int(round(msg.timestamp * 1e9)),
         )
-        self.core = ControlCore(cfg, self.period_s)
         self.trace = Trace()
-        self.k = 0
-        self.t0_ns = 0
 
-    # -- time --------------------------------------------------------------------------------
     def advance(self, t_ns: int) -> None:
         """The drivers and the leg up to t_ns: frames delivered at their arrival times."""
         emu = self.emulator
@@ -190,31 +190,85 @@ class InProcessRig:
         emu.advance(t_ns * 1e-9)
         emu.send_due(t_ns * 1e-9)
 
+
+class InProcessRig:
+    """The loop's cycle against the emulated drivers and leg (one per leg of cfg), in one process."""
+
+    def __init__(
+        self,
+        cfg: ExoConfig,
+        sim_sets: Iterable[str] = (),
+        latency_s: float = 2e-4,
+        sim_config: Sequence[Path] | None = None,
+        leg_sim_sets: dict[str, list[str]] | None = None,
+    ) -> None:
+        """leg_sim_sets: more emulator settings for a leg by name (e.g. its patient's lag)."""
+        self.cfg = cfg
+        self.period_s = cfg.loop.period_us * 1e-6
+        self.clock = VirtualClock()
+        self.robot = Robot(cfg, self.period_s)
+        files = [str(p) for p in (sim_config or [shipped_dir() / "motorsim.toml"])]
+        self.legs = [
+            RigLeg(
+                self.clock,
+                core.cfg,
+                load_motorsim_config(files, [*sim_sets, *(leg_sim_sets or {}).get(leg.name, [])]),
+                latency_s,
+            )
+            for leg, core in zip(self.robot.legs, self.robot.cores)
+        ]
+        first = self.legs[0]  # a one-leg rig's parts, by the names its tests use
+        self.bus, self.emulator, self.motors, self.sim_cfg = first.bus, first.emulator, first.motors, first.sim_cfg
+        self.core = self.robot.cores[0]
+        self.trace = first.trace
+        self.k = 0
+        self.t0_ns = 0
+
+    # -- time --------------------------------------------------------------------------------
+    def advance(self, t_ns: int) -> None:
+        """Every leg's drivers and leg up to t_ns."""
+        for leg in self.legs:
+            leg.advance(t_ns)
+
     def handshake(self) -> None:
-        """Enter motor mode on both drivers, as exoctld's start-up does."""
-        self.motors.enter_motor_mode()
-        self.advance(self.clock.ns + 3 * self.bus.latency_ns + 1000)
-        self.motors.drain()
-        if not all(ch.feedback.replies for ch in self.motors.ordered):
-            raise AssertionError("the emulated drivers did not answer the handshake")
-        self.core.handshake_done()
-        self.motors.clear_fresh()
-        self.motors.send_commands((0.0, 0.0), (0.0, 0.0))
-        self.advance(self.clock.ns + 3 * self.bus.latency_ns)
+        """Enter motor mode on every driver, as exoctld's start-up does."""
+        latency = self.legs[0].bus.latency_ns
+        for leg in self.legs:
+            leg.motors.enter_motor_mode()
+        self.advance(self.clock.ns + 3 * latency + 1000)
+        for leg in self.legs:
+            leg.motors.drain()
+            if not all(ch.feedback.replies for ch in leg.motors.ordered):
+                raise AssertionError("the emulated drivers did not answer the handshake")
+        self.robot.handshake_done()
+        for leg in self.legs:
+            leg.motors.clear_fresh()
+            leg.motors.send_commands((0.0, 0.0), (0.0, 0.0))
+        self.advance(self.clock.ns + 3 * latency)
         self.t0_ns = self.clock.ns + int(self.period_s * 1e9)
 
     def cycle(self, requests: Iterable[Request] = (), late_s: float = 0.0) -> Output:
-        """The next cycle (deadline t0 + k·T), woken late_s after its deadline."""
+        """The next cycle (deadline t0 + k·T), woken late_s after its deadline; the first leg's output."""
+        return self.cycle_legs(requests, late_s)[0]
+
+    def cycle_legs(self, requests: Iterable[Request] = (), late_s: float = 0.0) -> list[Output]:
+        """The next cycle, every leg's output."""
         t_s = self.k * self.period_s
         wake = self.t0_ns + self.k * int(self.period_s * 1e9) + int(late_s * 1e9)
         self.advance(wake)
-        out = run_cycle(self.core, self.motors, t_s, wake, requests)
-        plant = self.emulator.plant
-        self.trace.add(t_s, out, plant.tau_ext_nm, plant.x)
+        ports = [leg.motors for leg in self.legs]
+        for port in ports:
+            port.drain()
+        outs = self.robot.update(ports, t_s, wake, requests)
+        self.robot.write(ports, outs)
+        d = self.robot.decision
+        for k, (leg, out) in enumerate(zip(self.legs, outs)):
+            plant = leg.emulator.plant
+            leg.trace.add(t_s, out, plant.tau_ext_nm, plant.x, d if k == 0 else _NO_DECISION)
         self.k += 1
         if late_s > self.period_s:  # deadlines missed meanwhile are skipped, as the real loop does
             self.k += int(late_s / self.period_s)
-        return out
+        return outs
 
     def run(
         self,
@@ -233,6 +287,6 @@ class InProcessRig:
             while pending and pending[0][0] <= t_s + 1e-12:
                 reqs.extend(pending.pop(0)[1])
             out = self.cycle(reqs, lateness(self.k, t_s) if lateness else 0.0)
-            if out.decision.finished or (until is not None and until(out)):
+            if self.robot.decision.finished or (until is not None and until(out)):
                 break
         return self.trace

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import pytest
 from exoctl.config import files
 from exoctl.config.legs import bus_loads
 from exoctl.config.settings import load_config
+from exoctl.core.modes import Request
 from exoctl.core.spec import ConfigError
 from exoctl.wire.budget import BusLoad
 from exoctl.wire.selection import BusConfig, BusError, resolve_buses
@@ -187,3 +189,86 @@ def test_the_tracking_experiment_on_two_legs_is_the_one_leg_run_on_the_left_and_
         assert a2["tracking_rmse_rad"][2 + j] < 2 * a1["tracking_rmse_rad"][j]
         assert a2["tracking_rmse_rad"][2 + j] < 0.3 * two["controllers"]["smc"]["tracking_rmse_rad"][2 + j]
         assert a2["estimation_rmse_nm"][2 + j] < 0.2
+
+
+# -- two legs in-process: the daemon's cycle on each leg's emulated drivers (virtual clock) --------
+def bilateral_rig(tmp_path: Path, right: list[str], both: list[str] | None = None, extra: str = "") -> Any:
+    from firmware_sim.inproc import InProcessRig
+
+    paths = [SHIPPED / "bilateral.toml"]
+    if extra:
+        paths.append(tmp_path / "extra.toml")
+        paths[-1].write_text(extra)
+    rig = InProcessRig(load_config(paths), both or [], leg_sim_sets={"right": right})
+    rig.handshake()
+    return rig
+
+
+def leg_modes(rig: Any, k: int) -> np.ndarray:
+    return np.array(rig.legs[k].trace.rows["mode"])
+
+
+def tracking_rmse(rig: Any, k: int, mask: np.ndarray) -> np.ndarray:
+    t = rig.legs[k].trace
+    err = t.array("q_r")[mask] - t.array("q")[mask]
+    return np.sqrt(np.mean(err**2, axis=0))
+
+
+@pytest.mark.slow
+def test_two_legs_walk_half_a_cycle_apart_each_tracking_as_one_leg_does(tmp_path: Path) -> None:
+    from firmware_sim.inproc import InProcessRig
+
+    start = {0.0: [Request("start", None, "test", 1)]}
+    rig = bilateral_rig(tmp_path, ["patient.options.lag=0.5"], ["patient.scenario=paper-eq33"])
+    rig.run(12.0, start)
+    one = InProcessRig(load_config(SHIPPED / "exo.toml"), ["patient.scenario=paper-eq33"])
+    one.handshake()
+    one.run(12.0, start)
+    assert [a for a in rig.trace.answers if a[0] == 1] == [(1, {"ok": True, "mode": "active"})]
+    w = leg_modes(rig, 0) == "active"
+    assert w.sum() > 11_000 and (leg_modes(rig, 1) == leg_modes(rig, 0)).all()  # in step, every cycle
+    # the left leg is the one-leg robot, cycle for cycle; the right one, half a cycle on, as good
+    assert np.array_equal(rig.legs[0].trace.array("q"), one.trace.array("q"))
+    base = tracking_rmse(one, 0, np.array(one.trace.rows["mode"]) == "active")
+    assert (tracking_rmse(rig, 1, w) < 2 * base).all(), (tracking_rmse(rig, 1, w), base)
+    q_d = [rig.legs[k].trace.array("q_d") for k in (0, 1)]
+    assert np.abs(q_d[0] - q_d[1]).max() > 0.05  # not the same gait now: the right leg's lags
+    tau = [rig.legs[k].trace.array("truth_tau") for k in (0, 1)]
+    t = rig.trace.array("t_s")
+    late = t > 6.0
+    assert np.abs(tau[0][late] - tau[1][late]).max() > 1.0  # each patient its own eq. 33
+
+
+@pytest.mark.slow
+def test_a_fault_on_the_right_knee_takes_the_left_leg_to_the_fault_action_within_a_cycle_or_two(
+    tmp_path: Path,
+) -> None:
+    rig = bilateral_rig(tmp_path, ['faults.errors=[{"motor": 2, "code": 2, "at_s": 4.0}]'])
+    rig.run(6.0, {0.0: [Request("start", None, "test", 1)]})
+    t = rig.trace.array("t_s")
+    left, right = leg_modes(rig, 0), leg_modes(rig, 1)
+    k_right = int(np.argmax(right == "fault"))
+    k_left = int(np.argmax(left == "fault"))
+    assert right[k_right] == "fault" and left[k_left] == "fault"
+    assert 3.99 <= t[k_right] < 4.01  # the driver's error (at 4 s of the emulator's session time), at once
+    assert 0 < k_left - k_right <= 2  # the left leg: the next cycle (bound: feedback timeout + 2 cycles)
+    assert (left[k_left:] == "fault").all() and (right[k_right:] == "fault").all()
+    kd = rig.legs[0].trace.array("kd_sent")[k_left + 1 :]
+    assert (kd > 0).all()  # the left leg in the drivers' damping (the fault action)
+    causes = [e for _, e in rig.trace.events if "→ fault" in e]
+    assert any("right_knee" in c for c in causes) and any("right leg:" in c for c in causes), causes
+
+
+@pytest.mark.slow
+def test_a_stop_holds_both_legs_while_only_the_right_patient_pushes(tmp_path: Path) -> None:
+    push = ["patient.scenario=step", "patient.options.torque_nm=[4.0, 2.0]", "patient.options.start_s=2.0"]
+    rig = bilateral_rig(tmp_path, [*push, "patient.options.end_s=12.0"], ["patient.scenario=none"])
+    rig.run(16.0, {0.0: [Request("start", None, "test", 1)], 6.0: [Request("stop", None, "test", 2)]})
+    t = rig.trace.array("t_s")
+    left, right = leg_modes(rig, 0), leg_modes(rig, 1)
+    assert (left == right).mean() > 0.999  # a cycle apart at most, at a change
+    holding = t[left == "holding"]
+    assert holding.size and holding.min() < 11.0 and holding.max() >= 12.0  # held while the right leg pushed
+    left_tau = np.abs(rig.legs[0].trace.array("tau_hat")[left == "holding"]).max()
+    assert left_tau < 1.0  # the left patient relaxed all along: held for the right one
+    assert left[-1] == "idle" and right[-1] == "idle"

@@ -61,6 +61,9 @@ class GaitConfig:
     stop_s: float = spec(3.0, lo=0.5, hi=30.0, doc="minimum-jerk blend from the gait to standing")
     stand_rad: Pair = spec((0.0, 0.0), lo=-1.0, hi=1.5, doc="standing pose (hip, knee)")
     start_mode: str = spec("active", choices=("active", "passive"), doc="walk mode of a start request")
+    phase_offset: float = spec(
+        0.0, lo=0.0, lt=1.0, doc="this leg's gait behind phase 0, in gait cycles (set per leg by [[legs]])"
+    )
 
 
 @dataclass(frozen=True)
@@ -292,6 +295,22 @@ class ExoConfig:
             for leg in self.legs
         )
 
+    def leg_config(self, leg: Leg) -> ExoConfig:
+        """One leg's view of the robot's config: a one-leg config of its motors, bus, link set,
+        gait phase and limits (what each leg's control core runs on)."""
+        if not self.legs:
+            return self
+        return replace(
+            self,
+            motors=leg.motors,
+            legs=(),
+            bus=leg.bus,
+            model=replace(self.model, params=leg.params),
+            gait=replace(self.gait, phase_offset=leg.phase_offset),
+            safety=replace(self.safety, position_min_rad=leg.position_min_rad, position_max_rad=leg.position_max_rad),
+            motor_limits={m.joint: self.motor_limits[f"{leg.name}_{m.joint}"] for m in leg.motors},
+        )
+
     @property
     def joint_names(self) -> tuple[str, ...]:
         """Every joint's name in every output, leg by leg (hip, knee on a one-leg robot)."""
@@ -348,9 +367,16 @@ def load_config(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]])
     for load in bus_loads(cfg.robot_legs(), cfg.loop.period_us):
         if not load.fits:
             raise ConfigError(f"{where}: {load.refusal()}")
-    for leg in cfg.legs:
-        motor_limits_for(leg.motors, cfg.resolve(cfg.motor_models), f"{where}: legs ({leg.name})")
     limits = motor_limits_for(cfg.motors, cfg.resolve(cfg.motor_models), where)
+    for leg in cfg.legs:
+        own = motor_limits_for(leg.motors, cfg.resolve(cfg.motor_models), f"{where}: legs ({leg.name})")
+        limits.update({f"{leg.name}_{joint}": lim for joint, lim in own.items()})
+        for j, joint in enumerate(JOINTS):
+            if cfg.safety.torque_max_nm[j] > own[joint].t_max_nm:
+                raise ConfigError(
+                    f"{where}: safety.torque_max_nm[{j}]: {cfg.safety.torque_max_nm[j]} exceeds the "
+                    f"{leg.name}_{joint} motor's range (±{own[joint].t_max_nm} N·m)"
+                )
     for j, joint in enumerate(JOINTS):
         if cfg.safety.torque_max_nm[j] > limits[joint].t_max_nm:
             raise ConfigError(

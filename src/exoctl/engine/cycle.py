@@ -143,14 +143,23 @@ class _Cycle:
 class ControlCore:
     """One cycle of the daemon, free of I/O: feedback in; pipeline, safety, modes; commands and the row out."""
 
-    def __init__(self, cfg: ExoConfig, period_s: float, clock_ns: Any = time.perf_counter_ns) -> None:
+    def __init__(
+        self,
+        cfg: ExoConfig,
+        period_s: float,
+        clock_ns: Any = time.perf_counter_ns,
+        joint_names: Sequence[str] = JOINTS,
+    ) -> None:
+        """cfg: a one-leg config (a leg's view of a robot's, ExoConfig.leg_config); joint_names:
+        its joints in messages and the status (hip, knee or left_hip, left_knee)."""
         self.cfg = cfg
+        self.names = tuple(joint_names)
         self.period_s = period_s
         self.clock_ns = clock_ns
         self.pipeline = make_pipeline(cfg, period_s)
-        self.safety = SafetySupervisor(cfg.safety, period_s)
+        self.safety = SafetySupervisor(cfg.safety, period_s, self.names)
         s = cfg.safety
-        self.limp = LimpDetector(s.limp_min_command_nm, s.limp_max_ratio, s.limp_cycles)
+        self.limp = LimpDetector(s.limp_min_command_nm, s.limp_max_ratio, s.limp_cycles, self.names)
         self.params = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
         self.pipeline.set_walk_mode(self.params.mode)
         self.machine = ModeMachine(stop_rules(cfg))
@@ -177,11 +186,24 @@ class ControlCore:
         self.gain_scale = 1.0
         self._out_of_motor_mode_text: str | None = self._out_of_motor_mode()
         self._c = _Cycle(STALE_PERIODS * period_s * 1e3)
+        # Set by the robot (engine/robot.py) when there are other legs: a fault of theirs
+        # taken as this leg's, and their estimate (|τ̂| per joint, valid) for a stop's hold.
+        self.coupled: Verdict | None = None
+        self.partner_estimate: tuple[Pair, bool] | None = None
 
     @property
     def sent_nm(self) -> tuple[float, float]:
         """The torque of the last cycle's frames, as the drivers decode them (N·m)."""
         return self._sent[1]
+
+    def start_blocker(self, fb: Sequence[JointFeedback]) -> str | None:
+        """What of this leg alone would refuse a start from idle now (the robot asks every leg first)."""
+        if self._out_of_motor_mode_text:
+            return self._out_of_motor_mode_text
+        blocker = self.safety.start_blocker(
+            (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
+        )
+        return f"cannot start: {blocker}" if blocker else None
 
     # -- start-up ----------------------------------------------------------------------------
     def handshake_done(self) -> None:
@@ -291,11 +313,12 @@ class ControlCore:
         d: Decision,
     ) -> Verdict | None:
         """While torque is on: position, velocity, silence, driver errors, overruns, limp drivers."""
+        coupled, self.coupled = self.coupled, None
         if not c.torque_on:
             self.limp.clear()
             return None
         f0, f1 = fb[0], fb[1]
-        verdict = jump or self.safety.check(c.q, c.dq, silence_ms, [f0.error, f1.error])
+        verdict = coupled or jump or self.safety.check(c.q, c.dq, silence_ms, [f0.error, f1.error])
         if overrun_streak >= self.cfg.loop.max_consecutive_overruns:
             verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
         before, last = self._sent
@@ -369,6 +392,12 @@ class ControlCore:
         facts.stop_settled = self.pipeline.stop_settled(c.t_ctrl)
         facts.estimate_nm = res.tau_ext_nm
         facts.estimate_valid = c.valid
+        partner = self.partner_estimate
+        if partner is not None:  # a stop holds every leg while any leg's patient pushes
+            (hip, knee), valid = partner
+            est = res.tau_ext_nm
+            facts.estimate_nm = (max(abs(est[0]), hip), max(abs(est[1]), knee))
+            facts.estimate_valid = c.valid and valid
         self.machine.update(facts)
         self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns) or self.out.enter
 
@@ -520,7 +549,7 @@ class ControlCore:
                     step = abs(f.position_rad - prev[1])
                     if step > allowed:
                         why = f"position jumped {step:.3f} rad in {dt_s * 1e3:.1f} ms (a restarted driver?)"
-                        jump = Verdict(f"feedback jump: {JOINTS[j]} motor {self.motor_ids[j]} {why}", "feedback")
+                        jump = Verdict(f"feedback jump: {self.names[j]} motor {self.motor_ids[j]} {why}", "feedback")
                 if why:
                     self._mark_out_of_motor_mode(j, why, d)
             elif (
@@ -544,14 +573,17 @@ class ControlCore:
         self._out_of_motor_mode_text = self._out_of_motor_mode()
         self._enter_sent_ns = None
         d.events.append(
-            ("warning", f"{JOINTS[j]} motor {self.motor_ids[j]} {why}: taken as out of motor mode until `exoctl reset`")
+            (
+                "warning",
+                f"{self.names[j]} motor {self.motor_ids[j]} {why}: taken as out of motor mode until `exoctl reset`",
+            )
         )
         d.changed = True
 
     def _out_of_motor_mode(self) -> str | None:
         for j in (0, 1):
             if not self.motor_mode[j]:
-                return f"{JOINTS[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
+                return f"{self.names[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
         return None
 
     def _reset_blocker(self, fb: Sequence[JointFeedback], silence_ms: Sequence[float]) -> str | None:
@@ -561,9 +593,10 @@ class ControlCore:
                 age = (
                     "never answered" if math.isinf(silence_ms[j]) or not f.replies else f"silent {silence_ms[j]:.0f} ms"
                 )
-                return f"{JOINTS[j]} motor {self.motor_ids[j]} {age}"
+                return f"{self.names[j]} motor {self.motor_ids[j]} {age}"
             if f.error and self.cfg.safety.driver_error_faults:
-                return f"{JOINTS[j]} motor {self.motor_ids[j]} reports {DriverError.describe(f.error)} (code {f.error})"
+                what = f"reports {DriverError.describe(f.error)} (code {f.error})"
+                return f"{self.names[j]} motor {self.motor_ids[j]} {what}"
         return None
 
     def _within_encoder(self, q: Pair) -> bool:
@@ -588,7 +621,7 @@ class ControlCore:
             "note": m.note,
             "exiting": m.exiting,
             "drivers": {
-                JOINTS[j]: {
+                self.names[j]: {
                     "id": self.motor_ids[j],
                     "motor_mode": self.motor_mode[j],
                     "why": self.out_of_motor_mode_why[j],
@@ -604,14 +637,27 @@ def run_cycle(
 ) -> Output:
     """read → update → write, on any MotorPort (the record is the caller's)."""
     port.drain()
+    out = update_from(core, port, t_s, now_ns, requests, overrun_streak)
+    write_to(core, port, out)
+    return out
+
+
+def update_from(
+    core: ControlCore, port: MotorPort, t_s: float, now_ns: int, requests: Iterable[Request], overrun_streak: int
+) -> Output:
+    """The core's update on what its port has read (drained already)."""
     ages = port.feedback_age_ms(now_ns)
     silence = port.silence_ms(now_ns)
     fb = [ch.feedback for ch in port.ordered]
     out = core.update(t_s, now_ns, fb, silence, ages, requests, overrun_streak, port.take_measurements())
     port.clear_fresh()
+    return out
+
+
+def write_to(core: ControlCore, port: MotorPort, out: Output) -> None:
+    """The cycle's frames to the port's drivers, and what they will decode of them to the core."""
     if out.enter:
         port.enter_motor_mode()
         core.after_send((0.0, 0.0), port.seq)
     else:
         core.after_send(port.send_commands(out.tau_nm, out.kd_nms, out.live), port.seq)
-    return out

@@ -22,6 +22,7 @@ def make_pipeline(cfg: ExoConfig, period_s: float) -> ControlPipeline:
         start_s=g.start_s,
         stop_s=g.stop_s,
         stand_rad=g.stand_rad,
+        phase_offset=g.phase_offset,
     )
     controller = make_controller(cfg.controller.kind, model, cfg.asmc, cfg.smc)
     assert isinstance(controller, (Asmc, Smc))  # the config's choices: asmc or smc

@@ -22,7 +22,8 @@ class SafetySupervisor:
     # Demanding more than the torque limit this long means control is lost → fault.
     SATURATION_FAULT_S = 0.2
 
-    def __init__(self, cfg: SafetyConfig, period_s: float) -> None:
+    def __init__(self, cfg: SafetyConfig, period_s: float, joint_names: Sequence[str] = JOINTS) -> None:
+        self.names = tuple(joint_names)  # in its messages: hip, knee or left_hip, left_knee
         self.set_config(cfg)
         self.period_s = period_s
         self._saturated_s = [0.0, 0.0]
@@ -57,14 +58,14 @@ class SafetySupervisor:
 
     def check_feedback(self, silence_ms: Sequence[float], errors: Sequence[int]) -> Verdict | None:
         """silence_ms: how long each motor has left our commands unanswered."""
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(self.names):
             if silence_ms[j] > self.cfg.feedback_timeout_ms:
                 age = "never answered" if math.isinf(silence_ms[j]) else f"silent {silence_ms[j]:.1f} ms"
                 return Verdict(
                     f"feedback timeout: {name} motor {age} (limit {self.cfg.feedback_timeout_ms:g} ms)", "feedback"
                 )
         if self.cfg.driver_error_faults:
-            for j, name in enumerate(JOINTS):
+            for j, name in enumerate(self.names):
                 if errors[j]:
                     return Verdict(
                         f"driver error: {name} motor reports {DriverError.describe(errors[j])} (code {errors[j]})",
@@ -74,7 +75,7 @@ class SafetySupervisor:
 
     def check_state(self, q: Pair, dq: Pair) -> Verdict | None:
         c = self.cfg
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(self.names):
             if not (math.isfinite(q[j]) and math.isfinite(dq[j])):
                 return Verdict(f"non-finite feedback on {name}", "feedback")
             if q[j] < c.position_min_rad[j]:
@@ -88,7 +89,7 @@ class SafetySupervisor:
         return None
 
     def check_tracking(self, q_r: Pair, q: Pair) -> Verdict | None:
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(self.names):
             err = q_r[j] - q[j]
             if abs(err) > self.cfg.tracking_error_max_rad[j]:
                 return Verdict(
@@ -101,7 +102,7 @@ class SafetySupervisor:
     def start_blocker(self, q: Pair, dq: Pair) -> str | None:
         """Why a walk cannot start from this state (the pose outside the limits, moving)."""
         c = self.cfg
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(self.names):
             if not c.position_min_rad[j] <= q[j] <= c.position_max_rad[j]:
                 return (
                     f"{name} at {q[j]:.3f} rad, outside [{c.position_min_rad[j]:.2f}, {c.position_max_rad[j]:.2f}] rad"
@@ -115,7 +116,7 @@ class SafetySupervisor:
         out = []
         verdict = None
         self.saturated = [False, False]
-        for j, name in enumerate(JOINTS):
+        for j, name in enumerate(self.names):
             lim = self.cfg.torque_max_nm[j]
             t = tau[j]
             if not math.isfinite(t):
@@ -150,7 +151,10 @@ class LimpDetector:
     over the threshold for a cycle to count. `cycles` in a row → a verdict.
     """
 
-    def __init__(self, min_command_nm: float, max_ratio: float, cycles: int) -> None:
+    def __init__(
+        self, min_command_nm: float, max_ratio: float, cycles: int, joint_names: Sequence[str] = JOINTS
+    ) -> None:
+        self.names = tuple(joint_names)
         self.min_command_nm = min_command_nm
         self.max_ratio = max_ratio
         self.cycles = cycles
@@ -169,7 +173,7 @@ class LimpDetector:
         if self.count[j] < self.cycles:
             return None
         return Verdict(
-            f"limp motor: {JOINTS[j]} motor {motor_id} applies no torque (commanded {sent_nm:+.2f} N·m, "
+            f"limp motor: {self.names[j]} motor {motor_id} applies no torque (commanded {sent_nm:+.2f} N·m, "
             f"reported {reported_nm:+.2f} N·m for {self.count[j]} cycles): not in motor mode?",
             "limp",
         )

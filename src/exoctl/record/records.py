@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from exoctl.core.modes import Mode as _Mode
+from exoctl.core.vocabulary import JOINTS
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3  # 3: the row names its joints (2: hip, knee, one leg)
 MODES = tuple(m.value for m in _Mode)
 MODE_CODE = {m: i for i, m in enumerate(MODES)}
 STOP_PHASES = ("", "blend", "hold", "release")
@@ -25,30 +26,32 @@ PHASES = ("receive", "decode", "models", "safety", "encode", "send", "handoff")
 class Field:
     name: str
     code: str  # struct code: d float64, f float32, q int64, h int16, B uint8, ? bool
-    count: int = 1  # 2: [hip, knee]
+    count: int = 1  # JOINT: one per joint, in the layout's joint order
     doc: str = ""
 
 
+JOINT = -1  # a Field's count: one value per joint
+
 # The cycle row: what the loop hands over every cycle, in this order. Everything else
 # (the struct layout, the packer the loop calls with named arguments, the JSON
-# payload and its schema) is derived from this one table.
-ROW: tuple[Field, ...] = (
+# payload and its schema) is derived from this one table and the robot's joints.
+FIELDS: tuple[Field, ...] = (
     Field("seq", "q", 1, "cycle number; consecutive in an undecimated stream"),
     Field("t_s", "d", 1, "loop time since the daemon's loop started"),
     Field("stamp_ns", "q", 1, "wall clock (CLOCK_REALTIME) at the cycle"),
     Field("mode", "B", 1, "index into MODES"),
     Field("stop_phase", "B", 1, "index into STOP_PHASES"),
-    Field("q_d_rad", "d", 2, "the gait"),
-    Field("dq_d_radps", "d", 2),
-    Field("q_r_rad", "d", 2, "the reference reshaped by the admittance"),
-    Field("dq_r_radps", "d", 2),
-    Field("q_rad", "d", 2, "measured"),
-    Field("dq_radps", "d", 2),
-    Field("tau_cmd_nm", "d", 2, "controller demand before safety"),
-    Field("tau_sent_nm", "d", 2, "t_ff sent, as the drivers decode it"),
-    Field("kd_sent_nms", "d", 2, "the drivers' damping gain sent (MIT kd)"),
-    Field("tau_acted_nm", "d", 2, "the torque the observer was told acted since the last reply"),
-    Field("tau_ext_hat_nm", "d", 2, "observer's interaction-torque estimate"),
+    Field("q_d_rad", "d", JOINT, "the gait"),
+    Field("dq_d_radps", "d", JOINT),
+    Field("q_r_rad", "d", JOINT, "the reference reshaped by the admittance"),
+    Field("dq_r_radps", "d", JOINT),
+    Field("q_rad", "d", JOINT, "measured"),
+    Field("dq_radps", "d", JOINT),
+    Field("tau_cmd_nm", "d", JOINT, "controller demand before safety"),
+    Field("tau_sent_nm", "d", JOINT, "t_ff sent, as the drivers decode it"),
+    Field("kd_sent_nms", "d", JOINT, "the drivers' damping gain sent (MIT kd)"),
+    Field("tau_acted_nm", "d", JOINT, "the torque the observer was told acted since the last reply"),
+    Field("tau_ext_hat_nm", "d", JOINT, "observer's interaction-torque estimate"),
     Field(
         "estimate_valid",
         "?",
@@ -56,42 +59,241 @@ ROW: tuple[Field, ...] = (
         "the estimate means something (torque on and acting, fresh feedback, "
         "observer settled, positions inside the encoder's range)",
     ),
-    Field("k_hat_nm", "d", 2),
-    Field("s2", "d", 2),
-    Field("feedback_age_ms", "d", 2, "since the latest reply"),
-    Field("silence_ms", "d", 2, "since the first command the driver has left unanswered (0: it answered)"),
+    Field("k_hat_nm", "d", JOINT),
+    Field("s2", "d", JOINT),
+    Field("feedback_age_ms", "d", JOINT, "since the latest reply"),
+    Field("silence_ms", "d", JOINT, "since the first command the driver has left unanswered (0: it answered)"),
     Field("stale", "?", 1, "no fresh reply: models waited, last command held"),
     Field("t_ctrl_s", "d", 1, "control time (the gait's clock; stops on stale feedback)"),
-    Field("acting", "?", 2, "the joint's torque acts as commanded (else no adaptation)"),
-    Field("motor_mode", "B", 2, "1: the driver is taken to be in motor mode"),
-    Field("temperature_c", "h", 2, "-1: not reported"),
-    Field("driver_error", "B", 2),
+    Field("acting", "?", JOINT, "the joint's torque acts as commanded (else no adaptation)"),
+    Field("motor_mode", "B", JOINT, "1: the driver is taken to be in motor mode"),
+    Field("temperature_c", "h", JOINT, "-1: not reported"),
+    Field("driver_error", "B", JOINT),
     Field("lateness_us", "f", 1),
     Field("work_us", "f", 1),
     Field(
         "phase_us", "f", len(PHASES), "receive, decode, models, safety, encode, send, and the previous cycle's hand-off"
     ),
 )
-ROW_STRUCT = struct.Struct("<" + "".join(f"{f.count}{f.code}" for f in ROW))
-ROW_BYTES = ROW_STRUCT.size
-_SLICES = []
-_i = 0
-for _f in ROW:
-    _SLICES.append((_f, _i))
-    _i += _f.count
+PER_JOINT = frozenset(f.name for f in FIELDS if f.count == JOINT)
+_JSON_BOOL = ("false", "true")
+_TIMING = ("lateness_us", "work_us", "phase_us")
+_JSON_TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
 
 
-def _make_packer() -> Callable[..., None]:
-    names = ", ".join(f.name for f in ROW)
-    flat = ", ".join(f.name if f.count == 1 else ", ".join(f"{f.name}[{i}]" for i in range(f.count)) for f in ROW)
-    src = f"def pack_row(buf, offset, *, {names}):\n    _pack(buf, offset, {flat})\n"
-    scope: dict[str, Any] = {"_pack": ROW_STRUCT.pack_into}
-    exec(src, scope)  # one function with a named argument per field, flattening the pairs
-    return scope["pack_row"]
+class RowLayout:
+    """The cycle row of a robot with these joints: its struct, packer, payload and schema.
+
+    The payload (exoctl.Cycle) names its joints; every per-joint field is a list in that
+    order. Rows of schema version 2 (one leg, before there were legs) have no "joints":
+    they are hip, knee (`row_joints`)."""
+
+    def __init__(self, joints: tuple[str, ...]) -> None:
+        self.joints = tuple(joints)
+        n = len(self.joints)
+        self.fields = tuple(Field(f.name, f.code, n if f.count == JOINT else f.count, f.doc) for f in FIELDS)
+        self.struct = struct.Struct("<" + "".join(f"{f.count}{f.code}" for f in self.fields))
+        self.size = self.struct.size
+        self.slices: list[tuple[Field, int]] = []
+        i = 0
+        for f in self.fields:
+            self.slices.append((f, i))
+            i += f.count
+        self.index = {f.name: i for f, i in self.slices}
+        self.pack_row = self._make_packer()
+        self.cycle_json, self.joint_states_json = self._make_json_encoders()
+        self.schema = self._cycle_schema()
+
+    def _make_packer(self) -> Callable[..., None]:
+        names = ", ".join(f.name for f in self.fields)
+        flat = ", ".join(
+            f.name if f.count == 1 and f.name not in PER_JOINT else ", ".join(f"{f.name}[{i}]" for i in range(f.count))
+            for f in self.fields
+        )
+        src = f"def pack_row(buf, offset, *, {names}):\n    _pack(buf, offset, {flat})\n"
+        scope: dict[str, Any] = {"_pack": self.struct.pack_into}
+        exec(src, scope)  # one function with a named argument per field, flattening the per-joint values
+        packer: Callable[..., None] = scope["pack_row"]
+        packer.__doc__ = "Pack one cycle row into buf at offset; every field by name."
+        return packer
+
+    def unpack(self, raw: bytes) -> tuple[Any, ...]:
+        return self.struct.unpack(raw)
+
+    def to_dict(self, v: tuple[Any, ...]) -> dict[str, Any]:
+        """The telemetry / MCAP payload of one unpacked row (exoctl.Cycle)."""
+        out: dict[str, Any] = {"v": SCHEMA_VERSION, "joints": list(self.joints)}
+        for f, i in self.slices:
+            out[f.name] = list(v[i : i + f.count]) if f.count > 1 or f.name in PER_JOINT else v[i]
+        out["mode"] = MODES[out["mode"]]
+        out["stop_phase"] = STOP_PHASES[out["stop_phase"]] or None
+        out["temperature_c"] = [t if t >= 0 else None for t in out["temperature_c"]]
+        out["motor_mode"] = [bool(x) for x in out["motor_mode"]]
+        out["timing"] = {
+            "lateness_us": out.pop("lateness_us"),
+            "work_us": out.pop("work_us"),
+            "phase_us": dict(zip(PHASES, out.pop("phase_us"))),
+        }
+        return out
+
+    # The same payloads from the unpacked row without building a dict: the interface encodes
+    # a thousand rows a second, and the dict plus json.dumps cost it ~75 µs a row (~20 µs this
+    # way). Byte for byte what json.dumps(to_dict(...)) gives (tests/test_units.py); a row
+    # holding a non-finite number takes that slower path, for its NaN / Infinity.
+    def _make_json_encoders(self) -> tuple[Callable[[tuple[Any, ...]], bytes], Callable[[tuple[Any, ...]], bytes]]:
+        import json
+
+        def value(f: Field, i: int) -> tuple[str, str]:  # (format, argument expression)
+            if f.name == "mode":
+                return "%s", f"_MODE[v[{i}]]"
+            if f.name == "stop_phase":
+                return "%s", f"_PHASE[v[{i}]]"
+            if f.name == "temperature_c":
+                return "%s", f"(str(v[{i}]) if v[{i}] >= 0 else 'null')"
+            if f.code in "df":
+                return "%r", f"v[{i}]"
+            if f.code == "?" or f.name == "motor_mode":
+                return "%s", f"_BOOL[v[{i}] != 0]"
+            return "%d", f"v[{i}]"
+
+        def member(f: Field, i: int, keys: tuple[str, ...] | None = None) -> tuple[str, list[str]]:
+            fmts, args = zip(*(value(f, i + k) for k in range(f.count)))
+            if keys is not None:
+                body = ",".join(f"{json.dumps(k)}:{fmt}" for k, fmt in zip(keys, fmts))
+                return f'"{f.name}":{{{body}}}', list(args)
+            as_list = f.count > 1 or f.name in PER_JOINT
+            return f'"{f.name}":' + ("[" + ",".join(fmts) + "]" if as_list else fmts[0]), list(args)
+
+        joints = json.dumps(list(self.joints), separators=(",", ":")).replace("%", "%%")
+        parts, args = [f'{{"v":{SCHEMA_VERSION},"joints":{joints}'], []
+        timing_parts: list[str] = []
+        timing_args: list[str] = []
+        for f, i in self.slices:
+            text, a = member(f, i, PHASES if f.name == "phase_us" else None)
+            if f.name in _TIMING:
+                timing_parts.append(text)
+                timing_args += a
+            else:
+                parts.append(text)
+                args += a
+        template = ",".join(parts) + ',"timing":{' + ",".join(timing_parts) + "}}"
+        names = "".join(self.joints).lower()
+        for word in ("nan", "inf"):  # the check below looks for them in the text
+            assert word not in (template + "".join(MODES) + "".join(STOP_PHASES)).lower(), word
+            assert word not in names, f"a joint name may not hold {word!r}"
+        ix = self.index
+        q, dq, tau, st = ix["q_rad"], ix["dq_radps"], ix["tau_sent_nm"], ix["stamp_ns"]
+        entries = ",".join(
+            '{"name":' + json.dumps(j).replace("%", "%%") + ',"position":%r,"velocity":%r,"effort":%r}'
+            for j in self.joints
+        )
+        js = '{"timestamp":{"sec":%d,"nsec":%d},"joints":[' + entries + "]}"
+        js_args = ", ".join(f"v[{q + k}], v[{dq + k}], v[{tau + k}]" for k in range(len(self.joints)))
+        src = (
+            "def cycle_json(v):\n"
+            f"    s = _T % ({', '.join(args + timing_args)},)\n"
+            "    if 'nan' in s or 'inf' in s:\n"
+            "        return _slow(v)\n"
+            "    return s.encode()\n"
+            "def joint_states_json(v):\n"
+            f"    sec, nsec = divmod(v[{st}], 1_000_000_000)\n"
+            f"    s = _J % (sec, nsec, {js_args})\n"
+            "    if 'nan' in s or 'inf' in s:\n"
+            "        return _slow_js(v)\n"
+            "    return s.encode()\n"
+        )
+        dumps = json.JSONEncoder(separators=(",", ":")).encode
+        scope: dict[str, Any] = {
+            "_T": template,
+            "_J": js,
+            "_MODE": tuple(json.dumps(m) for m in MODES),
+            "_PHASE": tuple(json.dumps(p or None) for p in STOP_PHASES),
+            "_BOOL": _JSON_BOOL,
+            "_slow": lambda v: dumps(self.to_dict(v)).encode(),
+            "_slow_js": lambda v: dumps(joint_states(self.to_dict(v))).encode(),
+        }
+        exec(src, scope)  # one %-template per payload, its arguments picked from the tuple by index
+        return scope["cycle_json"], scope["joint_states_json"]
+
+    def _cycle_schema(self) -> dict[str, Any]:
+        n = len(self.joints)
+        order = f"[{', '.join(self.joints)}]"
+        props: dict[str, Any] = {
+            "v": {"type": "integer", "const": SCHEMA_VERSION},
+            "joints": {
+                "type": "array",
+                "items": {"type": "string"},
+                "description": "the order of every per-joint list",
+            },
+        }
+        for f in self.fields:
+            if f.name in _TIMING:
+                continue
+            item: dict[str, Any] = {"type": _JSON_TYPE[f.code]}
+            if f.name in PER_JOINT:
+                item = {"type": "array", "items": item, "minItems": n, "maxItems": n, "description": order}
+            if f.doc:
+                item["description"] = (item.get("description", "") + " " + f.doc).strip()
+            props[f.name] = item
+        props["mode"] = {"type": "string", "enum": list(MODES)}
+        props["stop_phase"] = {"type": ["string", "null"], "enum": [p for p in STOP_PHASES if p] + [None]}
+        props["temperature_c"] = {"type": "array", "items": {"type": ["integer", "null"]}, "description": "°C"}
+        props["motor_mode"] = {
+            "type": "array",
+            "items": {"type": "boolean"},
+            "description": "the driver is taken to be in motor mode",
+        }
+        props["timing"] = {
+            "type": "object",
+            "properties": {
+                "lateness_us": {"type": "number"},
+                "work_us": {"type": "number"},
+                "phase_us": {"type": "object", "properties": {p: {"type": "number"} for p in PHASES}},
+            },
+        }
+        return {
+            "title": "exoctl.Cycle",
+            "description": "One control cycle of exoctld (angles rad, velocities rad/s, torques N·m, joint space).",
+            "type": "object",
+            "properties": props,
+            "required": [
+                "v",
+                "joints",
+                "seq",
+                "t_s",
+                "stamp_ns",
+                "mode",
+                "q_d_rad",
+                "q_r_rad",
+                "q_rad",
+                "dq_radps",
+                "tau_sent_nm",
+                "tau_ext_hat_nm",
+                "estimate_valid",
+            ],
+        }
 
 
-pack_row = _make_packer()
-pack_row.__doc__ = "Pack one cycle row into buf at offset; every field of ROW by name."
+ONE_LEG = RowLayout(JOINTS)  # the one-leg robot's row: joints hip, knee
+_LAYOUTS: dict[tuple[str, ...], RowLayout] = {JOINTS: ONE_LEG}
+
+
+def row_layout(joints: tuple[str, ...]) -> RowLayout:
+    """The row of a robot with these joints (made once per joint list)."""
+    key = tuple(joints)
+    if key not in _LAYOUTS:
+        _LAYOUTS[key] = RowLayout(key)
+    return _LAYOUTS[key]
+
+
+# The one-leg row, by the names the modules used before there were legs.
+ROW = ONE_LEG.fields
+ROW_STRUCT = ONE_LEG.struct
+ROW_BYTES = ONE_LEG.size
+ROW_INDEX = ONE_LEG.index
+pack_row = ONE_LEG.pack_row
+cycle_json = ONE_LEG.cycle_json
+joint_states_json = ONE_LEG.joint_states_json
 
 
 def unpack_row(raw: bytes) -> tuple[Any, ...]:
@@ -99,104 +301,17 @@ def unpack_row(raw: bytes) -> tuple[Any, ...]:
 
 
 def row_to_dict(raw: bytes) -> dict[str, Any]:
-    """The telemetry / MCAP payload of one cycle (exoctl.Cycle, version 2)."""
-    return row_tuple_to_dict(ROW_STRUCT.unpack(raw))
+    """The telemetry / MCAP payload of one one-leg cycle (exoctl.Cycle)."""
+    return ONE_LEG.to_dict(ROW_STRUCT.unpack(raw))
 
 
 def row_tuple_to_dict(v: tuple[Any, ...]) -> dict[str, Any]:
-    out: dict[str, Any] = {"v": SCHEMA_VERSION}
-    for f, i in _SLICES:
-        out[f.name] = v[i] if f.count == 1 else list(v[i : i + f.count])
-    out["mode"] = MODES[out["mode"]]
-    out["stop_phase"] = STOP_PHASES[out["stop_phase"]] or None
-    out["temperature_c"] = [t if t >= 0 else None for t in out["temperature_c"]]
-    out["motor_mode"] = [bool(x) for x in out["motor_mode"]]
-    out["timing"] = {
-        "lateness_us": out.pop("lateness_us"),
-        "work_us": out.pop("work_us"),
-        "phase_us": dict(zip(PHASES, out.pop("phase_us"))),
-    }
-    return out
+    return ONE_LEG.to_dict(v)
 
 
-# The same payloads from the unpacked row without building a dict: the interface encodes a
-# thousand rows a second, and the dict plus json.dumps cost it ~75 µs a row (~20 µs this way).
-# Byte for byte what json.dumps(row_to_dict(...)) gives (tests/test_units.py); a row holding a
-# non-finite number takes that slower path, for its NaN / Infinity.
-ROW_INDEX = {f.name: i for f, i in _SLICES}
-_JSON_BOOL = ("false", "true")
-_TIMING = ("lateness_us", "work_us", "phase_us")
-
-
-def _make_json_encoders() -> tuple[Callable[[tuple[Any, ...]], bytes], Callable[[tuple[Any, ...]], bytes]]:
-    import json
-
-    def value(f: Field, i: int) -> tuple[str, str]:  # (format, argument expression)
-        if f.name == "mode":
-            return "%s", f"_MODE[v[{i}]]"
-        if f.name == "stop_phase":
-            return "%s", f"_PHASE[v[{i}]]"
-        if f.name == "temperature_c":
-            return "%s", f"(str(v[{i}]) if v[{i}] >= 0 else 'null')"
-        if f.code in "df":
-            return "%r", f"v[{i}]"
-        if f.code == "?" or f.name == "motor_mode":
-            return "%s", f"_BOOL[v[{i}] != 0]"
-        return "%d", f"v[{i}]"
-
-    def member(f: Field, i: int, keys: tuple[str, ...] | None = None) -> tuple[str, list[str]]:
-        fmts, args = zip(*(value(f, i + k) for k in range(f.count)))
-        if keys is not None:
-            body = ",".join(f"{json.dumps(k)}:{fmt}" for k, fmt in zip(keys, fmts))
-            return f'"{f.name}":{{{body}}}', list(args)
-        return f'"{f.name}":' + (fmts[0] if f.count == 1 else "[" + ",".join(fmts) + "]"), list(args)
-
-    parts, args = [f'{{"v":{SCHEMA_VERSION}'], []
-    timing_parts: list[str] = []
-    timing_args: list[str] = []
-    for f, i in _SLICES:
-        text, a = member(f, i, PHASES if f.name == "phase_us" else None)
-        if f.name in _TIMING:
-            timing_parts.append(text)
-            timing_args += a
-        else:
-            parts.append(text)
-            args += a
-    template = ",".join(parts) + ',"timing":{' + ",".join(timing_parts) + "}}"
-    for word in ("nan", "inf"):  # the check below looks for them in the text
-        assert word not in (template + "".join(MODES) + "".join(STOP_PHASES)).lower(), word
-    ix = ROW_INDEX
-    q, dq, tau, st = ix["q_rad"], ix["dq_radps"], ix["tau_sent_nm"], ix["stamp_ns"]
-    js = (
-        '{"timestamp":{"sec":%d,"nsec":%d},"joints":['
-        '{"name":"hip","position":%r,"velocity":%r,"effort":%r},'
-        '{"name":"knee","position":%r,"velocity":%r,"effort":%r}]}'
-    )
-    src = (
-        "def cycle_json(v):\n"
-        f"    s = _T % ({', '.join(args + timing_args)},)\n"
-        "    if 'nan' in s or 'inf' in s:\n"
-        "        return _slow(v)\n"
-        "    return s.encode()\n"
-        "def joint_states_json(v):\n"
-        f"    sec, nsec = divmod(v[{st}], 1_000_000_000)\n"
-        f"    s = _J % (sec, nsec, v[{q}], v[{dq}], v[{tau}], v[{q + 1}], v[{dq + 1}], v[{tau + 1}])\n"
-        "    if 'nan' in s or 'inf' in s:\n"
-        "        return _slow_js(v)\n"
-        "    return s.encode()\n"
-    )
-    dumps = json.JSONEncoder(separators=(",", ":")).encode
-    scope: dict[str, Any] = {
-        "_T": template,
-        "_J": js,
-        "_MODE": tuple(json.dumps(m) for m in MODES),
-        "_PHASE": tuple(json.dumps(p or None) for p in STOP_PHASES),
-        "_BOOL": _JSON_BOOL,
-        "_slow": lambda v: dumps(row_tuple_to_dict(v)).encode(),
-        "_slow_js": lambda v: dumps(joint_states(row_tuple_to_dict(v))).encode(),
-    }
-    exec(src, scope)  # one %-template per payload, its arguments picked from the tuple by index
-    return scope["cycle_json"], scope["joint_states_json"]
+def row_joints(row: dict[str, Any]) -> list[str]:
+    """A cycle payload's joints (a version-2 row has none: hip, knee)."""
+    return list(row.get("joints") or JOINTS)
 
 
 class SequenceGaps:
@@ -226,15 +341,11 @@ def joint_states(row: dict[str, Any]) -> dict[str, Any]:
     return {
         "timestamp": {"sec": sec, "nsec": nsec},
         "joints": [
-            {"name": "hip", "position": q[0], "velocity": dq[0], "effort": tau[0]},
-            {"name": "knee", "position": q[1], "velocity": dq[1], "effort": tau[1]},
+            {"name": name, "position": q[j], "velocity": dq[j], "effort": tau[j]}
+            for j, name in enumerate(row_joints(row))
         ],
     }
 
-
-cycle_json, joint_states_json = _make_json_encoders()
-cycle_json.__doc__ = "json.dumps(row_to_dict(raw)), compact, from ROW_STRUCT.unpack(raw): the bytes sent and logged."
-joint_states_json.__doc__ = "json.dumps(joint_states(row_to_dict(raw))), compact, from ROW_STRUCT.unpack(raw)."
 
 LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
@@ -259,65 +370,7 @@ _TIME = {
     "required": ["sec", "nsec"],
 }
 
-_JSON_TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
-
-
-def _cycle_schema() -> dict[str, Any]:
-    props: dict[str, Any] = {"v": {"type": "integer", "const": SCHEMA_VERSION}}
-    for f in ROW:
-        if f.name in ("lateness_us", "work_us", "phase_us"):
-            continue
-        item: dict[str, Any] = {"type": _JSON_TYPE[f.code]}
-        if f.count > 1:
-            item = {
-                "type": "array",
-                "items": item,
-                "minItems": f.count,
-                "maxItems": f.count,
-                "description": "[hip, knee]",
-            }
-        if f.doc:
-            item["description"] = (item.get("description", "") + " " + f.doc).strip()
-        props[f.name] = item
-    props["mode"] = {"type": "string", "enum": list(MODES)}
-    props["stop_phase"] = {"type": ["string", "null"], "enum": [p for p in STOP_PHASES if p] + [None]}
-    props["temperature_c"] = {"type": "array", "items": {"type": ["integer", "null"]}, "description": "°C"}
-    props["motor_mode"] = {
-        "type": "array",
-        "items": {"type": "boolean"},
-        "description": "the driver is taken to be in motor mode",
-    }
-    props["timing"] = {
-        "type": "object",
-        "properties": {
-            "lateness_us": {"type": "number"},
-            "work_us": {"type": "number"},
-            "phase_us": {"type": "object", "properties": {p: {"type": "number"} for p in PHASES}},
-        },
-    }
-    return {
-        "title": "exoctl.Cycle",
-        "description": "One control cycle of exoctld (angles rad, velocities rad/s, torques N·m, joint space).",
-        "type": "object",
-        "properties": props,
-        "required": [
-            "v",
-            "seq",
-            "t_s",
-            "stamp_ns",
-            "mode",
-            "q_d_rad",
-            "q_r_rad",
-            "q_rad",
-            "dq_radps",
-            "tau_sent_nm",
-            "tau_ext_hat_nm",
-            "estimate_valid",
-        ],
-    }
-
-
-CYCLE_SCHEMA: dict[str, Any] = _cycle_schema()
+CYCLE_SCHEMA: dict[str, Any] = ONE_LEG.schema
 
 JOINT_STATES_SCHEMA: dict[str, Any] = {
     "title": "foxglove.JointStates",

@@ -1,0 +1,218 @@
+"""The robot's legs in one cycle: the paper's method per leg (each leg's core on its own
+one-leg config), coordinated so that a patient never walks on one leg.
+
+- Every request goes to every leg, in the same cycle, or to none: a start that one leg
+  would refuse (out of motor mode, outside its limits, moving) is refused for all.
+- A fault or an e-stop on one leg is one on every leg (the next cycle's fault action);
+  legs found out of step (one walking, one not) fault too.
+- A stop's hold lasts while any leg's patient pushes: each leg's machine is told the
+  largest estimate of every leg.
+- One answer per request, once every leg has answered (ok when all are).
+A one-leg robot is one core, and its cycle is exactly `run_cycle`'s.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from exoctl.config.params import LiveParams
+from exoctl.config.settings import ExoConfig
+from exoctl.core.modes import LATCHED, TORQUE_MODES, Mode, Request, RequestKind, Verdict
+from exoctl.engine.cycle import ControlCore, MotorPort, Output, update_from, write_to
+
+_PRECHECKED = (RequestKind.START,)
+# Legs see each other's estimates a cycle late, so a stop's release may end a cycle apart;
+# one walking and another not for longer than this is a fault.
+OUT_OF_STEP_CYCLES = 5
+EVENT_ONCE_CYCLES = 100  # the same event from two legs this close together is said once
+
+
+@dataclass
+class RobotDecision:
+    """What the robot's cycle tells the loop: events, answers, and whether the state changed."""
+
+    events: list[tuple[str, str]] = field(default_factory=list)
+    answers: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+    changed: bool = False
+    finished: bool = False
+    params_changed: bool = False
+
+
+class Robot:
+    """Every leg's ControlCore, and the rules that keep the legs together."""
+
+    def __init__(self, cfg: ExoConfig, period_s: float, clock_ns: Any = time.perf_counter_ns) -> None:
+        self.cfg = cfg
+        self.legs = cfg.robot_legs()
+        self.cores = [ControlCore(cfg.leg_config(leg), period_s, clock_ns, joint_names=leg.joints) for leg in self.legs]
+        self.joint_names = cfg.joint_names
+        self._own_limits = [c is not None and c.position_min_rad is not None for c in (cfg.legs or (None,))]
+        self._own_max = [c is not None and c.position_max_rad is not None for c in (cfg.legs or (None,))]
+        self._waiting: dict[int, list[dict[str, Any] | None]] = {}
+        self._out_of_step = 0  # cycles in a row
+        self._said: dict[tuple[str, str], int] = {}  # event -> the cycle it was last said
+        self._cycles = 0
+        self.decision = RobotDecision()
+
+    @property
+    def machine(self) -> Any:
+        """The mode machine the robot's mode is read from: a latched leg's, else the first's."""
+        for core in self.cores:
+            if core.machine.mode in LATCHED:
+                return core.machine
+        return self.cores[0].machine
+
+    @property
+    def params(self) -> LiveParams:
+        return self.cores[0].params
+
+    @property
+    def stale_cycles(self) -> int:
+        return sum(core.stale_cycles for core in self.cores)
+
+    def handshake_done(self) -> None:
+        for core in self.cores:
+            core.handshake_done()
+
+    # -- the cycle -------------------------------------------------------------------------------
+    def update(
+        self,
+        ports: Sequence[MotorPort],
+        t_s: float,
+        now_ns: int,
+        requests: Iterable[Request],
+        overrun_streak: int = 0,
+    ) -> list[Output]:
+        """Each leg's update on what its port read (drained already): the requests shared out,
+        the estimates and the faults shared after."""
+        d = self.decision = RobotDecision()
+        reqs = list(requests)
+        if len(self.cores) > 1:
+            reqs = self._admit(reqs, ports, d)
+        outs: list[Output] = []
+        for k, (core, port) in enumerate(zip(self.cores, ports)):
+            leg_reqs = [self._for_leg(k, r) for r in reqs]
+            outs.append(update_from(core, port, t_s, now_ns, leg_reqs, overrun_streak))
+        self._gather(outs, d)
+        if len(self.cores) > 1:
+            self._couple(outs)
+        return outs
+
+    def write(self, ports: Sequence[MotorPort], outs: Sequence[Output]) -> None:
+        for core, port, out in zip(self.cores, ports, outs):
+            write_to(core, port, out)
+
+    def _admit(self, reqs: list[Request], ports: Sequence[MotorPort], d: RobotDecision) -> list[Request]:
+        """A start some leg would refuse is refused here, for every leg; the rest wait for
+        every leg's answer."""
+        admitted = []
+        for req in reqs:
+            if req.kind in _PRECHECKED and self.cores[0].machine.mode == Mode.IDLE:
+                why = self._start_blocker(ports)
+                if why is not None:
+                    body = {"ok": False, "mode": self.cores[0].machine.mode.value, "error": why}
+                    self._answer(req.id, body, d)
+                    continue
+            if req.id:
+                self._waiting[req.id] = [None] * len(self.cores)
+            admitted.append(req)
+        return admitted
+
+    def _start_blocker(self, ports: Sequence[MotorPort]) -> str | None:
+        for leg, core, port in zip(self.legs, self.cores, ports):
+            fb = [ch.feedback for ch in port.ordered]
+            why = core.start_blocker(fb)
+            if why is not None:
+                return f"{leg.name} leg: {why}"
+        return None
+
+    def _for_leg(self, k: int, req: Request) -> Request:
+        """The request as leg k takes it: a parameter set keeps the leg's own limits and gait phase."""
+        if req.kind != RequestKind.SET or len(self.cores) == 1 or not isinstance(req.payload, LiveParams):
+            return req
+        own = self.cores[k].cfg
+        p: LiveParams = req.payload
+        safety = p.safety
+        if self._own_limits[k]:
+            safety = replace(safety, position_min_rad=own.safety.position_min_rad)
+        if self._own_max[k]:
+            safety = replace(safety, position_max_rad=own.safety.position_max_rad)
+        gait = replace(p.gait, phase_offset=own.gait.phase_offset)
+        return replace(req, payload=replace(p, safety=safety, gait=gait))
+
+    def _gather(self, outs: list[Output], d: RobotDecision) -> None:
+        """Every leg's events (each once), answers (one per request), state changes."""
+        self._cycles = now = self._cycles + 1
+        said = self._said
+        for k, out in enumerate(outs):
+            dec = out.decision
+            for ev in dec.events:
+                if now - said.get(ev, -EVENT_ONCE_CYCLES) >= EVENT_ONCE_CYCLES or len(outs) == 1:
+                    d.events.append(ev)
+                if len(outs) > 1:
+                    said[ev] = now
+            for rid, body in dec.answers:
+                slots = self._waiting.get(rid) if rid else None
+                if slots is None:
+                    if k == 0 or not body.get("ok", True):  # nobody waits: said once
+                        d.answers.append((rid, body))
+                    continue
+                slots[k] = body
+            d.changed = d.changed or dec.changed
+            d.params_changed = d.params_changed or out.params_changed
+        if len(said) > 256:
+            self._said = {ev: c for ev, c in said.items() if now - c < EVENT_ONCE_CYCLES}
+        for rid, slots in list(self._waiting.items()):
+            if all(s is not None for s in slots):
+                del self._waiting[rid]
+                self._answer(rid, self._combine(slots), d)  # type: ignore[arg-type]
+        d.finished = all(out.decision.finished for out in outs)
+
+    def _combine(self, bodies: list[dict[str, Any]]) -> dict[str, Any]:
+        for leg, body in zip(self.legs, bodies):
+            if not body.get("ok"):
+                error = body.get("error", "refused")
+                return {**body, "error": f"{leg.name} leg: {error}" if leg.name else error}
+        return bodies[0]
+
+    def _answer(self, rid: int, body: dict[str, Any], d: RobotDecision) -> None:
+        d.answers.append((rid, body))
+
+    def _couple(self, outs: list[Output]) -> None:
+        """One leg's fault for every leg (next cycle); each leg's hold told the others' estimates."""
+        modes = [out.mode for out in outs]
+        latched = next((k for k, m in enumerate(modes) if m in LATCHED), None)
+        self._out_of_step = self._out_of_step + 1 if len({m in TORQUE_MODES for m in modes}) > 1 else 0
+        cause: str | None = None
+        if latched is not None:
+            f = self.cores[latched].machine.fault
+            cause = f"{self.legs[latched].name} leg: {f.cause if f else modes[latched].value}"
+        elif self._out_of_step > OUT_OF_STEP_CYCLES:
+            cause = "legs out of step: " + ", ".join(f"{leg.name} {m.value}" for leg, m in zip(self.legs, modes))
+        for k, core in enumerate(self.cores):
+            if cause is not None and modes[k] not in LATCHED:
+                core.coupled = Verdict(cause, "coupled")
+            others = [o for j, o in enumerate(outs) if j != k]
+            hip = max(abs(o.result.tau_ext_nm[0]) if o.result else 0.0 for o in others)
+            knee = max(abs(o.result.tau_ext_nm[1]) if o.result else 0.0 for o in others)
+            core.partner_estimate = ((hip, knee), all(o.estimate_valid for o in others))
+
+    # -- what the status shows ---------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """The robot's slow-changing state: the worst leg's mode and fault, every leg's drivers."""
+        states = [core.state() for core in self.cores]
+        if len(states) == 1:
+            return states[0]
+        m = self.machine
+        lead = states[self.cores.index(next(c for c in self.cores if c.machine is m))]
+        out = dict(lead)
+        out["drivers"] = {name: drv for st in states for name, drv in st["drivers"].items()}
+        out["faults"] = [f for st in states for f in st["faults"]]
+        out["walking"] = any(st["walking"] for st in states)
+        out["legs"] = {
+            leg.name: {"mode": st["mode"], "stop_phase": st["stop_phase"]} for leg, st in zip(self.legs, states)
+        }
+        return out
