@@ -110,7 +110,7 @@ def test_the_maths_pulls_in_no_io_library() -> None:
 def test_the_graph_sees_the_imports_it_judges() -> None:
     g = graph()
     assert "exoctl.core.spec" in g["exoctl.wire.protocol"]
-    assert "exoctl.engine.cycle" in g["exoctl.runtime.daemon"]
+    assert "exoctl.engine.robot" in g["exoctl.runtime.daemon"] and "exoctl.engine.cycle" in g["exoctl.engine.robot"]
     assert len(g) > 40
 
 

@@ -31,6 +31,7 @@ import gc  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
+import select  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -41,11 +42,12 @@ from pathlib import Path  # noqa: E402
 from typing import Any
 
 from exoctl import __version__  # noqa: E402
+from exoctl.config.legs import bus_name  # noqa: E402
 from exoctl.config.settings import ExoConfig, default_config_path, load_config  # noqa: E402
 from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
-from exoctl.engine.cycle import ControlCore, Output, run_cycle  # noqa: E402
+from exoctl.engine.robot import Robot  # noqa: E402
 from exoctl.record.records import PHASES  # noqa: E402
 from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, State, unpack  # noqa: E402
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
@@ -53,8 +55,10 @@ from exoctl.runtime.recorder import CycleRecorder  # noqa: E402
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
 from exoctl.runtime.supervisor import InterfaceSupervisor  # noqa: E402
-from exoctl.wire.bus import BusError, CanLink, open_bus, resolve  # noqa: E402
+from exoctl.wire.bus import BusError, CanLink, open_bus  # noqa: E402
 from exoctl.wire.motors import HandshakeError, MotorClient  # noqa: E402
+from exoctl.wire.selection import resolve_buses  # noqa: E402
+from exoctl.wire.shared_bus import SharedBus  # noqa: E402
 
 log = logging.getLogger("exoctld")
 
@@ -69,12 +73,12 @@ class LoopProcess:
         self.cfg = cfg
         self.args = args
         self.period_s = cfg.loop.period_us * 1e-6
-        self.core = ControlCore(cfg, self.period_s)
+        self.core = Robot(cfg, self.period_s)
         self.notifier = Notifier()
         self.watchdog_s = watchdog_interval_s()
-        # set by setup(), before any cycle; None until then (the shutdown paths check)
-        self.link: CanLink = None  # type: ignore[assignment]
-        self.motors: MotorClient = None  # type: ignore[assignment]
+        # set by open_bus(), before any cycle; empty until then (the shutdown paths check)
+        self.links: list[CanLink] = []  # one per bus
+        self.ports: list[MotorClient] = []  # one per leg, in the robot's leg order
         self.recorder: CycleRecorder = None  # type: ignore[assignment]
         self.exit_code = 0
         self.region: Region = None  # type: ignore[assignment]
@@ -93,16 +97,40 @@ class LoopProcess:
 
     # -- life cycle -------------------------------------------------------------------------
     def open_bus(self, ends: ExitStack) -> None:
-        """Bus and handshake (the bus closed with `ends`); raises BusError / HandshakeError / OSError."""
-        settings = resolve(self.cfg.bus)
-        log.info("exoctld %s: bus %s (%s)", __version__, settings.describe(), settings.reason)
-        self.link = ends.enter_context(open_bus(settings, tag="exoctld"))
-        self.motors = MotorClient(self.link, self.cfg.motors, self.cfg.motor_limits)
-        self.notifier.notify(f"STATUS=handshake with {self.motors.describe()}")
-        self.motors.handshake(self.cfg.safety.start_timeout_s)
+        """Every bus (closed with `ends`), a client per leg, the handshake on each; raises
+        BusError / HandshakeError / OSError."""
+        legs = self.core.legs
+        settings = resolve_buses([leg.bus for leg in legs])
+        on_bus: dict[str, list[int]] = {}  # bus -> its legs
+        for k, leg in enumerate(legs):
+            on_bus.setdefault(bus_name(leg.bus), []).append(k)
+        ports: dict[int, MotorClient] = {}
+        for ks in on_bus.values():
+            s = settings[ks[0]]
+            log.info("exoctld %s: bus %s (%s)", __version__, s.describe(), s.reason)
+            link = ends.enter_context(open_bus(s, tag="exoctld"))
+            self.links.append(link)
+            views: list[Any] = (
+                [link] if len(ks) == 1 else SharedBus(link, [[m.id for m in legs[k].motors] for k in ks]).views
+            )
+            for k, view in zip(ks, views):
+                leg_cfg = self.core.cores[k].cfg
+                ports[k] = MotorClient(view, leg_cfg.motors, leg_cfg.motor_limits)
+        self.ports = [ports[k] for k in range(len(legs))]
+        self.notifier.notify(f"STATUS=handshake with {self.describe_motors()}")
+        for port in self.ports:
+            port.handshake(self.cfg.safety.start_timeout_s)
         self.core.handshake_done()
-        log.info("motors answered: %s", self.motors.describe())
-        self.recorder = CycleRecorder(self.rows, self.core, self.motors, self.loop, self.counters, self._phase_hists)
+        log.info("motors answered: %s", self.describe_motors())
+        self.recorder = CycleRecorder(self.rows, self.core, self.ports, self.loop, self.counters, self._phase_hists)
+
+    def describe_motors(self) -> str:
+        if len(self.ports) == 1:
+            return self.ports[0].describe()
+        return "; ".join(f"{leg.name}: {port.describe()}" for leg, port in zip(self.core.legs, self.ports))
+
+    def describe_buses(self) -> str:
+        return ", ".join(link.describe() for link in self.links)
 
     def share(self, ends: ExitStack) -> None:
         """The shared memory (closed with `ends`), its counters, histograms and rings."""
@@ -127,15 +155,21 @@ class LoopProcess:
         )
 
     def hello(self) -> dict[str, Any]:
-        assert self.motors is not None and self.link is not None
+        assert self.ports and self.links
         return {
             "version": __version__,
             "robot": self.cfg.robot.name,
             "pid": os.getpid(),
-            "bus": self.link.describe(),
+            "bus": self.describe_buses(),
             "period_us": self.cfg.loop.period_us,
             "realtime": self.realtime,
-            "motors": {ch.cfg.joint: {"id": ch.cfg.id, "model": ch.cfg.model} for ch in self.motors.ordered},
+            "joints": list(self.core.joint_names),
+            "legs": [leg.name for leg in self.core.legs if leg.name],
+            "motors": {
+                name: {"id": ch.cfg.id, "model": ch.cfg.model}
+                for leg, port in zip(self.core.legs, self.ports)
+                for name, ch in zip(leg.joints, port.ordered)
+            },
             "config": list(self.cfg.paths),
             "started_ns": time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9),
         }
@@ -165,7 +199,7 @@ class LoopProcess:
             code = self._activate(warnings, ends)
             if code is not None:
                 return code
-            self.loop.run(self._cycle, idle=self.motors.wait_and_take)
+            self.loop.run(self._cycle, idle=self._idle)
             self._cleanup(self._deactivate())
         return self.exit_code
 
@@ -204,17 +238,19 @@ class LoopProcess:
             self._event("warning", w)
         self._event(
             "info",
-            f"exoctld {__version__} up: {self.motors.describe()} on {self.link.describe()}; "
+            f"exoctld {__version__} up: {self.describe_motors()} on {self.describe_buses()}; "
             f"loop {self.realtime['policy']}",
         )
         gc.collect()
         gc.freeze()  # what setup made is never scanned again by the collector
         # Fresh feedback for the first cycle (setup took a while): zero torque, replies.
-        self.motors.clear_fresh()
-        self.motors.send_commands((0.0, 0.0), (0.0, 0.0))
-        self.motors.wait_replies(self.cfg.safety.feedback_timeout_ms * 1e-3)
-        self.motors.forget_unanswered()
-        self.notifier.notify("READY=1", f"STATUS=idle, {self.motors.describe()}")
+        for port in self.ports:
+            port.clear_fresh()
+            port.send_commands((0.0, 0.0), (0.0, 0.0))
+        for port in self.ports:
+            port.wait_replies(self.cfg.safety.feedback_timeout_ms * 1e-3)
+            port.forget_unanswered()
+        self.notifier.notify("READY=1", f"STATUS=idle, {self.describe_motors()}")
         self._pending = [Request(RequestKind.START, by="--autostart")] if self.args.autostart else []
         return None
 
@@ -222,22 +258,41 @@ class LoopProcess:
     def _cycle(self, k: int, t_s: float) -> bool:
         now = time.monotonic_ns()
         requests = self._requests(t_s)
-        out = run_cycle(self.core, self.motors, t_s, now, requests, self.counters.consecutive_overruns)
+        robot, ports = self.core, self.ports
+        for port in ports:  # read every bus, update every leg, write every bus
+            port.drain()
+        outs = robot.update(ports, t_s, now, requests, self.counters.consecutive_overruns)
+        robot.write(ports, outs)
         t0 = time.perf_counter_ns()
-        self.recorder.record(t_s, out, self._handoff_ns, fill_histograms=self.iface.proc is None)
-        d = out.decision
+        self.recorder.record(t_s, outs, self._handoff_ns, fill_histograms=self.iface.proc is None)
+        d = robot.decision
         for level, message in d.events:
             self._event(level, message)
-        if d.changed or out.params_changed:  # before the answers: a client that asks next sees it
-            self._send(State(self.core.state(), self.core.params if out.params_changed else None))
+        if d.changed or d.params_changed:  # before the answers: a client that asks next sees it
+            self._send(State(robot.state(), robot.params if d.params_changed else None))
         for rid, body in d.answers:
             if rid:
                 self._send(Answer(rid, body))
             elif not body["ok"]:  # nobody waits for this answer (--autostart, a signal): say it
                 self._event("warning", f"request refused: {body.get('error')}")
         self._handoff_ns = time.perf_counter_ns() - t0
-        self._housekeeping(t_s, now, out)
+        self._housekeeping(t_s, now)
         return not d.finished
+
+    def _idle(self, timeout_s: float) -> None:
+        """Between cycles: wait for the buses' frames and take them."""
+        ports = self.ports
+        if len(ports) == 1:
+            ports[0].wait_and_take(timeout_s)
+            return
+        fds = {port.fd for port in ports if port.fd is not None}
+        if not fds:
+            time.sleep(timeout_s)
+            return
+        ready, _, _ = select.select(list(fds), (), (), timeout_s)
+        if ready:
+            for port in ports:
+                port.take_waiting()
 
     def _requests(self, t_s: float) -> list[Request]:
         reqs, self._pending = self._pending, []
@@ -264,7 +319,7 @@ class LoopProcess:
             reqs.append(Request(RequestKind.SHUTDOWN, by=f"--duration {self.args.duration:g} s reached"))
         return reqs
 
-    def _housekeeping(self, t_s: float, now_ns: int, out: Output) -> None:
+    def _housekeeping(self, t_s: float, now_ns: int) -> None:
         r = self.region
         assert r is not None
         r.header[H["loop_heartbeat_ns"]] = now_ns
@@ -281,13 +336,13 @@ class LoopProcess:
         self._next_housekeeping = t_s + HOUSEKEEPING_S
         c = self.counters
         c.stale_cycles = self.core.stale_cycles
-        link = self.link
-        assert link is not None
-        c.bus_sent, c.bus_received, c.bus_echoes_dropped = link.sent, link.received, link.echoes_dropped
-        c.bus_undecodable, c.bus_send_errors = link.undecodable, link.send_errors
-        c.replies = self.motors.counts["replies"]
+        links = self.links
+        c.bus_sent, c.bus_received = sum(x.sent for x in links), sum(x.received for x in links)
+        c.bus_echoes_dropped = sum(x.echoes_dropped for x in links)
+        c.bus_undecodable, c.bus_send_errors = sum(x.undecodable for x in links), sum(x.send_errors for x in links)
+        c.replies = sum(port.counts["replies"] for port in self.ports)
         if self.iface_wanted:
-            stop = self.iface.supervise(time.monotonic(), out.mode, self._shutdown_sent)
+            stop = self.iface.supervise(time.monotonic(), self.core.machine.mode, self._shutdown_sent)
             if stop is not None:
                 self._pending.append(stop)
         if t_s >= self._next_status and self.notifier.enabled:
@@ -313,8 +368,8 @@ class LoopProcess:
     # -- shutdown ------------------------------------------------------------------------------
     def _deactivate(self) -> dict[str, Any]:
         """The motors out of motor mode (a zero-torque frame first), the record closed; the summary."""
-        if self.motors is not None:
-            self.motors.leave_motor_mode()
+        for port in self.ports:
+            port.leave_motor_mode()
         summary = self.summary()
         self._event("info", f"stopped after {summary['cycles']} cycles; overruns {summary['overruns']}")
         self._end_interface(summary)
@@ -412,14 +467,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(paths)
     except ConfigError as exc:
         print(f"exoctld: {exc}", file=sys.stderr)
-        return 2
-    legs = cfg.robot_legs()
-    if len(legs) > 1:
-        print(
-            f"exoctld: legs: {len(legs)} legs configured ({', '.join(leg.name for leg in legs)}); this exoctld "
-            "drives one leg (`exoctl config check` validates a bilateral config)",
-            file=sys.stderr,
-        )
         return 2
     if cfg.telemetry.zenoh and not args.no_zenoh:
         try:

@@ -38,7 +38,6 @@ from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
-    CYCLE_SCHEMA,
     JOINT_STATES_SCHEMA,
     LOG_SCHEMA,
     PARAMS_SCHEMA,
@@ -49,7 +48,9 @@ from exoctl.record.records import (
     TOPIC_JOINTS,
     TOPIC_PARAMS,
     TOPIC_STATUS,
+    RowLayout,
     log_record,
+    row_layout,
 )
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
 from exoctl.runtime.gate import Pending, RequestGate
@@ -62,13 +63,17 @@ from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 log = logging.getLogger("exoctld")
 # The pump's sleep when the rings are empty: rows wait in shared memory, so it only delays answers.
 POLL_S = 0.005
-CHANNELS = {
-    TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", CYCLE_SCHEMA),
-    TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
-    TOPIC_EVENTS: ChannelSpec(TOPIC_EVENTS, "foxglove.Log", LOG_SCHEMA),
-    TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", STATUS_SCHEMA),
-    TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", PARAMS_SCHEMA),
-}
+
+
+def channels(layout: RowLayout) -> dict[str, ChannelSpec]:
+    """The record's channels; the cycle's schema is the robot's row (its joints)."""
+    return {
+        TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", layout.schema),
+        TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
+        TOPIC_EVENTS: ChannelSpec(TOPIC_EVENTS, "foxglove.Log", LOG_SCHEMA),
+        TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", STATUS_SCHEMA),
+        TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", PARAMS_SCHEMA),
+    }
 
 
 class CommandChannelError(ExoError):
@@ -98,6 +103,7 @@ class Interface:
         self._next_status = 0.0
         self._stop = False
         self._bye: tuple[dict[str, Any], dict[str, Any]] | None = None
+        self.layout = row_layout(cfg.joint_names)
         self.key = DaemonKey()
         self.mcap: McapLogger | None = None
         self.zenoh = None
@@ -114,7 +120,9 @@ class Interface:
         if not args.no_mcap:
             self.mcap = self._closing.enter_context(self._open_mcap())
         phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
-        self.pump = RowPump(cfg.telemetry, self.rows, self.header, self.counters, phase_hists, self.mcap, self.zenoh)
+        self.pump = RowPump(
+            cfg.telemetry, self.rows, self.header, self.counters, phase_hists, self.mcap, self.zenoh, self.layout
+        )
         self.setter = ParamSetter(cfg, self)
 
     def _open_mcap(self) -> McapLogger:
@@ -126,7 +134,7 @@ class Interface:
         mcap = McapLogger(
             self.args.log_dir or t.log_dir,
             f"exoctld-{self.cfg.robot.name}",
-            CHANNELS,
+            channels(self.layout),
             chunk_kib=t.chunk_kib,
             flush_s=t.flush_s,
             rotate_mib=t.rotate_mib,
@@ -274,17 +282,23 @@ class Interface:
         st = self.state
         row = self.pump.latest_dict or {}
         motors: dict[str, Any] = {}
+        n = len(self.layout.joints)
+
+        def at(key: str, j: int, missing: Any = None) -> Any:
+            values = row.get(key) or [missing] * n
+            return values[j] if j < len(values) else missing
+
         for j, (joint, m) in enumerate(self.hello.get("motors", {}).items()):
             drv = st.get("drivers", {}).get(joint, {})
             motors[joint] = {
                 "id": m["id"],
                 "model": m["model"],
-                "position_rad": row.get("q_rad", [None, None])[j],
-                "velocity_radps": row.get("dq_radps", [None, None])[j],
-                "torque_nm": row.get("tau_acted_nm", [None, None])[j],
-                "temperature_c": row.get("temperature_c", [None, None])[j],
-                "error": row.get("driver_error", [0, 0])[j],
-                "feedback_age_ms": row.get("feedback_age_ms", [None, None])[j],
+                "position_rad": at("q_rad", j),
+                "velocity_radps": at("dq_radps", j),
+                "torque_nm": at("tau_acted_nm", j),
+                "temperature_c": at("temperature_c", j),
+                "error": at("driver_error", j, 0),
+                "feedback_age_ms": at("feedback_age_ms", j),
                 "motor_mode": drv.get("motor_mode"),
                 "out_of_motor_mode": drv.get("why") or None,
             }
@@ -292,7 +306,7 @@ class Interface:
         if st.get("stop_phase") == "hold":
             seen, est = self.pump.last_estimate
             note = (
-                f"holding: patient torque {max(abs(est[0]), abs(est[1])):.1f} N·m"
+                f"holding: patient torque {max(abs(x) for x in est):.1f} N·m"
                 if time.monotonic() - seen < 0.5
                 else "holding: waiting for a valid torque estimate"
             )
@@ -302,6 +316,8 @@ class Interface:
             "v": 2,
             "stamp_ns": time.time_ns(),
             "robot": self.cfg.robot.name,
+            "joints": list(self.layout.joints),
+            "legs": st.get("legs"),
             "mode": st.get("mode", "idle"),
             "walking": st.get("walking", False),
             "stop_phase": st.get("stop_phase"),

@@ -1,16 +1,23 @@
 """The cycle's record: one row per cycle packed into the shared ring, never waiting (a full
 ring drops the row and counts it); with no interface running, the loop fills the phases'
-histograms itself."""
+histograms itself. Every leg's values, in the robot's joint order."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
-from exoctl.engine.cycle import ControlCore, Output
-from exoctl.record.records import STOP_PHASES, pack_row
+from exoctl.engine.cycle import Output
+from exoctl.engine.robot import Robot
+from exoctl.record.records import STOP_PHASES, row_layout
 from exoctl.runtime.ipc import RowRing
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram
 from exoctl.wire.motors import MotorClient
+
+
+def _joined(values: Sequence[Sequence[float]], part: slice = slice(0, 2)) -> tuple[float, ...]:
+    """Each leg's pair (or a part of each leg's tuple), one after the other."""
+    return tuple(x for v in values for x in v[part])
 
 
 class CycleRecorder:
@@ -19,45 +26,54 @@ class CycleRecorder:
     def __init__(
         self,
         rows: RowRing,
-        core: ControlCore,
-        motors: MotorClient,
+        robot: Robot,
+        ports: Sequence[MotorClient],
         loop: FixedRateLoop,
         counters: Counters,
         phase_hists: list[Histogram],
     ) -> None:
         self.rows = rows
-        self.core = core
-        self.motors = motors
+        self.robot = robot
+        self.ports = list(ports)
         self.loop = loop
         self.counters = counters
         self.phase_hists = phase_hists
+        self.pack_row = row_layout(robot.joint_names).pack_row
 
-    def record(self, t_s: float, out: Output, handoff_ns: int, fill_histograms: bool) -> None:
+    def record(self, t_s: float, outs: Sequence[Output], handoff_ns: int, fill_histograms: bool) -> None:
         """fill_histograms: no interface runs to build the phases' histograms from the rows."""
         rows = self.rows
         off = rows.reserve()
         if off < 0:
             return  # counted by the ring: the interface is behind or gone
-        res = out.result
-        assert res is not None
-        m = self.motors
-        fb0, fb1 = m.ordered[0].feedback, m.ordered[1].feedback
-        loop = self.loop
+        ports = self.ports
         phases_us = (
-            m.recv_ns * 1e-3,
-            m.decode_ns * 1e-3,
-            out.models_ns * 1e-3,
-            out.safety_ns * 1e-3,
-            m.encode_ns * 1e-3,
-            m.send_ns * 1e-3,
+            sum(p.recv_ns for p in ports) * 1e-3,
+            sum(p.decode_ns for p in ports) * 1e-3,
+            sum(o.models_ns for o in outs) * 1e-3,
+            sum(o.safety_ns for o in outs) * 1e-3,
+            sum(p.encode_ns for p in ports) * 1e-3,
+            sum(p.send_ns for p in ports) * 1e-3,
             handoff_ns * 1e-3,
         )
         if fill_histograms:
             for hist, value in zip(self.phase_hists, phases_us):
                 hist.add(value)
-        phase = self.core.machine.stop_phase
-        pack_row(
-            rows.buf,
+        if len(outs) == 1:
+            self._pack_one_leg(off, t_s, outs[0], phases_us)
+        else:
+            self._pack_legs(off, t_s, outs, phases_us)
+        rows.commit(off)
+
+    def _pack_one_leg(self, off: int, t_s: float, out: Output, phases_us: tuple[float, ...]) -> None:
+        """The one-leg row straight from the leg's tuples (no joining: the usual robot's cost)."""
+        res = out.result
+        assert res is not None
+        fb0, fb1 = self.ports[0].ordered[0].feedback, self.ports[0].ordered[1].feedback
+        loop = self.loop
+        phase = self.robot.machine.stop_phase
+        self.pack_row(
+            self.rows.buf,
             off,
             seq=self.counters.cycles,
             t_s=t_s,
@@ -71,7 +87,7 @@ class CycleRecorder:
             q_rad=out.q,
             dq_radps=out.dq,
             tau_cmd_nm=res.tau_nm,
-            tau_sent_nm=self.core.sent_nm,
+            tau_sent_nm=self.robot.cores[0].sent_nm,
             kd_sent_nms=out.kd_nms,
             tau_acted_nm=out.acted_nm,
             tau_ext_hat_nm=res.tau_ext_nm,
@@ -93,4 +109,47 @@ class CycleRecorder:
             work_us=loop.last_work_us,
             phase_us=phases_us,
         )
-        rows.commit(off)
+
+    def _pack_legs(self, off: int, t_s: float, outs: Sequence[Output], phases_us: tuple[float, ...]) -> None:
+        """Every leg's values joined in the robot's joint order."""
+        ports, loop, rows = self.ports, self.loop, self.rows
+        results = [o.result for o in outs]
+        assert all(r is not None for r in results)
+        res = [r for r in results if r is not None]
+        fbs = [ch.feedback for p in ports for ch in p.ordered]
+        first = outs[0]
+        phase = self.robot.machine.stop_phase
+        self.pack_row(
+            rows.buf,
+            off,
+            seq=self.counters.cycles,
+            t_s=t_s,
+            stamp_ns=time.time_ns(),
+            mode=self.robot.machine.mode.code,
+            stop_phase=STOP_PHASES.index(phase) if phase else 0,
+            q_d_rad=_joined([r.q_d for r in res]),
+            dq_d_radps=_joined([r.q_d for r in res], slice(2, 4)),
+            q_r_rad=_joined([r.q_r for r in res]),
+            dq_r_radps=_joined([r.q_r for r in res], slice(2, 4)),
+            q_rad=_joined([o.q for o in outs]),
+            dq_radps=_joined([o.dq for o in outs]),
+            tau_cmd_nm=_joined([r.tau_nm for r in res]),
+            tau_sent_nm=_joined([c.sent_nm for c in self.robot.cores]),
+            kd_sent_nms=_joined([o.kd_nms for o in outs]),
+            tau_acted_nm=_joined([o.acted_nm for o in outs]),
+            tau_ext_hat_nm=_joined([r.tau_ext_nm for r in res]),
+            estimate_valid=all(o.estimate_valid for o in outs),
+            k_hat_nm=_joined([r.k_hat_nm for r in res]),
+            s2=_joined([r.s2 for r in res]),
+            feedback_age_ms=_joined([o.ages_ms for o in outs]),
+            silence_ms=_joined([o.silence_ms for o in outs]),
+            stale=any(o.stale for o in outs),
+            t_ctrl_s=first.t_ctrl_s,
+            acting=_joined([o.acting for o in outs]),
+            motor_mode=_joined([o.motor_mode for o in outs]),
+            temperature_c=tuple(f.temperature_c if f.temperature_c is not None else -1 for f in fbs),
+            driver_error=tuple(f.error & 0xFF for f in fbs),
+            lateness_us=loop.last_lateness_us,
+            work_us=loop.last_work_us,
+            phase_us=phases_us,
+        )

@@ -8,15 +8,7 @@ from typing import Any, Protocol
 
 from exoctl.config.settings import TelemetryConfig
 from exoctl.record.mcaplog import McapLogger
-from exoctl.record.records import (
-    ROW_INDEX,
-    ROW_STRUCT,
-    TOPIC_CYCLE,
-    TOPIC_JOINTS,
-    cycle_json,
-    joint_states_json,
-    row_tuple_to_dict,
-)
+from exoctl.record.records import ONE_LEG, TOPIC_CYCLE, TOPIC_JOINTS, RowLayout
 from exoctl.runtime.ipc import H, RowRing
 from exoctl.runtime.loop import Counters, Histogram
 
@@ -47,9 +39,11 @@ class RowPump:
         phase_hists: list[Histogram],
         mcap: McapLogger | None,
         zenoh: Publisher | None,
+        layout: RowLayout = ONE_LEG,
     ) -> None:
         """header: the region's header (its heartbeat); phase_hists: the cycle phases'
-        histograms, in the row's order (filled here, from the rows)."""
+        histograms, in the row's order (filled here, from the rows); layout: the robot's row."""
+        self.layout = layout
         self.rows = rows
         self.header = header
         self.counters = counters
@@ -59,7 +53,7 @@ class RowPump:
         self.decimation = telemetry.decimation
         self.live_ns = int(telemetry.live_within_ms * 1e6)
         self.latest: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
-        self.last_estimate: tuple[float, list[float]] = (-1e9, [0.0, 0.0])  # (monotonic s seen, τ̂ N·m)
+        self.last_estimate: tuple[float, list[float]] = (-1e9, [0.0] * len(layout.joints))  # (monotonic s, τ̂ N·m)
         self._records: list[tuple[str, int, bytes]] = []  # encoded, for the writer's next batch
         self._handed_at = 0.0
         self._latest_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
@@ -79,9 +73,11 @@ class RowPump:
         # A cycle this old is history: recorded in full, but a live feed that shows it now
         # would show the past (an interface starved of CPU catches up faster without it).
         stale_before_ns = time.time_ns() - self.live_ns if self.live_ns and z is not None else -1
-        unpack = ROW_STRUCT.unpack
-        seq_i, stamp_i, valid_i, tau_i = (ROW_INDEX[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
-        phase_hists = tuple(enumerate(self.phase_hists, ROW_INDEX["phase_us"]))
+        lay = self.layout
+        unpack, cycle_json, joint_states_json = lay.struct.unpack, lay.cycle_json, lay.joint_states_json
+        seq_i, stamp_i, valid_i, tau_i = (lay.index[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
+        n_joints = len(lay.joints)
+        phase_hists = tuple(enumerate(self.phase_hists, lay.index["phase_us"]))
         shed = done = 0
         v: tuple[Any, ...] | None = None
         header, beat = self.header, H["interface_heartbeat_ns"]
@@ -109,7 +105,7 @@ class RowPump:
                     else:
                         shed += 1
                 if v[valid_i]:
-                    estimate = [v[tau_i], v[tau_i + 1]]
+                    estimate = list(v[tau_i : tau_i + n_joints])
             done += len(rows)
             now_ns = time.monotonic_ns()
             header[beat] = now_ns  # alive while it catches up
@@ -149,6 +145,6 @@ class RowPump:
         v = self.latest
         seen, d = self._latest_dict
         if v is not seen:
-            d = None if v is None else row_tuple_to_dict(v)
+            d = None if v is None else self.layout.to_dict(v)
             self._latest_dict = (v, d)
         return d

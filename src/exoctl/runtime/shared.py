@@ -4,7 +4,7 @@ counters and histograms in their shared memory, and its layout."""
 from __future__ import annotations
 
 from exoctl.config.settings import ExoConfig
-from exoctl.record.records import PHASES, ROW_BYTES
+from exoctl.record.records import PHASES, row_layout
 from exoctl.runtime.ipc import Layout
 from exoctl.runtime.loop import HIST_BUCKETS, LOOP_COUNTERS
 
@@ -37,7 +37,7 @@ def shared_layout(cfg: ExoConfig) -> Layout:
         counters_n=len(COUNTERS),
         hist_n=len(HISTOGRAMS),
         hist_buckets=HIST_BUCKETS,
-        row_bytes=ROW_BYTES,
+        row_bytes=row_layout(cfg.joint_names).size,
         row_slots=cfg.telemetry.ring_rows,
         out_bytes=1 << 20,
         in_bytes=1 << 18,

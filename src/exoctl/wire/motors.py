@@ -206,11 +206,20 @@ class MotorClient:
             return
         ready, _, _ = select.select((self._fd,), (), (), timeout_s)
         if ready:
-            recv_ns, decode_ns = self.recv_ns, self.decode_ns
-            self.idle_frames += self.drain()
-            self.idle_recv_ns += self.recv_ns
-            self.idle_decode_ns += self.decode_ns
-            self.recv_ns, self.decode_ns = recv_ns, decode_ns
+            self.take_waiting()
+
+    def take_waiting(self) -> None:
+        """What came between cycles, taken (its cost counted as idle, not the cycle's)."""
+        recv_ns, decode_ns = self.recv_ns, self.decode_ns
+        self.idle_frames += self.drain()
+        self.idle_recv_ns += self.recv_ns
+        self.idle_decode_ns += self.decode_ns
+        self.recv_ns, self.decode_ns = recv_ns, decode_ns
+
+    @property
+    def fd(self) -> int | None:
+        """The bus socket to wait on between cycles (None: none to wait on)."""
+        return self._fd
 
     def drain(self) -> int:
         """Take every reply waiting on the bus (never blocks); returns how many frames."""
