@@ -199,7 +199,11 @@ def cmd_operator(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from exoctl.app.demo import format_report, run_demo
 
+    if args.legs == 2 and not args.config:
+        args.config = [str(Path(default_config_path()).parent / "bilateral.toml")]
     cfg = _load(args)
+    if args.legs == 2 and len(cfg.robot_legs()) != 2:
+        raise ExoError(f"--legs 2: {' + '.join(cfg.paths)} has {len(cfg.robot_legs())} leg(s)", EXIT_USAGE)
     paths = [str(p) for p in (args.config or [default_config_path()])]
     if not (math.isfinite(args.duration) and args.duration >= 8.0):
         raise ExoError("--duration must be at least 8 s (3 s blend in, 3 s blend out)", EXIT_USAGE)
@@ -408,6 +412,9 @@ def _offline_commands(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument(
+        "--legs", type=int, choices=(1, 2), default=1, help="2: both legs (config/bilateral.toml unless --config)"
+    )
     p.add_argument("--json", action="store_true", help="print metrics.json")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")

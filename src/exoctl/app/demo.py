@@ -12,13 +12,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from exoctl.config.legs import Leg
 from exoctl.config.settings import ExoConfig
-from exoctl.record.score import load_truth
+from exoctl.record.score import joined_truth, load_truth
 from exoctl.wire.protocol import AK80_9
 
 Say = Callable[[str], None]
@@ -89,11 +91,22 @@ def _bin(name: str) -> str:
 
 def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> dict[str, Any]:
     """The offline simulator on the demo's scenario, bus effects included (a cycle of
-    reply delay, MIT quantisation), started as the daemon starts: from rest, blended."""
+    reply delay, MIT quantisation), started as the daemon starts: from rest, blended;
+    each leg's run (its model, gait phase and patient), the per-joint figures leg after leg."""
+    runs = [_reference_leg(cfg.leg_config(leg), scenario, duration_s, seed) for leg in cfg.robot_legs()]
+    return {
+        "tracking_rmse_rad": [x for r in runs for x in r[0]],
+        "estimation_rmse_nm": [x for r in runs for x in r[1]],
+        "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start",
+    }
+
+
+def _reference_leg(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> tuple[list[float], list[float]]:
     from exoctl.core.patient import make_patient
     from exoctl.sim.offline import SimSettings, simulate
 
     lim = cfg.motor_limits.get("hip", AK80_9)
+    lag = cfg.gait.phase_offset
     settings = SimSettings(
         link=cfg.model.link,
         duration_s=duration_s,
@@ -107,17 +120,16 @@ def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -
         smc=cfg.smc,
         bus_delay_s=2e-4,
         quantize=lim,
+        phase_offset=lag,
     )
-    rec = simulate(
-        settings, make_patient(scenario, seed), cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0)
-    )
+    patient = make_patient(scenario, seed, {"lag": lag} if lag and scenario == "paper-eq33" else None)
+    rec = simulate(settings, patient, cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0))
     err = rec.q_r - rec.q
     est = rec.tau_ext_nm - rec.estimates_nm[cfg.observer.kind]
-    return {
-        "tracking_rmse_rad": [float(np.sqrt(np.mean(err[:, j] ** 2))) for j in (0, 1)],
-        "estimation_rmse_nm": [float(np.sqrt(np.mean(est[:, j] ** 2))) for j in (0, 1)],
-        "model": "offline simulator, 0.2 ms bus latency, MIT quantisation, blended start",
-    }
+    return (
+        [float(np.sqrt(np.mean(err[:, j] ** 2))) for j in (0, 1)],
+        [float(np.sqrt(np.mean(est[:, j] ** 2))) for j in (0, 1)],
+    )
 
 
 def steady_mask(
@@ -162,10 +174,22 @@ def run_demo(
     _fresh_outputs(out)
     worst, shared_host = _check_host(shared_host, say)
     sim_cfgs, daemon_cfgs, placed_sets = _configs(root, cfg_paths, shared_host, out, daemon_overlays)
-    sim_args, daemon_args = _commands(sim_cfgs, daemon_cfgs, (*placed_sets, *sim_sets), out, scenario, seed, duration_s)
+    legs = cfg.robot_legs()
+    sims = [
+        _motorsim_command(
+            [*sim_cfgs, *_leg_overlay(out, leg, scenario)],
+            (*placed_sets, *sim_sets),
+            out,
+            scenario,
+            seed,
+            leg.name,
+        )
+        for leg in legs
+    ]
+    daemon_args = _daemon_command(daemon_cfgs, out, duration_s)
     budget_s = duration_s + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 30.0
-    daemon_rc, sim_rc = _session(sim_args, daemon_args, out, root.parent, duration_s, budget_s, say)
-    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {sim_rc}")
+    daemon_rc, sim_rcs = _session(sims, daemon_args, out, root.parent, duration_s, budget_s, say)
+    say(f"exoctld exited {daemon_rc}, exo-motorsim exited {', '.join(str(rc) for rc in sim_rcs)}")
     if daemon_rc != 0:
         raise RuntimeError(f"exoctld exited {daemon_rc}: " + (out / "exoctld.log").read_text().strip()[-2000:])
     extra = {
@@ -179,8 +203,47 @@ def run_demo(
 
 def _fresh_outputs(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    for old in ("exoctld.mcap", "truth.mcap", *(f.name for f in out.glob("exoctld-r*.mcap"))):
+    for old in (
+        "exoctld.mcap",
+        *(f.name for f in out.glob("exoctld-r*.mcap")),
+        *(f.name for f in out.glob("truth*.mcap")),
+    ):
         (out / old).unlink(missing_ok=True)
+
+
+def _tag(leg_name: str) -> str:
+    """A leg's suffix in the demo's file names: '' for a one-leg robot, '-left' ..."""
+    return f"-{leg_name}" if leg_name else ""
+
+
+def _leg_overlay(out: Path, leg: Leg, scenario: str) -> list[str]:
+    """The emulator's overlay for one leg of a robot with several: its bus and drivers as the
+    daemon's config has them, its patient's lag (one per leg: eq. 33 half a cycle apart)."""
+    if not leg.name:
+        return []
+    b = leg.bus
+    lines = [
+        f"# written by exoctl demo: the {leg.name} leg's emulator, as the daemon's config has it",
+        "[bus]",
+        f'interface = "{b.interface}"',
+        f'channel = "{b.channel}"',
+        f'udp_group = "{b.udp_group}"',
+        f"udp_port = {b.udp_port}",
+    ]
+    for m in leg.motors:
+        lines += [
+            "[[motors]]",
+            f'joint = "{m.joint}"',
+            f"id = {m.id}",
+            f'model = "{m.model}"',
+            f"direction = {m.direction}",
+            f"zero_offset_rad = {m.zero_offset_rad!r}",
+        ]
+    if scenario == "paper-eq33" and leg.phase_offset:
+        lines += ["[patient.options]", f"lag = {leg.phase_offset!r}"]
+    path = out / f"motorsim{_tag(leg.name)}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return [str(path)]
 
 
 def _check_host(shared_host: bool | None, say: Say) -> tuple[float, bool]:
@@ -209,54 +272,57 @@ def _configs(
     return sim_cfgs, daemon_cfgs + placed_cfgs + list(daemon_overlays), placed_sets
 
 
-def _commands(
-    sim_cfgs: list[str],
-    daemon_cfgs: list[str],
-    sim_sets: tuple[str, ...],
-    out: Path,
-    scenario: str,
-    seed: int,
-    duration_s: float,
-) -> tuple[list[str], list[str]]:
-    """The two command lines. The patient pushes to the end: the stop holds the leg standing
-    while the estimate says so, for at most [stop] shutdown_hold_s, then releases it."""
-    sets = [f"patient.scenario={scenario}", f"patient.seed={seed}", "truth.zenoh=true", *sim_sets]
-    sim_args = [
+def _motorsim_command(
+    sim_cfgs: list[str], sim_sets: tuple[str, ...], out: Path, scenario: str, seed: int, leg_name: str = ""
+) -> list[str]:
+    """One emulator's command line (one per leg). The patient pushes to the end: the stop
+    holds the leg standing while the estimate says so, for at most [stop] shutdown_hold_s,
+    then releases it."""
+    tag = _tag(leg_name)
+    zenoh_truth = "false" if leg_name else "true"  # one robot's truth key: one emulator's
+    sets = [f"patient.scenario={scenario}", f"patient.seed={seed}", f"truth.zenoh={zenoh_truth}", *sim_sets]
+    return [
         _bin("exo-motorsim"),
         *sum((["--config", c] for c in sim_cfgs), []),
         *sum((["--set", x] for x in sets), []),
-        *("--truth", str(out / "truth.mcap"), "--stats", str(out / "motorsim-stats.json")),
+        *("--truth", str(out / f"truth{tag}.mcap"), "--stats", str(out / f"motorsim{tag}-stats.json")),
     ]
-    daemon_args = [
+
+
+def _daemon_command(daemon_cfgs: list[str], out: Path, duration_s: float) -> list[str]:
+    return [
         _bin("exoctld"),
         *sum((["--config", c] for c in daemon_cfgs), []),
         *("--autostart", "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap")),
     ]
-    return sim_args, daemon_args
 
 
 def _session(
-    sim_args: list[str],
+    sims: list[list[str]],
     daemon_args: list[str],
     out: Path,
     cwd: Path,
     duration_s: float,
     budget_s: float,
     say: Say,
-) -> tuple[int | None, int | None]:
-    """Run the emulator, then the daemon until it ends its session (SIGTERM after budget_s);
-    both stopped safely whatever happens. Their exit codes."""
+) -> tuple[int | None, list[int | None]]:
+    """Run the emulators (one per leg), then the daemon until it ends its session (SIGTERM
+    after budget_s); all stopped safely whatever happens. Their exit codes."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    say("starting exo-motorsim: " + " ".join(sim_args[1:]))
     daemon: subprocess.Popen | None = None
-    with open(out / "motorsim.log", "w") as sim_log, open(out / "exoctld.log", "w") as dlog:
-        sim = subprocess.Popen(sim_args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
+    procs: list[subprocess.Popen] = []
+    logs = [out / ("motorsim.log" if len(sims) == 1 else f"motorsim-{k}.log") for k in range(len(sims))]
+    with ExitStack() as files:
+        dlog = files.enter_context(open(out / "exoctld.log", "w"))
         try:
+            for args, log_path in zip(sims, logs):
+                say("starting exo-motorsim: " + " ".join(args[1:]))
+                sim_log = files.enter_context(open(log_path, "w"))
+                procs.append(subprocess.Popen(args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=cwd))
             time.sleep(0.5)
-            if sim.poll() is not None:
-                raise RuntimeError(
-                    f"exo-motorsim exited {sim.returncode}: " + (out / "motorsim.log").read_text().strip()
-                )
+            for proc, log_path in zip(procs, logs):
+                if proc.poll() is not None:
+                    raise RuntimeError(f"exo-motorsim exited {proc.returncode}: " + log_path.read_text().strip())
             say("starting exoctld: " + " ".join(daemon_args[1:]))
             t0 = time.monotonic()
             daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
@@ -273,8 +339,9 @@ def _session(
         finally:
             if daemon is not None:  # interrupted: a safe stop first
                 _stop(daemon)
-            _stop(sim)
-    return (daemon.returncode if daemon is not None else None), sim.returncode
+            for proc in procs:
+                _stop(proc)
+    return (daemon.returncode if daemon is not None else None), [p.returncode for p in procs]
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -312,7 +379,8 @@ def report(
     reference run and the tracking away from host pauses."""
     from exoctl.app.report import session_report
 
-    truth = load_truth(out / "truth.mcap")
+    legs = cfg.robot_legs()
+    truth = joined_truth([load_truth(out / f"truth{_tag(leg.name)}.mcap") for leg in legs])
     from exoctl.record.mcaplog import record_files
 
     records = record_files(out / "exoctld.mcap")
@@ -338,15 +406,16 @@ def report(
     walk = session.walking
     steady = steady_mask(session.t_s, session.lateness_us, stale=session.stale) & walk
     err = session.q_r - session.q
+    joints = range(len(session.joints))
     metrics["tracking_rmse_steady_rad"] = [
-        float(np.sqrt(np.mean(err[steady, j] ** 2))) if steady.any() else None for j in (0, 1)
+        float(np.sqrt(np.mean(err[steady, j] ** 2))) if steady.any() else None for j in joints
     ]
     metrics["steady_fraction"] = float(steady.sum() / max(1, walk.sum()))
     r = ref["tracking_rmse_rad"]
-    metrics["tracking_ratio_to_offline"] = [metrics["tracking_rmse_rad"][j] / r[j] if r[j] else None for j in (0, 1)]
+    rmse_all, rmse_steady = metrics["tracking_rmse_rad"], metrics["tracking_rmse_steady_rad"]
+    metrics["tracking_ratio_to_offline"] = [rmse_all[j] / r[j] if r[j] and rmse_all[j] else None for j in joints]
     metrics["tracking_steady_ratio_to_offline"] = [
-        (metrics["tracking_rmse_steady_rad"][j] / r[j]) if (r[j] and metrics["tracking_rmse_steady_rad"][j]) else None
-        for j in (0, 1)
+        rmse_steady[j] / r[j] if r[j] and rmse_steady[j] else None for j in joints
     ]
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
@@ -356,9 +425,10 @@ def format_report(m: dict[str, Any]) -> str:
     def pair(v: list[float | None], fmt: str = ".4f") -> str:
         return " / ".join("—" if x is None else format(x, fmt) for x in v)
 
+    names = " / ".join(m.get("joints") or ["hip", "knee"])
     lines = [
         f"Demo: {m['scenario']}, {m['duration_s']:g} s, {m['cycles']} cycles at {1e6 / m['period_us']:.0f} Hz",
-        f"  tracking RMSE q_r − q (hip / knee): {pair(m['tracking_rmse_rad'])} rad "
+        f"  tracking RMSE q_r − q ({names}): {pair(m['tracking_rmse_rad'])} rad "
         f"(offline, same scenario over CAN: {pair(m['offline_reference']['tracking_rmse_rad'])})",
         f"    away from host pauses ({m['steady_fraction'] * 100:.0f} % of cycles): "
         f"{pair(m['tracking_rmse_steady_rad'])} rad",

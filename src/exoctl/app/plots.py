@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -65,12 +65,13 @@ def estimate_figures(
     label: str = "SHESO",
     prefix: str = "",
     first_fig: int = 4,
+    joints: Sequence[str] = JOINT_NAMES,
 ) -> list[Path]:
     """Figs. 4-5: estimated vs true interaction torque, per joint."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for j, name in enumerate(JOINT_NAMES):
+    for j, name in enumerate(joints):
         fig, ax = plt.subplots(figsize=(9, 3.6))
         ax.plot(t_s, truth_nm[:, j], "k", lw=0.9, label="true τ_ext")
         ax.plot(t_s, estimate_nm[:, j], "C3--", lw=0.9, label=f"{label} estimate")
@@ -84,15 +85,21 @@ def estimate_figures(
     return paths
 
 
-def tracking_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path, prefix: str = "") -> list[Path]:
-    """Figs. 6-9: q_d, q_r and q per joint, and tracking errors q_r − q, per controller.
+def tracking_figures(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    out_dir: Path,
+    prefix: str = "",
+    joints: Sequence[str] = JOINT_NAMES,
+) -> list[Path]:
+    """Figs. 6-9 (one leg): q_d, q_r and q per joint, and tracking errors q_r − q, per controller.
 
     runs: controller name → {"t_s", "q_d", "q_r", "q"}.
     """
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for j, name in enumerate(JOINT_NAMES):
+    n = len(joints)
+    for j, name in enumerate(joints):
         fig, ax = plt.subplots(figsize=(9, 3.8))
         first = next(iter(runs.values()))
         ax.plot(first["t_s"], first["q_d"][:, j], "k:", lw=1.0, label="q_d (gait)")
@@ -106,7 +113,7 @@ def tracking_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
         paths.append(out_dir / f"{prefix}fig{6 + j}_tracking_{name}.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
-    for j, name in enumerate(JOINT_NAMES):
+    for j, name in enumerate(joints):
         fig, ax = plt.subplots(figsize=(9, 3.6))
         for i, (label, run) in enumerate(runs.items()):
             ax.plot(run["t_s"], run["q_r"][:, j] - run["q"][:, j], f"C{i}", lw=0.8, label=label.upper())
@@ -114,7 +121,7 @@ def tracking_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()
-        paths.append(out_dir / f"{prefix}fig{8 + j}_tracking_error_{name}.png")
+        paths.append(out_dir / f"{prefix}fig{6 + n + j}_tracking_error_{name}.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths

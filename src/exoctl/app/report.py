@@ -57,13 +57,19 @@ def session_report(
     m.update(extra or {})
     out.mkdir(parents=True, exist_ok=True)
     figs = tracking_figures(
-        {"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r, "q": session.q}}, out
+        {"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r, "q": session.q}},
+        out,
+        joints=session.joints,
     )
     if truth is not None:
         inside = truth_window(session, truth)
         if inside.any():
             figs += estimate_figures(
-                session.t_s[inside], truth_at(truth, session.stamp_ns[inside]), session.estimate_shown[inside], out
+                session.t_s[inside],
+                truth_at(truth, session.stamp_ns[inside]),
+                session.estimate_shown[inside],
+                out,
+                joints=session.joints,
             )
     if period_us is None:
         period_us = float(session.t_s[1] - session.t_s[0]) * 1e6 if len(session.t_s) > 1 else 1000.0

@@ -9,7 +9,7 @@ daemon): what was written is scored.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,14 +19,14 @@ import numpy as np
 from exoctl.core.metrics import max_abs, rmse
 from exoctl.core.modes import TORQUE_MODES
 from exoctl.record.mcaplog import read_messages
-from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS
+from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS, row_joints
 
 TRACKING_MODES = frozenset(m.value for m in TORQUE_MODES)  # the controller tracks a reference
 
 
 @dataclass
 class Session:
-    """The cycles of a daemon record as arrays (joint arrays are (N, 2))."""
+    """The cycles of a daemon record as arrays (joint arrays are (N, joints))."""
 
     stamp_ns: np.ndarray
     t_s: np.ndarray
@@ -44,6 +44,7 @@ class Session:
     events: list[dict[str, Any]] = field(default_factory=list)
     stale: np.ndarray | None = None  # cycles without fresh feedback
     valid: np.ndarray | None = None  # the estimate meant something (torque on and acting, ...)
+    joints: list[str] = field(default_factory=lambda: ["hip", "knee"])  # the columns of every joint array
 
     @property
     def walking(self) -> np.ndarray:
@@ -88,12 +89,13 @@ def load_session(paths: Iterable[str | Path]) -> Session:
         dq=arr("dq_radps"),
         tau_sent=arr("tau_sent_nm"),
         tau_hat=arr("tau_ext_hat_nm"),
-        k_hat=arr("k_hat_nm") if "k_hat_nm" in rows[0] else np.zeros((len(rows), 2)),
+        k_hat=arr("k_hat_nm") if "k_hat_nm" in rows[0] else np.zeros((len(rows), len(row_joints(rows[0])))),
         lateness_us=np.array([r["timing"]["lateness_us"] for r in rows]),
         work_us=np.array([r["timing"]["work_us"] for r in rows]),
         events=events,
         stale=np.array([bool(r.get("stale", False)) for r in rows]),
         valid=np.array([bool(r.get("estimate_valid", True)) for r in rows]),
+        joints=row_joints(rows[0]),
     )
 
 
@@ -130,10 +132,36 @@ def truth_window(session: Session, truth: Truth) -> np.ndarray:
 
 
 def truth_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
-    """The true τ_ext (N, 2) at the given wall-clock stamps (linear interpolation)."""
+    """The true τ_ext (N, joints) at the given wall-clock stamps (linear interpolation)."""
     x = (truth.stamp_ns - truth.stamp_ns[0]).astype(float)
     xi = (stamp_ns - truth.stamp_ns[0]).astype(float)
-    return np.stack([np.interp(xi, x, truth.tau_ext[:, j]) for j in (0, 1)], axis=1)
+    return np.stack([np.interp(xi, x, truth.tau_ext[:, j]) for j in range(truth.tau_ext.shape[1])], axis=1)
+
+
+def joined_truth(truths: Sequence[Truth]) -> Truth:
+    """Every leg's emulator's truth as one, its joints leg after leg, on the first's instants
+    (the others interpolated to them; the span: where all overlap)."""
+    if len(truths) == 1:
+        return truths[0]
+    lo = max(t.stamp_ns[0] for t in truths)
+    hi = min(t.stamp_ns[-1] for t in truths)
+    base = truths[0]
+    keep = (base.stamp_ns >= lo) & (base.stamp_ns <= hi)
+    stamps = base.stamp_ns[keep]
+
+    def at(t: Truth, a: np.ndarray) -> np.ndarray:
+        x = (t.stamp_ns - lo).astype(float)
+        xi = (stamps - lo).astype(float)
+        return np.stack([np.interp(xi, x, a[:, j]) for j in range(a.shape[1])], axis=1)
+
+    return Truth(
+        stamp_ns=stamps,
+        t_s=base.t_s[keep],
+        q=np.hstack([at(t, t.q) for t in truths]),
+        dq=np.hstack([at(t, t.dq) for t in truths]),
+        tau_ext=np.hstack([at(t, t.tau_ext) for t in truths]),
+        tau_motor=np.hstack([at(t, t.tau_motor) for t in truths]),
+    )
 
 
 def percentiles(values: np.ndarray) -> dict[str, float]:
@@ -150,11 +178,14 @@ def score(session: Session, truth: Truth | None) -> dict[str, Any]:
     """Tracking and estimation errors over the walking cycles, and loop timing."""
     walk = session.walking
     err = (session.q_r - session.q)[walk]
+    joints = range(len(session.joints))
+    none = [None for _ in joints]
     out: dict[str, Any] = {
+        "joints": list(session.joints),
         "cycles": int(len(session.seq)),
         "walking_cycles": int(walk.sum()),
-        "tracking_rmse_rad": [rmse(err[:, j]) for j in (0, 1)] if walk.any() else [None, None],
-        "tracking_max_rad": [max_abs(err[:, j]) for j in (0, 1)] if walk.any() else [None, None],
+        "tracking_rmse_rad": [rmse(err[:, j]) for j in joints] if walk.any() else none,
+        "tracking_max_rad": [max_abs(err[:, j]) for j in joints] if walk.any() else none,
         "lateness_us": percentiles(session.lateness_us[1:]),
         "work_us": percentiles(session.work_us[1:]),
     }
@@ -163,8 +194,8 @@ def score(session: Session, truth: Truth | None) -> dict[str, Any]:
         if sel.any():
             true_tau = truth_at(truth, session.stamp_ns[sel])
             est_err = true_tau - session.tau_hat[sel]
-            out["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in (0, 1)]
-            out["estimation_max_nm"] = [max_abs(est_err[:, j]) for j in (0, 1)]
+            out["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in joints]
+            out["estimation_max_nm"] = [max_abs(est_err[:, j]) for j in joints]
         else:
-            out["estimation_rmse_nm"] = [None, None]
+            out["estimation_rmse_nm"] = none
     return out
