@@ -192,13 +192,17 @@ class Robot:
             cause = f"{self.legs[latched].name} leg: {f.cause if f else modes[latched].value}"
         elif self._out_of_step > OUT_OF_STEP_CYCLES:
             cause = "legs out of step: " + ", ".join(f"{leg.name} {m.value}" for leg, m in zip(self.legs, modes))
+        est = [o.result.tau_ext_nm if o.result is not None else (0.0, 0.0) for o in outs]
         for k, core in enumerate(self.cores):
             if cause is not None and modes[k] not in LATCHED:
                 core.coupled = Verdict(cause, "coupled")
-            others = [o for j, o in enumerate(outs) if j != k]
-            hip = max(abs(o.result.tau_ext_nm[0]) if o.result else 0.0 for o in others)
-            knee = max(abs(o.result.tau_ext_nm[1]) if o.result else 0.0 for o in others)
-            core.partner_estimate = ((hip, knee), all(o.estimate_valid for o in others))
+            hip = knee = 0.0
+            valid = True
+            for j, o in enumerate(outs):
+                if j != k:
+                    hip, knee = max(hip, abs(est[j][0])), max(knee, abs(est[j][1]))
+                    valid = valid and o.estimate_valid
+            core.partner_estimate = ((hip, knee), valid)
 
     # -- what the status shows ---------------------------------------------------------------------
     def state(self) -> dict[str, Any]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from typing import Any
 
 from exoctl.engine.cycle import Output
 from exoctl.engine.robot import Robot
@@ -13,11 +14,6 @@ from exoctl.record.records import STOP_PHASES, row_layout
 from exoctl.runtime.ipc import RowRing
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram
 from exoctl.wire.motors import MotorClient
-
-
-def _joined(values: Sequence[Sequence[float]], part: slice = slice(0, 2)) -> tuple[float, ...]:
-    """Each leg's pair (or a part of each leg's tuple), one after the other."""
-    return tuple(x for v in values for x in v[part])
 
 
 class CycleRecorder:
@@ -111,44 +107,70 @@ class CycleRecorder:
         )
 
     def _pack_legs(self, off: int, t_s: float, outs: Sequence[Output], phases_us: tuple[float, ...]) -> None:
-        """Every leg's values joined in the robot's joint order."""
-        ports, loop, rows = self.ports, self.loop, self.rows
-        results = [o.result for o in outs]
-        assert all(r is not None for r in results)
-        res = [r for r in results if r is not None]
-        fbs = [ch.feedback for p in ports for ch in p.ordered]
-        first = outs[0]
-        phase = self.robot.machine.stop_phase
+        """Every leg's values joined in the robot's joint order (one pass over the legs)."""
+        empty: tuple[Any, ...] = ()
+        q_d = dq_d = q_r = dq_r = q = dq = tau_cmd = sent = kd = acted = tau_hat = k_hat = s2 = empty
+        ages = silence = acting = motor_mode = temperature = errors = empty
+        valid, stale = True, False
+        for out, core, port in zip(outs, self.robot.cores, self.ports):
+            r = out.result
+            assert r is not None
+            q_d += r.q_d[:2]
+            dq_d += r.q_d[2:4]
+            q_r += r.q_r[:2]
+            dq_r += r.q_r[2:4]
+            q += out.q
+            dq += out.dq
+            tau_cmd += r.tau_nm
+            sent += core.sent_nm
+            kd += out.kd_nms
+            acted += out.acted_nm
+            tau_hat += r.tau_ext_nm
+            k_hat += r.k_hat_nm
+            s2 += r.s2
+            ages += out.ages_ms
+            silence += out.silence_ms
+            acting += out.acting
+            motor_mode += out.motor_mode
+            valid = valid and out.estimate_valid
+            stale = stale or out.stale
+            for ch in port.ordered:
+                f = ch.feedback
+                temperature += (f.temperature_c if f.temperature_c is not None else -1,)
+                errors += (f.error & 0xFF,)
+        m = self.robot.machine
+        phase = m.stop_phase
+        loop = self.loop
         self.pack_row(
-            rows.buf,
+            self.rows.buf,
             off,
             seq=self.counters.cycles,
             t_s=t_s,
             stamp_ns=time.time_ns(),
-            mode=self.robot.machine.mode.code,
+            mode=m.mode.code,
             stop_phase=STOP_PHASES.index(phase) if phase else 0,
-            q_d_rad=_joined([r.q_d for r in res]),
-            dq_d_radps=_joined([r.q_d for r in res], slice(2, 4)),
-            q_r_rad=_joined([r.q_r for r in res]),
-            dq_r_radps=_joined([r.q_r for r in res], slice(2, 4)),
-            q_rad=_joined([o.q for o in outs]),
-            dq_radps=_joined([o.dq for o in outs]),
-            tau_cmd_nm=_joined([r.tau_nm for r in res]),
-            tau_sent_nm=_joined([c.sent_nm for c in self.robot.cores]),
-            kd_sent_nms=_joined([o.kd_nms for o in outs]),
-            tau_acted_nm=_joined([o.acted_nm for o in outs]),
-            tau_ext_hat_nm=_joined([r.tau_ext_nm for r in res]),
-            estimate_valid=all(o.estimate_valid for o in outs),
-            k_hat_nm=_joined([r.k_hat_nm for r in res]),
-            s2=_joined([r.s2 for r in res]),
-            feedback_age_ms=_joined([o.ages_ms for o in outs]),
-            silence_ms=_joined([o.silence_ms for o in outs]),
-            stale=any(o.stale for o in outs),
-            t_ctrl_s=first.t_ctrl_s,
-            acting=_joined([o.acting for o in outs]),
-            motor_mode=_joined([o.motor_mode for o in outs]),
-            temperature_c=tuple(f.temperature_c if f.temperature_c is not None else -1 for f in fbs),
-            driver_error=tuple(f.error & 0xFF for f in fbs),
+            q_d_rad=q_d,
+            dq_d_radps=dq_d,
+            q_r_rad=q_r,
+            dq_r_radps=dq_r,
+            q_rad=q,
+            dq_radps=dq,
+            tau_cmd_nm=tau_cmd,
+            tau_sent_nm=sent,
+            kd_sent_nms=kd,
+            tau_acted_nm=acted,
+            tau_ext_hat_nm=tau_hat,
+            estimate_valid=valid,
+            k_hat_nm=k_hat,
+            s2=s2,
+            feedback_age_ms=ages,
+            silence_ms=silence,
+            stale=stale,
+            t_ctrl_s=outs[0].t_ctrl_s,
+            acting=acting,
+            motor_mode=motor_mode,
+            temperature_c=temperature,
+            driver_error=errors,
             lateness_us=loop.last_lateness_us,
             work_us=loop.last_work_us,
             phase_us=phases_us,
