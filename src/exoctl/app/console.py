@@ -79,6 +79,7 @@ class Feed:
         self.new_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=200)
         self.clock: tuple[int, float] | None = None  # (stamp_ns, t_s) of the latest sample: truth's time base
         self.truth: collections.deque[list[Any]] = collections.deque(maxlen=2000)
+        self.joints: list[str] = ["hip", "knee"]  # the robot's (from its samples)
         self.walked_s = 0.0
         self._last_t: float | None = None
 
@@ -92,7 +93,8 @@ class Feed:
             self.walked_s += t - self._last_t
         self._last_t = t
         self.clock = (m["stamp_ns"], t)
-        tau = m["tau_ext_hat_nm"] if m.get("estimate_valid", True) else [None, None]
+        self.joints = m.get("joints") or self.joints
+        tau = m["tau_ext_hat_nm"] if m.get("estimate_valid", True) else [None] * len(m["tau_ext_hat_nm"])
         p = [round(t, 4), *m["q_d_rad"], *m["q_r_rad"], *m["q_rad"], *map(_num, tau), m["mode"]]
         self.points.append(p)
         self.fresh.append(p)
@@ -230,6 +232,7 @@ class Console:
             "robot": self.client.robot,
             "who": self.who,
             "history_s": HISTORY_S,
+            "joints": f.joints,
             "points": [p for p in f.points if p[0] >= t_end - HISTORY_S],
             "truth": [p for p in f.truth if p[0] >= t_end - HISTORY_S],
             "events": list(f.events)[-50:],

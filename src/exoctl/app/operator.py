@@ -19,7 +19,7 @@ from typing import Any
 
 from exoctl.config.params import ParamError, parse_assignments
 from exoctl.core.errors import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE, ExoError
-from exoctl.record.records import SequenceGaps
+from exoctl.record.records import SequenceGaps, row_joints
 from exoctl.remote.zenoh_link import Client, ZenohError, keys
 
 
@@ -85,10 +85,14 @@ def format_status(st: dict[str, Any]) -> str:
         f"{lat.get('p50', 0):.0f}/{lat.get('p99', 0):.0f}/{lat.get('max', 0):.0f} µs; work "
         f"{work.get('p50', 0):.0f}/{work.get('p99', 0):.0f}/{work.get('max', 0):.0f} µs",
     ]
+    legs = st.get("legs") or {}
+    if legs:
+        lines.append("  legs: " + ", ".join(f"{name} {leg.get('mode')}" for name, leg in legs.items()))
+    width = max([5, *(len(j) for j in st.get("motors", {}))])
     for joint, m in st.get("motors", {}).items():
         age = m.get("feedback_age_ms")
         lines.append(
-            f"  {joint:5s} motor {m.get('id')} ({m.get('model')}): q {(m.get('position_rad') or 0.0):+.3f} rad, "
+            f"  {joint:{width}s} motor {m.get('id')} ({m.get('model')}): q {(m.get('position_rad') or 0.0):+.3f} rad, "
             f"q̇ {(m.get('velocity_radps') or 0.0):+.2f} rad/s, τ {(m.get('torque_nm') or 0.0):+.2f} N·m, "
             f"{m.get('temperature_c')} °C, error {m.get('error')}, "
             f"reply {'—' if age is None else f'{age:.1f} ms'} ago"
@@ -242,19 +246,23 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
 
 def _monitor_screen(m: dict[str, Any], truth: dict[str, Any], received: int, gaps: int) -> str:
     t = m.get("timing", {})
+    joints = row_joints(m)
+    w = max(6, max(len(j) for j in joints) + 1)
     rows = [
         f"exo monitor — mode {m.get('mode')}  t {m.get('t_s', 0):8.2f} s  cycle {m.get('seq')}  "
         f"lateness {t.get('lateness_us', 0):6.0f} µs  work {t.get('work_us', 0):5.0f} µs  "
         f"(received {received}, gaps {gaps})",
-        f"{'joint':6s}{'q_d':>9s}{'q_r':>9s}{'q':>9s}{'q̇':>8s}{'τ sent':>9s}{'τ̂ ext':>9s}{'τ ext true':>11s}{'k̂':>7s}",
+        f"{'joint':{w}s}{'q_d':>9s}{'q_r':>9s}{'q':>9s}{'q̇':>8s}{'τ sent':>9s}{'τ̂ ext':>9s}{'τ ext true':>11s}"
+        f"{'k̂':>7s}",
     ]
-    for j, name in enumerate(("hip", "knee")):
-        true_tau = truth.get("tau_ext_nm", [None, None])[j] if truth else None
+    true_all = (truth or {}).get("tau_ext_nm") or []
+    for j, name in enumerate(joints):
+        true_tau = true_all[j] if j < len(true_all) and len(true_all) == len(joints) else None
         rows.append(
-            f"{name:6s}{m['q_d_rad'][j]:+9.3f}{m['q_r_rad'][j]:+9.3f}{m['q_rad'][j]:+9.3f}"
+            f"{name:{w}s}{m['q_d_rad'][j]:+9.3f}{m['q_r_rad'][j]:+9.3f}{m['q_rad'][j]:+9.3f}"
             f"{m['dq_radps'][j]:+8.2f}{m['tau_sent_nm'][j]:+9.2f}{m['tau_ext_hat_nm'][j]:+9.2f}"
             + (f"{true_tau:+11.2f}" if true_tau is not None else f"{'—':>11s}")
-            + f"{m.get('k_hat_nm', [0, 0])[j]:7.2f}"
+            + f"{(m.get('k_hat_nm') or [0.0] * len(joints))[j]:7.2f}"
         )
     rows.append("angles rad, velocities rad/s, torques N·m; Ctrl-C to leave")
     return "\n".join(rows)
@@ -370,8 +378,8 @@ def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int
             f"modes {', '.join(m['modes'])}"
         )
         print(
-            f"  tracking RMSE (hip / knee) {fmt(tr)} rad; estimation RMSE {fmt(est)} N·m"
-            + ("" if truth is not None else " (no ground truth in the file)")
+            f"  tracking RMSE ({' / '.join(m.get('joints') or ['hip', 'knee'])}) {fmt(tr)} rad; "
+            f"estimation RMSE {fmt(est)} N·m" + ("" if truth is not None else " (no ground truth in the file)")
         )
         print(
             f"  work p50/p99 {m['work_us']['p50']:.0f}/{m['work_us']['p99']:.0f} µs; faults: "

@@ -13,76 +13,129 @@ let params = {};
 const pending = new Map();
 
 // -- plots ------------------------------------------------------------------------------------
-// columns: t, then per plot its series; kept as plain arrays and trimmed to the window
-const data = { t: [], hip: [[], [], []], knee: [[], [], []], tau: [[], [], [], []] };
-const truth = { t: [], v: [[], []] };
+// One plot per joint (q_d, q_r, q) and one of every joint's estimate, built for the robot's
+// joints (hip, knee; or left_hip ... right_knee); a sample is [t, q_d×n, q_r×n, q×n, τ̂×n, mode].
+const PALETTE = ["#1f6fb2", "#c77700", "#2a9d5b", "#8e44ad"];
+let joints = [];
+const data = { t: [], tau: [] };  // and data[joint] = [q_d, q_r, q]
+const truth = { t: [], v: [] };
+let plots = {};
+let withTruth = true;
+const title = (j) => j.replace(/_/g, " ").replace(/^./, (c) => c.toUpperCase());
 
 function makePlot(el, series, yLabel) {
   const width = el.clientWidth || 800;
   return new uPlot({
-    width, height: 190, scales: { x: { time: false } },
+    width, height: joints.length > 2 ? 140 : 190, scales: { x: { time: false } },
     axes: [{ label: "t (s)" }, { label: yLabel }],
     legend: { live: false },
     series: [{}, ...series.map(([label, stroke, dash]) => ({ label, stroke, width: 2, dash, spanGaps: false }))],
   }, [[], ...series.map(() => [])], el);
 }
 
-const plots = {
-  hip: makePlot($("plot-hip"), [["q_d", COLORS.qd, [6, 4]], ["q_r", COLORS.qr], ["q", COLORS.q]], "rad"),
-  knee: makePlot($("plot-knee"), [["q_d", COLORS.qd, [6, 4]], ["q_r", COLORS.qr], ["q", COLORS.q]], "rad"),
-  tau: makePlot($("plot-tau"), [["τ̂ hip", COLORS.hip], ["τ̂ knee", COLORS.knee],
-    ["τ hip (true)", COLORS.hip, [3, 3]], ["τ knee (true)", COLORS.knee, [3, 3]]], "N·m"),
-};
+function buildJoints(names) {
+  if (!names || names.join() === joints.join()) return;
+  for (const j of joints) delete data[j];
+  joints = names.slice();
+  for (const p of Object.values(plots)) p.destroy();
+  plots = {};
+  const box = $("joint-plots");
+  box.textContent = "";
+  for (const [k, j] of joints.entries()) {
+    const head = document.createElement("div");
+    head.className = "plot-title";
+    head.textContent = k === 0 ? `${title(j)} (rad): gait q_d, reference q_r, measured q` : `${title(j)} (rad)`;
+    const el = document.createElement("div");
+    el.id = "plot-" + j;
+    el.className = "plot";
+    box.append(head, el);
+    data[j] = [[], [], []];
+    plots[j] = makePlot(el, [["q_d", COLORS.qd, [6, 4]], ["q_r", COLORS.qr], ["q", COLORS.q]], "rad");
+  }
+  const n = joints.length;
+  withTruth = n <= 2;  // one emulator publishes its truth; a robot of several legs has several
+  data.tau = Array.from({ length: withTruth ? 2 * n : n }, () => []);
+  plots.tau = makePlot($("plot-tau"), [
+    ...joints.map((j, k) => ["τ̂ " + j, PALETTE[k % PALETTE.length]]),
+    ...(withTruth ? joints.map((j, k) => ["τ " + j + " (true)", PALETTE[k % PALETTE.length], [3, 3]]) : []),
+  ], "N·m");
+  const facts = $("motors");
+  facts.textContent = "";
+  for (const j of joints) {
+    const dt = document.createElement("dt");
+    dt.textContent = title(j) + " motor";
+    const dd = document.createElement("dd");
+    dd.id = "motor-" + j;
+    dd.textContent = "—";
+    facts.append(dt, dd);
+  }
+  data.t.length = 0;
+  truth.t.length = 0;
+  truth.v = Array.from({ length: n }, () => []);
+}
+buildJoints(["hip", "knee"]);
 window.addEventListener("resize", () => {
-  for (const [id, p] of Object.entries(plots)) p.setSize({ width: $("plot-" + id).clientWidth, height: 190 });
+  for (const [id, p] of Object.entries(plots)) p.setSize({ width: $("plot-" + id).clientWidth, height: p.height });
 });
 
 function truthAt(t) {  // the true torque nearest in time (it comes at its own rate)
   const ts = truth.t;
-  if (!ts.length || t < ts[0] - 0.05 || t > ts[ts.length - 1] + 0.05) return [null, null];
+  const none = joints.map(() => null);
+  if (!ts.length || t < ts[0] - 0.05 || t > ts[ts.length - 1] + 0.05) return none;
   let lo = 0, hi = ts.length - 1;
   while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (ts[mid] <= t) lo = mid; else hi = mid; }
   const k = Math.abs(ts[lo] - t) <= Math.abs(ts[hi] - t) ? lo : hi;
-  return [truth.v[0][k], truth.v[1][k]];
+  return truth.v.map((v) => v[k]);
 }
 
 function addTruth(rows) {
   for (const r of rows || []) {
+    if (r.length !== joints.length + 1) continue;  // one emulator's truth for a robot of several legs
     if (truth.t.length && r[0] <= truth.t[truth.t.length - 1]) continue;
-    truth.t.push(r[0]); truth.v[0].push(r[1]); truth.v[1].push(r[2]);
+    truth.t.push(r[0]);
+    truth.v.forEach((v, j) => v.push(r[1 + j]));
   }
   while (truth.t.length && truth.t[0] < truth.t[truth.t.length - 1] - historyS - 1) {
-    truth.t.shift(); truth.v[0].shift(); truth.v[1].shift();
+    truth.t.shift();
+    for (const v of truth.v) v.shift();
   }
 }
 
+function series() {
+  return [...joints.flatMap((j) => data[j]), ...data.tau];
+}
+
 function addPoints(rows) {
+  const n = joints.length;
   for (const p of rows || []) {
-    // p = [t, qd_h, qd_k, qr_h, qr_k, q_h, q_k, tau_h, tau_k, mode]
+    if (p.length !== 4 * n + 2) continue;  // a sample of another robot's joints (before its status came)
     if (data.t.length && p[0] < data.t[data.t.length - 1]) clearPlots();  // a restarted daemon's clock
     data.t.push(p[0]);
-    data.hip[0].push(p[1]); data.hip[1].push(p[3]); data.hip[2].push(p[5]);
-    data.knee[0].push(p[2]); data.knee[1].push(p[4]); data.knee[2].push(p[6]);
+    joints.forEach((j, k) => {
+      data[j][0].push(p[1 + k]); data[j][1].push(p[1 + n + k]); data[j][2].push(p[1 + 2 * n + k]);
+    });
     const tr = truthAt(p[0]);
-    data.tau[0].push(p[7]); data.tau[1].push(p[8]); data.tau[2].push(tr[0]); data.tau[3].push(tr[1]);
+    for (let k = 0; k < n; k++) {
+      data.tau[k].push(p[1 + 3 * n + k]);
+      if (withTruth) data.tau[n + k].push(tr[k]);
+    }
   }
   const tEnd = data.t.length ? data.t[data.t.length - 1] : 0;
   let cut = 0;
   while (cut < data.t.length && data.t[cut] < tEnd - historyS) cut++;
   if (cut) {
     data.t.splice(0, cut);
-    for (const s of [...data.hip, ...data.knee, ...data.tau]) s.splice(0, cut);
+    for (const s of series()) s.splice(0, cut);
   }
 }
 
 function clearPlots() {
   data.t.length = 0;
-  for (const s of [...data.hip, ...data.knee, ...data.tau]) s.length = 0;
+  for (const s of series()) s.length = 0;
 }
 
 function redraw() {
-  plots.hip.setData([data.t, ...data.hip]);
-  plots.knee.setData([data.t, ...data.knee]);
+  for (const j of joints) plots[j].setData([data.t, ...data[j]]);
   plots.tau.setData([data.t, ...data.tau]);
 }
 
@@ -124,7 +177,8 @@ function showStatus(st) {
   const lat = loop.lateness_us || {};
   $("loop").textContent = `late p99 ${fmt(lat.p99, 0)} µs, max ${fmt(lat.max, 0)} µs; ` +
     `overruns ${loop.overruns ?? "—"} of ${loop.cycles ?? "—"}`;
-  for (const joint of ["hip", "knee"]) {
+  buildJoints(st.joints);
+  for (const joint of joints) {
     const m = (st.motors || {})[joint] || {};
     const temp = m.temperature_c == null ? "—" : m.temperature_c + " °C";
     const err = m.error ? `error ${m.error}` : "no error";
@@ -249,6 +303,7 @@ function connect() {
     const m = JSON.parse(ev.data);
     if (m.type === "hello") {
       historyS = m.history_s || 10;
+      buildJoints(m.joints);
       clearPlots();
       addTruth(m.truth); addPoints(m.points); addEvents(m.events);
       showLink(m.reachable); showStatus(m.status);
