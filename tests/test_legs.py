@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -272,3 +273,119 @@ def test_a_stop_holds_both_legs_while_only_the_right_patient_pushes(tmp_path: Pa
     left_tau = np.abs(rig.legs[0].trace.array("tau_hat")[left == "holding"]).max()
     assert left_tau < 1.0  # the left patient relaxed all along: held for the right one
     assert left[-1] == "idle" and right[-1] == "idle"
+
+
+# -- two legs, the real processes: a bus and an emulator per leg, one daemon ------------------------
+@pytest.fixture
+def legs_rig(bus, tmp_path):
+    from support.legs import BilateralRig
+
+    r = BilateralRig(bus, tmp_path)
+    yield r
+    r.close()
+
+
+def recorded(rig: Any) -> tuple[list[dict[str, Any]], list[tuple[int, str]]]:
+    """The daemon's cycle rows and (stamp, message) events."""
+    from exoctl.record.mcaplog import read_messages, record_files
+    from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS
+
+    rows: list[dict[str, Any]] = []
+    events: list[tuple[int, str]] = []
+    for path in record_files(Path(rig.mcap)):
+        for topic, log_ns, m in read_messages(path, {TOPIC_CYCLE, TOPIC_EVENTS}):
+            if topic == TOPIC_CYCLE:
+                rows.append(m)
+            else:
+                events.append((log_ns, m["message"]))
+    return rows, events
+
+
+@pytest.mark.slow
+def test_two_legs_on_two_buses_walk_and_track_within_twice_the_offline_simulator(legs_rig: Any) -> None:
+    from exoctl.app.demo import reference_run
+    from exoctl.record.score import joined_truth, load_session, load_truth, score
+
+    legs_rig.require_steady_loop()
+    for leg in ("left", "right"):
+        legs_rig.start_leg(leg, "patient.scenario=paper-eq33", *(["patient.options.lag=0.5"] if leg == "right" else []))
+    daemon = legs_rig.start_daemon("--autostart", "--duration", "14")
+    assert daemon.wait_exit(90) == 0, daemon.stderr[-2000:]
+    legs_rig.close()  # the emulators' truth files complete
+    session = load_session([legs_rig.mcap])
+    truth = joined_truth([load_truth(legs_rig.truths[leg]) for leg in ("left", "right")])
+    m = score(session, truth)
+    assert m["joints"] == ["left_hip", "left_knee", "right_hip", "right_knee"]
+    cfg = load_config(legs_rig.config_paths())
+    ref = reference_run(cfg, "paper-eq33", 14.0, 0)
+    for j, name in enumerate(m["joints"]):
+        assert m["tracking_rmse_rad"][j] < 2 * ref["tracking_rmse_rad"][j], (name, m["tracking_rmse_rad"], ref)
+        assert m["estimation_rmse_nm"][j] < 0.5, (name, m["estimation_rmse_nm"])
+    modes = set(session.mode)
+    assert "fault" not in modes and "active" in modes
+
+
+def fault_events(events: list[tuple[int, str]]) -> list[tuple[int, str]]:
+    return [(t, e) for t, e in events if "→ fault" in e]
+
+
+def test_a_fault_on_the_right_knee_stops_the_left_leg_too_on_the_real_processes(legs_rig: Any) -> None:
+    legs_rig.start_leg("left", "patient.scenario=none")
+    legs_rig.start_leg("right", "patient.scenario=none", 'faults.errors=[{"motor": 2, "code": 2, "at_s": 7.0}]')
+    legs_rig.start_daemon("--autostart")
+    with legs_rig.client() as c:
+        from support.rig import wait_mode
+
+        st = wait_mode(c, "fault", 30.0 * (5 if legs_rig.single_cpu else 1))
+        assert list(st["motors"]) == ["left_hip", "left_knee", "right_hip", "right_knee"]
+        assert st["legs"] == {
+            "left": {"mode": "fault", "stop_phase": None},
+            "right": {"mode": "fault", "stop_phase": None},
+        }
+        time.sleep(0.5)
+        status_cli = legs_rig.cli("status")
+    assert (
+        status_cli.returncode == 0
+        and "right_knee" in status_cli.stdout
+        and "legs: left fault, right fault" in status_cli.stdout
+    )
+    legs_rig.close()
+    rows, events = recorded(legs_rig)
+    faults = fault_events(events)
+    assert len(faults) == 2, faults
+    (t_right, right), (t_left, left) = faults
+    assert "right_knee" in right and "right leg:" in left, faults
+    cfg = load_config(legs_rig.config_paths())
+    bound_ns = (cfg.safety.feedback_timeout_ms * 1e-3 + 2 * cfg.loop.period_us * 1e-6) * 1e9
+    assert t_left - t_right <= bound_ns, (t_left - t_right) / 1e6
+    after = [r for r in rows if r["mode"] == "fault"][5:]
+    tau_lsb = 36.0 / 4095  # the 12-bit torque field's step: zero as the drivers decode it
+    worst = max(max(abs(x) for x in r["tau_sent_nm"]) for r in after)
+    assert after and worst <= tau_lsb and all(min(r["kd_sent_nms"]) > 0 for r in after), worst  # both damped
+
+
+def test_a_stop_holds_both_legs_while_the_right_patient_alone_still_pushes(legs_rig: Any) -> None:
+    slow = 5 if legs_rig.single_cpu else 1
+    legs_rig.start_leg("left", "patient.scenario=none")
+    push = ["patient.scenario=step", "patient.options.torque_nm=[4.0, 2.0]", "patient.options.start_s=1.0"]
+    legs_rig.start_leg("right", *push, "patient.options.end_s=16.0")
+    legs_rig.start_daemon("--autostart")
+    with legs_rig.client() as c:
+        from support.rig import wait_mode
+
+        wait_mode(c, "active", 30.0 * slow)
+        time.sleep(2.0)
+        assert c.command("stop", {"by": "test"})["ok"]
+        st = wait_mode(c, "holding", 30.0 * slow)
+        assert st["legs"]["left"]["mode"] == "holding" and st["legs"]["right"]["mode"] == "holding"
+        wait_mode(c, "idle", 40.0 * slow)
+    legs_rig.close()
+    rows, events = recorded(legs_rig)
+    holding = [r for r in rows if r["mode"] == "holding"]
+    assert holding, "never held"
+    left_tau = max(max(abs(x) for x in r["tau_ext_hat_nm"][:2]) for r in holding if r["estimate_valid"])
+    right_tau = max(max(abs(x) for x in r["tau_ext_hat_nm"][2:]) for r in holding if r["estimate_valid"])
+    assert left_tau < 1.0 < right_tau  # the left leg held for the right patient's push alone
+    released = [t for t, e in events if "releasing: the patient relaxed" in e]
+    ended = [t for t, e in events if "→ idle" in e]
+    assert released and ended
