@@ -23,6 +23,9 @@ patient, and reads the daemon's --stats and MCAP record:
                shipped value (half --seconds each): which of them this host still needs
   stops        --stop-runs sessions of `exoctld --duration 6` against the default
                emulator (eq. 33 pushing to the end): each must exit 0 without a fault
+  legs         `exoctl demo` with one leg, then `exoctl demo --legs 2` (two buses, an emulator
+               per leg), --seconds each, alternating --legs-runs times: the cycle's work and
+               phases per run, and the two-leg cycle's work p50 over the one-leg cycle's
   --demos N    `exoctl demo` N times, then N times beside one CPU hog
 Prints a table and writes bench/results/stress.json. Timings are medians / percentiles
 of one run each; these hosts are shared and noisy.
@@ -512,6 +515,78 @@ def run_demos(n: int, hog: bool, tmp: Path) -> list[dict[str, Any]]:
     return out
 
 
+PHASE_NAMES = ("receive", "decode", "models", "safety", "encode", "send", "handoff")
+
+
+def demo_phases(folder: Path) -> dict[str, float]:
+    """Median work and phases (µs) over a demo record's walking cycles."""
+    from exoctl.record.mcaplog import read_messages
+
+    rows = [
+        m["timing"]
+        for _, _, m in read_messages(folder / "exoctld.mcap", {"/exo/cycle"})
+        if m["mode"] in ("active", "passive")
+    ]
+    out = {"work": float(np.median([t["work_us"] for t in rows]))}
+    out.update({p: float(np.median([t["phase_us"][p] for t in rows])) for p in PHASE_NAMES})
+    return out
+
+
+def run_legs(tmp: Path, seconds: float, runs: int, hog: bool = False) -> dict[str, Any]:
+    """One leg, then two, --seconds each, alternating: the cycle's median work and phases."""
+    got: dict[str, list[dict[str, Any]]] = {"one_leg": [], "bilateral": []}
+    for i in range(runs):
+        for name, extra in (("one_leg", []), ("bilateral", ["--legs", "2"])):
+            folder = tmp / f"legs-{name}-{i}"
+            procs = hogs(1) if hog else []
+            try:
+                r = subprocess.run(
+                    [exe("exoctl"), "demo", "--duration", f"{seconds:g}", "--out", str(folder), "--json", *extra],
+                    capture_output=True,
+                    text=True,
+                    timeout=seconds + 240,
+                    cwd=ROOT,
+                )
+            finally:
+                for p in procs:
+                    p.kill()
+                    p.wait()
+            if r.returncode != 0:
+                got[name].append({"rc": r.returncode, "error": (r.stderr.strip().splitlines() or ["?"])[-1]})
+                continue
+            m = json.loads(r.stdout)
+            entry = {
+                "rc": 0,
+                "faults": m["faults"],
+                "overruns": m["overruns"],
+                "cycles": m["cycles"],
+                "joints": m.get("joints"),
+                "tracking_rmse_rad": m["tracking_rmse_rad"],
+                "offline_tracking_rmse_rad": m["offline_reference"]["tracking_rmse_rad"],
+                "estimation_rmse_nm": m["estimation_rmse_nm"],
+                "phases_p50_us": demo_phases(folder),
+            }
+            got[name].append(entry)
+            ph = entry["phases_p50_us"]
+            print(
+                f"  {name} {i + 1}/{runs}: overruns {m['overruns']} of {m['cycles']}, faults {len(m['faults'])}; "
+                + ", ".join(f"{k} {v:.0f}" for k, v in ph.items())
+                + " µs (p50)",
+                flush=True,
+            )
+    ok = {k: [e for e in v if e["rc"] == 0] for k, v in got.items()}
+    med = {
+        k: {p: float(np.median([e["phases_p50_us"][p] for e in v])) for p in ("work", *PHASE_NAMES)}
+        for k, v in ok.items()
+        if v
+    }
+    out: dict[str, Any] = {"runs": got, "median": med}
+    if len(med) == 2:
+        out["work_ratio"] = med["bilateral"]["work"] / med["one_leg"]["work"]
+        print(f"  two legs / one leg, work p50: {out['work_ratio']:.2f}x", flush=True)
+    return out
+
+
 TWO_KHZ = '[loop]\nperiod_us = 500\nspin_us = 50\n[bus]\ninterface = "udp_multicast"\nbitrate = 0\n'
 
 
@@ -521,6 +596,7 @@ def main() -> int:
     ap.add_argument("--runs", default="quiet,2khz,hogs,flood,subscribers,kill,shipped,relax,stops")
     ap.add_argument("--demos", type=int, default=0, help="exoctl demo runs, quiet and beside a hog (default 0)")
     ap.add_argument("--stop-runs", type=int, default=20, help="sessions of the 'stops' run (default 20)")
+    ap.add_argument("--legs-runs", type=int, default=3, help="alternating pairs of the 'legs' run (default 3)")
     args = ap.parse_args()
     runs = [r for r in args.runs.split(",") if r]
     worst = host_pauses_ms(1.0)
@@ -557,6 +633,8 @@ def main() -> int:
             ),
             "relax": lambda: {"relaxations": run_relaxations(tmp, env, T / 2)},
             "stops": lambda: {"stops": run_stops(tmp, env, shared, args.stop_runs)},
+            "legs": lambda: run_legs(tmp, T, args.legs_runs),
+            "legs-hog": lambda: run_legs(tmp, T, 1, hog=True),
         }
         for name in runs:
             print(f"{name} ...", flush=True)

@@ -365,7 +365,10 @@ def test_a_fault_on_the_right_knee_stops_the_left_leg_too_on_the_real_processes(
 
 
 def test_a_stop_holds_both_legs_while_the_right_patient_alone_still_pushes(legs_rig: Any) -> None:
-    slow = 5 if legs_rig.single_cpu else 1
+    # one CPU (vcan-vm), two emulators and the loop: measured, a driver went silent 503 ms
+    # before the walk began (a feedback-timeout fault); the in-process test holds the rule there
+    legs_rig.require_steady_loop()
+    slow = 1
     legs_rig.start_leg("left", "patient.scenario=none")
     push = ["patient.scenario=step", "patient.options.torque_nm=[4.0, 2.0]", "patient.options.start_s=1.0"]
     legs_rig.start_leg("right", *push, "patient.options.end_s=16.0")
