@@ -230,6 +230,12 @@ def cmd_dbc(args: argparse.Namespace) -> int:
     from exoctl.wire.dbc import generate_dbc
 
     cfg = _load(args)
+    legs = {leg.name: leg for leg in cfg.robot_legs()}
+    if len(legs) > 1 or args.leg:
+        if args.leg not in legs:
+            have = ", ".join(n for n in legs if n) or "none: a one-leg robot"
+            raise ExoError(f"--leg: a DBC describes one bus; name the leg whose bus (legs: {have})", EXIT_USAGE)
+        cfg = cfg.leg_config(legs[args.leg])
     text = generate_dbc(cfg.motors, cfg.motor_limits)
     if args.out:
         Path(args.out).write_text(text)
@@ -486,6 +492,7 @@ def _admin_commands(sub: Any) -> None:
     """dbc, certs, config: files for the lab."""
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")
+    p.add_argument("--leg", help="on a robot of several legs: the leg whose bus")
     p.set_defaults(func=cmd_dbc)
 
     p = sub.add_parser("certs", help="certificates for remote operation (mTLS): CA, robot, clients and roles")
