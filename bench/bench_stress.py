@@ -553,6 +553,7 @@ def run_legs(tmp: Path, seconds: float, runs: int, hog: bool = False) -> dict[st
                     p.wait()
             if r.returncode != 0:
                 got[name].append({"rc": r.returncode, "error": (r.stderr.strip().splitlines() or ["?"])[-1]})
+                print(f"  {name} {i + 1}/{runs}: exit {r.returncode}: {got[name][-1]['error']}", flush=True)
                 continue
             m = json.loads(r.stdout)
             entry = {
@@ -641,7 +642,7 @@ def main() -> int:
             t0 = time.monotonic()
             r = plan[name]()
             r["wall_s"] = round(time.monotonic() - t0, 1)
-            if name in ("relax", "stops"):
+            if name in ("relax", "stops", "legs", "legs-hog"):
                 results["runs"][name] = r
                 continue
             if name == "kill" and r.get("kill", {}).get("t_kill_ns"):

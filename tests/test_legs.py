@@ -392,3 +392,79 @@ def test_a_stop_holds_both_legs_while_the_right_patient_alone_still_pushes(legs_
     released = [t for t, e in events if "releasing: the patient relaxed" in e]
     ended = [t for t, e in events if "→ idle" in e]
     assert released and ended
+
+
+# -- the record, the status and the screens name every joint ----------------------------------------
+def four_joint_row(layout: Any, k: int, non_finite: bool = False) -> tuple[Any, ...]:
+    values: list[Any] = []
+    for f in layout.fields:
+        if f.name == "seq":
+            values.append(k)
+        elif f.name == "stamp_ns":
+            values.append(1_766_000_000_000_000_000 + k)
+        elif f.name in ("mode", "stop_phase"):
+            values.append(1)
+        elif f.code in "?B":
+            values += [1] * f.count
+        elif f.code == "h":
+            values += [31 + i for i in range(f.count)]
+        else:
+            values += [0.1 * (1 + i) + k for i in range(f.count)]
+    if non_finite:
+        values[layout.index["feedback_age_ms"] + 3] = float("inf")
+    return layout.unpack(layout.struct.pack(*values))  # as the interface reads it (bools as bools)
+
+
+def test_a_four_joint_row_names_its_joints_and_encodes_byte_for_byte_as_its_dict() -> None:
+    import json
+
+    from exoctl.record.records import ONE_LEG, joint_states, row_joints, row_layout
+
+    names = ("left_hip", "left_knee", "right_hip", "right_knee")
+    lay = row_layout(names)
+    assert row_layout(names) is lay and lay.size > ONE_LEG.size and lay.schema["properties"]["q_rad"]["minItems"] == 4
+    for non_finite in (False, True):  # the fast template, and the slow path of a row holding inf
+        v = four_joint_row(lay, 7, non_finite)
+        d = lay.to_dict(v)
+        assert lay.cycle_json(v) == json.dumps(d, separators=(",", ":")).encode()
+        assert d["joints"] == list(names) and len(d["q_rad"]) == 4 and d["temperature_c"] == [31, 32, 33, 34]
+        js = json.loads(lay.joint_states_json(v))
+        assert js == json.loads(json.dumps(joint_states(d))) and [j["name"] for j in js["joints"]] == list(names)
+    buf = bytearray(lay.size)
+    kw = {f.name: v[i : i + f.count] if f.count > 1 else v[i] for f, i in lay.slices}
+    lay.pack_row(buf, 0, **kw)
+    assert lay.unpack(bytes(buf)) == v
+    old = {k: x for k, x in ONE_LEG.to_dict(ONE_LEG.unpack(bytes(ONE_LEG.size))).items() if k != "joints"}
+    assert row_joints(old) == ["hip", "knee"]  # a version-2 row (one leg, no "joints")
+
+
+def test_status_and_monitor_screens_show_four_joints_and_one_leg_still_two() -> None:
+    from exoctl.app.operator import _monitor_screen, format_status
+    from exoctl.record.records import ONE_LEG, row_layout
+
+    names = ("left_hip", "left_knee", "right_hip", "right_knee")
+    lay = row_layout(names)
+    four = _monitor_screen(lay.to_dict(four_joint_row(lay, 3)), {}, 10, 0)
+    assert [line.split()[0] for line in four.splitlines()[2:6]] == list(names)
+    two = _monitor_screen(ONE_LEG.to_dict(four_joint_row(ONE_LEG, 3)), {"tau_ext_nm": [1.0, 2.0]}, 10, 0)
+    assert [line.split()[0] for line in two.splitlines()[2:4]] == ["hip", "knee"] and "+1.00" in two
+    motors = {n: {"id": 1 + i % 2, "model": "AK80-9", "position_rad": 0.1} for i, n in enumerate(names)}
+    legs = {"left": {"mode": "fault"}, "right": {"mode": "fault"}}
+    st = {"robot": "leg1", "mode": "fault", "motors": motors, "legs": legs}
+    text = format_status(st)
+    assert "legs: left fault, right fault" in text and all(f"  {n} " in text for n in names)
+
+
+@pytest.mark.slow
+def test_a_shutdown_ends_the_session_when_the_legs_release_cycles_apart(tmp_path: Path) -> None:
+    """Each leg's machine says `finished` in the one cycle its release ends; when the right
+    patient's push makes the legs release a cycle or two apart, the session still ends
+    (found in a demo: both legs holding at zero torque, the loop running on until killed)."""
+    from exoctl.core.modes import RequestKind
+
+    push = ["patient.scenario=step", "patient.options.torque_nm=[4.0, 2.0]", "patient.options.start_s=2.0"]
+    rig = bilateral_rig(tmp_path, [*push, "patient.options.end_s=11.0"], ["patient.scenario=none"])
+    rig.run(30.0, {0.0: [Request("start", None, "test", 1)], 6.0: [Request(RequestKind.SHUTDOWN, None, "test", 0)]})
+    t = rig.trace.array("t_s")
+    assert rig.robot.decision.finished and t[-1] < 14.0, t[-1]
+    assert all(rig.robot._ended)

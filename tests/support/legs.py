@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from conftest import CONFIG, ROOT, exe
+from conftest import CONFIG, ROOT
 
 from support.bus import BusUnderTest, free_udp_port
 from support.procs import Proc
@@ -40,17 +40,13 @@ class BilateralRig(Rig):
 
     def start_leg(self, leg: str, *sets: str) -> Proc:
         """The emulator of one leg (its bus, its truth file), with --set items on top."""
-        args = [exe("exo-motorsim"), "--config", str(ROOT / "config" / "motorsim.toml")]
-        args += ["--config", str(ROOT / "config" / "shared-host-motorsim.toml"), "--config", str(self.sim_overlay)]
-        args += ["--config", str(self.leg_overlays[leg]), "--stats", str(self.tmp / f"motorsim-{leg}-stats.json")]
-        args += ["--truth", str(self.truths[leg]), "--set", f"truth.rate_hz={self.truth_rate_hz}"]
-        args += ["--set", "truth.zenoh=false"]
-        for s in sets:
-            args += ["--set", s]
-        proc = Proc(args, self.bus.child_env())
-        self.procs.append(proc)
-        proc.wait_for("ready on")
-        return proc
+        return self.start_motorsim(
+            "truth.zenoh=false",  # one robot's truth key: no emulator of several publishes it
+            *sets,
+            configs=(self.leg_overlays[leg],),
+            truth_path=self.truths[leg],
+            stats_path=self.tmp / f"motorsim-{leg}-stats.json",
+        )
 
     def start_daemon(self, *args: str, **kw) -> Proc:  # type: ignore[override]
         overlays = (self.legs_overlay, *kw.pop("overlays", ()))

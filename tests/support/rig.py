@@ -121,13 +121,24 @@ class Rig:
         path.write_text(text)
         return path
 
-    def start_motorsim(self, *sets: str, shared_host: bool = True, truth: bool = True) -> Proc:
+    def start_motorsim(
+        self,
+        *sets: str,
+        shared_host: bool = True,
+        truth: bool = True,
+        configs: tuple[Path, ...] = (),
+        truth_path: Path | None = None,
+        stats_path: Path | None = None,
+    ) -> Proc:
+        """An emulator on this rig's bus (`configs` on top of its overlays; a leg's own truth and
+        stats files where given), with --set items on top."""
         args = [exe("exo-motorsim"), "--config", str(ROOT / "config" / "motorsim.toml")]
         if shared_host:
             args += ["--config", str(ROOT / "config" / "shared-host-motorsim.toml")]
-        args += ["--config", str(self.sim_overlay), "--stats", str(self.stats)]
+        args += ["--config", str(self.sim_overlay), *sum((["--config", str(c)] for c in configs), [])]
+        args += ["--stats", str(stats_path or self.stats)]
         if truth:
-            args += ["--truth", str(self.truth)]
+            args += ["--truth", str(truth_path or self.truth)]
         args += ["--set", f"truth.rate_hz={self.truth_rate_hz}"]
         for s in sets:
             args += ["--set", s]

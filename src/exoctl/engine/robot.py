@@ -54,6 +54,7 @@ class Robot:
         self._waiting: dict[int, list[dict[str, Any] | None]] = {}
         self._out_of_step = 0  # cycles in a row
         self._said: dict[tuple[str, str], int] = {}  # event -> the cycle it was last said
+        self._ended = [False] * len(self.cores)  # each leg's session over (they may end a cycle apart)
         self._cycles = 0
         self.decision = RobotDecision()
 
@@ -169,7 +170,9 @@ class Robot:
             if all(s is not None for s in slots):
                 del self._waiting[rid]
                 self._answer(rid, self._combine(slots), d)  # type: ignore[arg-type]
-        d.finished = all(out.decision.finished for out in outs)
+        for k, out in enumerate(outs):
+            self._ended[k] = self._ended[k] or out.decision.finished
+        d.finished = all(self._ended)
 
     def _combine(self, bodies: list[dict[str, Any]]) -> dict[str, Any]:
         for leg, body in zip(self.legs, bodies):

@@ -55,58 +55,43 @@ class CycleRecorder:
         if fill_histograms:
             for hist, value in zip(self.phase_hists, phases_us):
                 hist.add(value)
-        if len(outs) == 1:
-            self._pack_one_leg(off, t_s, outs[0], phases_us)
-        else:
-            self._pack_legs(off, t_s, outs, phases_us)
+        values = self._one_leg(outs[0]) if len(outs) == 1 else self._joined(outs)
+        self._pack(off, t_s, values, phases_us)
         rows.commit(off)
 
-    def _pack_one_leg(self, off: int, t_s: float, out: Output, phases_us: tuple[float, ...]) -> None:
-        """The one-leg row straight from the leg's tuples (no joining: the usual robot's cost)."""
-        res = out.result
-        assert res is not None
+    def _one_leg(self, out: Output) -> tuple[Any, ...]:
+        """The row's per-joint values straight from the leg's tuples (the usual robot's cost)."""
+        r = out.result
+        assert r is not None
         fb0, fb1 = self.ports[0].ordered[0].feedback, self.ports[0].ordered[1].feedback
-        loop = self.loop
-        phase = self.robot.machine.stop_phase
-        self.pack_row(
-            self.rows.buf,
-            off,
-            seq=self.counters.cycles,
-            t_s=t_s,
-            stamp_ns=time.time_ns(),
-            mode=out.mode.code,
-            stop_phase=STOP_PHASES.index(phase) if phase else 0,
-            q_d_rad=res.q_d,
-            dq_d_radps=res.q_d[2:4],
-            q_r_rad=res.q_r,
-            dq_r_radps=res.q_r[2:4],
-            q_rad=out.q,
-            dq_radps=out.dq,
-            tau_cmd_nm=res.tau_nm,
-            tau_sent_nm=self.robot.cores[0].sent_nm,
-            kd_sent_nms=out.kd_nms,
-            tau_acted_nm=out.acted_nm,
-            tau_ext_hat_nm=res.tau_ext_nm,
-            estimate_valid=out.estimate_valid,
-            k_hat_nm=res.k_hat_nm,
-            s2=res.s2,
-            feedback_age_ms=out.ages_ms,
-            silence_ms=out.silence_ms,
-            stale=out.stale,
-            t_ctrl_s=out.t_ctrl_s,
-            acting=out.acting,
-            motor_mode=out.motor_mode,
-            temperature_c=(
+        return (
+            r.q_d,
+            r.q_d[2:4],
+            r.q_r,
+            r.q_r[2:4],
+            out.q,
+            out.dq,
+            r.tau_nm,
+            self.robot.cores[0].sent_nm,
+            out.kd_nms,
+            out.acted_nm,
+            r.tau_ext_nm,
+            out.estimate_valid,
+            r.k_hat_nm,
+            r.s2,
+            out.ages_ms,
+            out.silence_ms,
+            out.stale,
+            out.acting,
+            out.motor_mode,
+            (
                 fb0.temperature_c if fb0.temperature_c is not None else -1,
                 fb1.temperature_c if fb1.temperature_c is not None else -1,
             ),
-            driver_error=(fb0.error & 0xFF, fb1.error & 0xFF),
-            lateness_us=loop.last_lateness_us,
-            work_us=loop.last_work_us,
-            phase_us=phases_us,
+            (fb0.error & 0xFF, fb1.error & 0xFF),
         )
 
-    def _pack_legs(self, off: int, t_s: float, outs: Sequence[Output], phases_us: tuple[float, ...]) -> None:
+    def _joined(self, outs: Sequence[Output]) -> tuple[Any, ...]:
         """Every leg's values joined in the robot's joint order (one pass over the legs)."""
         empty: tuple[Any, ...] = ()
         q_d = dq_d = q_r = dq_r = q = dq = tau_cmd = sent = kd = acted = tau_hat = k_hat = s2 = empty
@@ -138,6 +123,12 @@ class CycleRecorder:
                 f = ch.feedback
                 temperature += (f.temperature_c if f.temperature_c is not None else -1,)
                 errors += (f.error & 0xFF,)
+        return (
+            q_d, dq_d, q_r, dq_r, q, dq, tau_cmd, sent, kd, acted, tau_hat, valid, k_hat, s2,
+            ages, silence, stale, acting, motor_mode, temperature, errors,
+        )  # fmt: skip
+
+    def _pack(self, off: int, t_s: float, v: tuple[Any, ...], phases_us: tuple[float, ...]) -> None:
         m = self.robot.machine
         phase = m.stop_phase
         loop = self.loop
@@ -149,28 +140,28 @@ class CycleRecorder:
             stamp_ns=time.time_ns(),
             mode=m.mode.code,
             stop_phase=STOP_PHASES.index(phase) if phase else 0,
-            q_d_rad=q_d,
-            dq_d_radps=dq_d,
-            q_r_rad=q_r,
-            dq_r_radps=dq_r,
-            q_rad=q,
-            dq_radps=dq,
-            tau_cmd_nm=tau_cmd,
-            tau_sent_nm=sent,
-            kd_sent_nms=kd,
-            tau_acted_nm=acted,
-            tau_ext_hat_nm=tau_hat,
-            estimate_valid=valid,
-            k_hat_nm=k_hat,
-            s2=s2,
-            feedback_age_ms=ages,
-            silence_ms=silence,
-            stale=stale,
-            t_ctrl_s=outs[0].t_ctrl_s,
-            acting=acting,
-            motor_mode=motor_mode,
-            temperature_c=temperature,
-            driver_error=errors,
+            q_d_rad=v[0],
+            dq_d_radps=v[1],
+            q_r_rad=v[2],
+            dq_r_radps=v[3],
+            q_rad=v[4],
+            dq_radps=v[5],
+            tau_cmd_nm=v[6],
+            tau_sent_nm=v[7],
+            kd_sent_nms=v[8],
+            tau_acted_nm=v[9],
+            tau_ext_hat_nm=v[10],
+            estimate_valid=v[11],
+            k_hat_nm=v[12],
+            s2=v[13],
+            feedback_age_ms=v[14],
+            silence_ms=v[15],
+            stale=v[16],
+            t_ctrl_s=self.robot.cores[0].out.t_ctrl_s,
+            acting=v[17],
+            motor_mode=v[18],
+            temperature_c=v[19],
+            driver_error=v[20],
             lateness_us=loop.last_lateness_us,
             work_us=loop.last_work_us,
             phase_us=phases_us,
