@@ -3,6 +3,7 @@ each bus's load at the loop's rate, and every config a bus cannot carry refused 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -468,3 +469,42 @@ def test_a_shutdown_ends_the_session_when_the_legs_release_cycles_apart(tmp_path
     t = rig.trace.array("t_s")
     assert rig.robot.decision.finished and t[-1] < 14.0, t[-1]
     assert all(rig.robot._ended)
+
+
+def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tmp_path: Path) -> None:
+    """exoctl report on a four-joint record: each leg's truth joined; one leg's alone is refused."""
+    from exoctl.record.mcaplog import ChannelSpec, McapLogger
+    from exoctl.record.records import TOPIC_CYCLE, TRUTH_SCHEMA, TRUTH_TOPIC, row_layout, truth_record
+    from exoctl.runtime.interface import channels
+
+    lay = row_layout(("left_hip", "left_knee", "right_hip", "right_knee"))
+    rec = McapLogger(str(tmp_path), "rec", channels(lay), path=str(tmp_path / "rec.mcap"))
+    t0 = 1_766_000_000_000_000_000
+    for k in range(400):
+        v = list(four_joint_row(lay, 0))
+        v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
+        v[lay.index["mode"]] = 1  # walking
+        rec.log(TOPIC_CYCLE, lay.cycle_json(tuple(v)), t0 + k * 1_000_000)
+    rec.close()
+    truths = []
+    for leg in ("left", "right"):
+        t = McapLogger(
+            str(tmp_path),
+            leg,
+            {TRUTH_TOPIC: ChannelSpec(TRUTH_TOPIC, "exoctl.SimTruth", TRUTH_SCHEMA)},
+            path=str(tmp_path / f"truth-{leg}.mcap"),
+        )
+        for k in range(0, 400, 4):
+            r = truth_record(k * 1e-3, (0.0, 0.0, 0.0, 0.0), (1.0, 2.0), (0.0, 0.0), [False, False])
+            r["stamp_ns"] = t0 + k * 1_000_000
+            t.log(TRUTH_TOPIC, json.dumps(r).encode(), t0 + k * 1_000_000)
+        t.close()
+        truths.append(str(tmp_path / f"truth-{leg}.mcap"))
+    base = ["exoctl.app.cli", "report", str(tmp_path / "rec.mcap"), "--json", "--out", str(tmp_path / "out")]
+    both = run(*base, "--truth", truths[0], "--truth", truths[1])
+    assert both.returncode == 0, both.stderr
+    m = json.loads(both.stdout)
+    assert m["joints"] == ["left_hip", "left_knee", "right_hip", "right_knee"] and len(m["estimation_rmse_nm"]) == 4
+    one = run(*base, "--truth", truths[0])
+    lines = one.stderr.strip().splitlines()
+    assert one.returncode == 2 and len(lines) == 1 and "give each leg's --truth" in lines[0], one.stderr

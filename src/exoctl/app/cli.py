@@ -168,7 +168,7 @@ def cmd_operator(args: argparse.Namespace) -> int:
     if args.command == "report":
         return op.report(
             Path(args.file),
-            Path(args.truth) if args.truth else None,
+            [Path(t) for t in args.truth or []],
             Path(args.out) if args.out else Path(args.file).with_suffix("").parent / (Path(args.file).stem + "-report"),
             args.json,
         )
@@ -444,7 +444,12 @@ def _offline_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
     p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
-    p.add_argument("--truth", help="exo-motorsim's --truth MCAP (default: the file's own sim/truth channel)")
+    p.add_argument(
+        "--truth",
+        action="append",
+        help="exo-motorsim's --truth MCAP (default: the file's own sim/truth channel); "
+        "a robot of several legs: one per leg, in the legs' order",
+    )
     p.add_argument("--out", help="output folder (default FILE-report/ beside the file)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_operator)

@@ -351,19 +351,29 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
 
 
 # -- report ---------------------------------------------------------------------------------
-def report(path: Path, truth_path: Path | None, out: Path, as_json: bool) -> int:
-    """Figures and metrics.json of a recorded session (daemon MCAP or `exoctl record`)."""
+def report(path: Path, truth_paths: list[Path], out: Path, as_json: bool) -> int:
+    """Figures and metrics.json of a recorded session (daemon MCAP or `exoctl record`); the
+    ground truth from each leg's emulator file (or the record's own sim/truth channel)."""
     from exoctl.app.report import session_report, try_truth
+    from exoctl.record.score import joined_truth
 
-    if not path.exists():
-        raise ExoError(f"{path}: no such file", EXIT_USAGE)
-    truth = try_truth(truth_path or path)
+    for p in [path, *truth_paths]:
+        if not p.exists():
+            raise ExoError(f"{p}: no such file", EXIT_USAGE)
+    truths = [try_truth(p) for p in truth_paths or [path]]
+    if truth_paths and None in truths:
+        bad = truth_paths[truths.index(None)]
+        raise ExoError(f"{bad}: no ground truth in it (an exo-motorsim --truth file?)", EXIT_USAGE)
+    truth = joined_truth([t for t in truths if t is not None]) if None not in truths else None
     try:
         _, m = session_report(
             [path],
             truth,
             out,
-            extra={"source": str(path), "truth": str(truth_path or path) if truth is not None else None},
+            extra={
+                "source": str(path),
+                "truth": [str(p) for p in truth_paths or [path]] if truth is not None else None,
+            },
         )
     except ValueError as exc:
         raise ExoError(str(exc), EXIT_USAGE) from None

@@ -45,6 +45,11 @@ def session_report(
     from exoctl.app.plots import estimate_figures, timing_figure, tracking_figures
 
     session = load_session(paths)
+    if truth is not None and truth.tau_ext.shape[1] != len(session.joints):
+        raise ValueError(
+            f"the ground truth has {truth.tau_ext.shape[1]} joints, the record {len(session.joints)} "
+            f"({', '.join(session.joints)}): give each leg's --truth, in the legs' order"
+        )
     m = score(session, truth)
     m.update(
         {
