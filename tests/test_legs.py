@@ -508,3 +508,42 @@ def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tm
     one = run(*base, "--truth", truths[0])
     lines = one.stderr.strip().splitlines()
     assert one.returncode == 2 and len(lines) == 1 and "give each leg's --truth" in lines[0], one.stderr
+
+
+def test_legs_on_one_bus_each_read_their_own_motors_replies_and_nothing_waits() -> None:
+    import collections
+
+    from exoctl.wire.shared_bus import SharedBus
+
+    class Link:
+        def __init__(self) -> None:
+            self.frames: collections.deque[Any] = collections.deque()
+            self.sent: list[tuple[int, bytes]] = []
+
+        def recv(self, timeout_s: float | None) -> Any:
+            return self.frames.popleft() if self.frames else None
+
+        def send(self, arbitration_id: int, data: bytes) -> bool:
+            self.sent.append((arbitration_id, data))
+            return True
+
+        def fileno(self) -> int:
+            return 7
+
+        def describe(self) -> str:
+            return "test bus"
+
+    class Frame:
+        def __init__(self, motor: int) -> None:
+            self.data = bytes([motor, 0, 0, 0, 0, 0])
+
+    link = Link()
+    left, right = SharedBus(link, [[1, 2], [3, 4]]).views
+    for motor in (3, 1, 4, 2, 9):
+        link.frames.append(Frame(motor))
+    assert [left.recv(0.0).data[0] for _ in range(3)] == [1, 2, 9]  # a stranger's: the first leg counts it
+    assert left.recv(0.0) is None
+    assert [right.recv(0.0).data[0] for _ in range(2)] == [3, 4] and right.recv(0.0) is None
+    t0 = time.monotonic()
+    assert right.recv(0.01) is None and time.monotonic() - t0 < 0.5  # waits no longer than asked
+    assert right.send(3, b"x") and link.sent == [(3, b"x")] and right.fileno() == 7
