@@ -270,9 +270,15 @@ def test_an_impostor_cannot_swallow_an_estop_nor_fake_the_daemons_answers(rig) -
         impostor = Impostor(rig.endpoint)
         try:
             time.sleep(1.0)  # its queryables are known to every peer of the mesh
-            st = c.status()
-            assert st["mode"] == "active" and "loop" in st  # the daemon's, not the impostor's "idle"
-            assert c.params()["params"]["admittance.kd"] != [1.0, 1.0]
+            # Every answer the daemon's, until the impostor was asked both (its queryables reach a
+            # peer at their own pace: in one CI run it had answered status and not yet params).
+            for _ in range(30):
+                st = c.status()
+                assert st["mode"] == "active" and "loop" in st  # the daemon's, not the impostor's "idle"
+                assert c.params()["params"]["admittance.kd"] != [1.0, 1.0]
+                if {"exo/leg1/status", "exo/leg1/params"} <= set(impostor.asked):
+                    break
+                time.sleep(0.1)
             assert {"exo/leg1/status", "exo/leg1/params"} <= set(impostor.asked)  # it answered, and was ignored
             r = rig.cli("estop")  # the CLI, a new peer of the same mesh: the daemon's own confirmation
             assert r.returncode == 0 and r.stdout.strip().startswith("estop: ok, mode estop"), (r.stdout, r.stderr)
