@@ -5,7 +5,8 @@ requests of the cycle, and says what to send and what to record. It holds the
 pipeline (gait, observer, admittance, controller), the safety checks, the limp
 detector, what is known of each driver's state, and the mode machine. The daemon's
 loop process and the in-process tests (firmware_sim/inproc.py: the emulator on a
-virtual clock) run it through the same `run_cycle`.
+virtual clock) run it through the same `update_from` / `write_to`, by way of
+engine/robot.py (one core per leg).
 
 What the drivers' replies can tell (MIT mode has no mode bit): a motor that answers
 is alive; one that was silent beyond the feedback timeout, reported an error, or
@@ -630,16 +631,6 @@ class ControlCore:
             },
             "params": self.params.as_dict(),
         }
-
-
-def run_cycle(
-    core: ControlCore, port: MotorPort, t_s: float, now_ns: int, requests: Iterable[Request], overrun_streak: int = 0
-) -> Output:
-    """read → update → write, on any MotorPort (the record is the caller's)."""
-    port.drain()
-    out = update_from(core, port, t_s, now_ns, requests, overrun_streak)
-    write_to(core, port, out)
-    return out
 
 
 def update_from(

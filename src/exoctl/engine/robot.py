@@ -8,7 +8,7 @@ one-leg config), coordinated so that a patient never walks on one leg.
 - A stop's hold lasts while any leg's patient pushes: each leg's machine is told the
   largest estimate of every leg.
 - One answer per request, once every leg has answered (ok when all are).
-A one-leg robot is one core, and its cycle is exactly `run_cycle`'s.
+A one-leg robot is one core, updated and written as before there were legs.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from exoctl.config.settings import ExoConfig
 from exoctl.core.modes import LATCHED, TORQUE_MODES, Mode, Request, RequestKind, Verdict
 from exoctl.engine.cycle import ControlCore, MotorPort, Output, update_from, write_to
 
-_PRECHECKED = (RequestKind.START,)
 # Legs see each other's estimates a cycle late, so a stop's release may end a cycle apart;
 # one walking and another not for longer than this is a fault.
 OUT_OF_STEP_CYCLES = 5
@@ -49,8 +48,6 @@ class Robot:
         self.legs = cfg.robot_legs()
         self.cores = [ControlCore(cfg.leg_config(leg), period_s, clock_ns, joint_names=leg.joints) for leg in self.legs]
         self.joint_names = cfg.joint_names
-        self._own_limits = [c is not None and c.position_min_rad is not None for c in (cfg.legs or (None,))]
-        self._own_max = [c is not None and c.position_max_rad is not None for c in (cfg.legs or (None,))]
         self._waiting: dict[int, list[dict[str, Any] | None]] = {}
         self._out_of_step = 0  # cycles in a row
         self._said: dict[tuple[str, str], int] = {}  # event -> the cycle it was last said
@@ -95,7 +92,7 @@ class Robot:
             reqs = self._admit(reqs, ports, d)
         outs: list[Output] = []
         for k, (core, port) in enumerate(zip(self.cores, ports)):
-            leg_reqs = [self._for_leg(k, r) for r in reqs]
+            leg_reqs = [self._for_leg(k, r) for r in reqs] if reqs and len(self.cores) > 1 else reqs
             outs.append(update_from(core, port, t_s, now_ns, leg_reqs, overrun_streak))
         self._gather(outs, d)
         if len(self.cores) > 1:
@@ -111,11 +108,11 @@ class Robot:
         every leg's answer."""
         admitted = []
         for req in reqs:
-            if req.kind in _PRECHECKED and self.cores[0].machine.mode == Mode.IDLE:
+            if req.kind == RequestKind.START and self.cores[0].machine.mode == Mode.IDLE:
                 why = self._start_blocker(ports)
                 if why is not None:
                     body = {"ok": False, "mode": self.cores[0].machine.mode.value, "error": why}
-                    self._answer(req.id, body, d)
+                    d.answers.append((req.id, body))
                     continue
             if req.id:
                 self._waiting[req.id] = [None] * len(self.cores)
@@ -132,14 +129,14 @@ class Robot:
 
     def _for_leg(self, k: int, req: Request) -> Request:
         """The request as leg k takes it: a parameter set keeps the leg's own limits and gait phase."""
-        if req.kind != RequestKind.SET or len(self.cores) == 1 or not isinstance(req.payload, LiveParams):
+        if req.kind != RequestKind.SET or not isinstance(req.payload, LiveParams):
             return req
-        own = self.cores[k].cfg
+        own, configured = self.cores[k].cfg, self.cfg.legs[k]  # more than one leg: [[legs]] names each
         p: LiveParams = req.payload
         safety = p.safety
-        if self._own_limits[k]:
+        if configured.position_min_rad is not None:
             safety = replace(safety, position_min_rad=own.safety.position_min_rad)
-        if self._own_max[k]:
+        if configured.position_max_rad is not None:
             safety = replace(safety, position_max_rad=own.safety.position_max_rad)
         gait = replace(p.gait, phase_offset=own.gait.phase_offset)
         return replace(req, payload=replace(p, safety=safety, gait=gait))
@@ -169,7 +166,7 @@ class Robot:
         for rid, slots in list(self._waiting.items()):
             if all(s is not None for s in slots):
                 del self._waiting[rid]
-                self._answer(rid, self._combine(slots), d)  # type: ignore[arg-type]
+                d.answers.append((rid, self._combine(slots)))  # type: ignore[arg-type]
         for k, out in enumerate(outs):
             self._ended[k] = self._ended[k] or out.decision.finished
         d.finished = all(self._ended)
@@ -180,9 +177,6 @@ class Robot:
                 error = body.get("error", "refused")
                 return {**body, "error": f"{leg.name} leg: {error}" if leg.name else error}
         return bodies[0]
-
-    def _answer(self, rid: int, body: dict[str, Any], d: RobotDecision) -> None:
-        d.answers.append((rid, body))
 
     def _couple(self, outs: list[Output]) -> None:
         """One leg's fault for every leg (next cycle); each leg's hold told the others' estimates."""

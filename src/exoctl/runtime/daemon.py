@@ -79,6 +79,7 @@ class LoopProcess:
         # set by open_bus(), before any cycle; empty until then (the shutdown paths check)
         self.links: list[CanLink] = []  # one per bus
         self.ports: list[MotorClient] = []  # one per leg, in the robot's leg order
+        self._fds: list[int] = []
         self.recorder: CycleRecorder = None  # type: ignore[assignment]
         self.exit_code = 0
         self.region: Region = None  # type: ignore[assignment]
@@ -117,6 +118,7 @@ class LoopProcess:
                 leg_cfg = self.core.cores[k].cfg
                 ports[k] = MotorClient(view, leg_cfg.motors, leg_cfg.motor_limits)
         self.ports = [ports[k] for k in range(len(legs))]
+        self._fds = sorted({port.fd for port in self.ports if port.fd is not None})  # the idle wait's sockets
         self.notifier.notify(f"STATUS=handshake with {self.describe_motors()}")
         for port in self.ports:
             port.handshake(self.cfg.safety.start_timeout_s)
@@ -285,11 +287,10 @@ class LoopProcess:
         if len(ports) == 1:
             ports[0].wait_and_take(timeout_s)
             return
-        fds = {port.fd for port in ports if port.fd is not None}
-        if not fds:
+        if not self._fds:
             time.sleep(timeout_s)
             return
-        ready, _, _ = select.select(list(fds), (), (), timeout_s)
+        ready, _, _ = select.select(self._fds, (), (), timeout_s)
         if ready:
             for port in ports:
                 port.take_waiting()

@@ -25,15 +25,17 @@ class SharedBus:
 
     def pull(self) -> None:
         """Every frame waiting on the bus into its leg's queue (never waits)."""
-        owner = self._owner
-        first = self.views[0]
         while True:
             msg = self.link.recv(0.0)
             if msg is None:
                 return
-            data = msg.data
-            view = owner.get(data[0], first) if len(data) else first  # a stranger's: the first leg counts it
-            view.queue.append(msg)
+            self.route(msg)
+
+    def route(self, msg: Any) -> None:
+        """A frame into the queue of the leg whose motor sent it (a stranger's: the first leg
+        counts it)."""
+        data = msg.data
+        (self._owner.get(data[0], self.views[0]) if len(data) else self.views[0]).queue.append(msg)
 
     def __getattr__(self, name: str) -> Any:  # counters and description: the link's
         return getattr(self.link, name)
@@ -64,7 +66,7 @@ class LinkView:
                 return None
             msg = self.shared.link.recv(min(left, 0.001) if left is not None else 0.001)
             if msg is not None:
-                self.shared._owner.get(msg.data[0] if len(msg.data) else -1, self.shared.views[0]).queue.append(msg)
+                self.shared.route(msg)
 
     def fileno(self) -> int:
         return int(self.shared.link.fileno())
