@@ -545,3 +545,19 @@ def test_legs_on_one_bus_each_read_their_own_motors_replies_and_nothing_waits() 
     t0 = time.monotonic()
     assert right.recv(0.01) is None and time.monotonic() - t0 < 0.5  # waits no longer than asked
     assert right.send(3, b"x") and link.sent == [(3, b"x")] and right.fileno() == 7
+
+
+def test_the_consoles_joints_come_from_the_signed_status_never_from_a_sample() -> None:
+    """Telemetry samples are not signed: a local peer's sample naming a thousand joints must
+    not reshape the page; the daemon's status (signed) names them."""
+    from exoctl.app.console import Feed
+
+    feed = Feed(every=1)
+    sample = {"t_s": 1.0, "stamp_ns": 1, "mode": "idle", "q_d_rad": [0, 0], "q_r_rad": [0, 0], "q_rad": [0, 0]}
+    feed.on_telemetry("k", json.dumps({**sample, "tau_ext_hat_nm": [0, 0], "joints": ["x"] * 1000}).encode())
+    assert feed.joints == ["hip", "knee"]
+    names = ["left_hip", "left_knee", "right_hip", "right_knee"]
+    feed.on_status("k", json.dumps({"stamp_ns": 2, "mode": "idle", "joints": names}).encode())
+    assert feed.joints == names
+    feed.on_status("k", json.dumps({"stamp_ns": 3, "mode": "idle", "joints": ["y" * 500]}).encode())
+    assert feed.joints == names  # not a list a page draws: kept as it was

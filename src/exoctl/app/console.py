@@ -79,7 +79,7 @@ class Feed:
         self.new_events: collections.deque[dict[str, Any]] = collections.deque(maxlen=200)
         self.clock: tuple[int, float] | None = None  # (stamp_ns, t_s) of the latest sample: truth's time base
         self.truth: collections.deque[list[Any]] = collections.deque(maxlen=2000)
-        self.joints: list[str] = ["hip", "knee"]  # the robot's (from its samples)
+        self.joints: list[str] = ["hip", "knee"]  # the robot's, from its signed status (samples are not signed)
         self.walked_s = 0.0
         self._last_t: float | None = None
 
@@ -93,7 +93,6 @@ class Feed:
             self.walked_s += t - self._last_t
         self._last_t = t
         self.clock = (m["stamp_ns"], t)
-        self.joints = m.get("joints") or self.joints
         tau = m["tau_ext_hat_nm"] if m.get("estimate_valid", True) else [None] * len(m["tau_ext_hat_nm"])
         p = [round(t, 4), *m["q_d_rad"], *m["q_r_rad"], *m["q_rad"], *map(_num, tau), m["mode"]]
         self.points.append(p)
@@ -115,6 +114,13 @@ class Feed:
             return  # older than what is shown: a replay (or a late sample) never turns the mode back
         self.status = st
         self.status_mono = time.monotonic()
+        joints = st.get("joints")  # the page's plots: a list the daemon signed, of a size a page draws
+        if (
+            isinstance(joints, list)
+            and 0 < len(joints) <= 16
+            and all(isinstance(j, str) and len(j) <= 64 for j in joints)
+        ):
+            self.joints = joints
 
     def on_event(self, _key: str, payload: bytes) -> None:
         m = json.loads(payload)
