@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
-from exoctl.record.records import TRUTH_SCHEMA, TRUTH_TOPIC, truth_record
+from exoctl.record.records import TRUTH_TOPIC, truth_record
+from exoctl.record.schemas import TRUTH_SCHEMA
 from exoctl.runtime.ipc import H, Layout, Region, pack, unpack
 
 # one record: stamp_ns, t_s, q (2), dq (2), tau_ext (2), tau_motor (2), stuck (2)

@@ -419,21 +419,26 @@ def four_joint_row(layout: Any, k: int, non_finite: bool = False) -> tuple[Any, 
     return layout.unpack(layout.struct.pack(*values))  # as the interface reads it (bools as bools)
 
 
-def test_a_four_joint_row_names_its_joints_and_encodes_byte_for_byte_as_its_dict() -> None:
-    import json
+def test_a_four_joint_row_names_its_joints_and_encodes_as_its_dict_in_strict_json() -> None:
 
     from exoctl.record.records import ONE_LEG, joint_states, row_joints, row_layout
+    from exoctl.record.schemas import cycle_schema
+    from exoctl.record.strict_json import dumps, loads
 
     names = ("left_hip", "left_knee", "right_hip", "right_knee")
     lay = row_layout(names)
-    assert row_layout(names) is lay and lay.size > ONE_LEG.size and lay.schema["properties"]["q_rad"]["minItems"] == 4
+    assert (
+        row_layout(names) is lay
+        and lay.size > ONE_LEG.size
+        and cycle_schema(lay)["properties"]["q_rad"]["minItems"] == 4
+    )
     for non_finite in (False, True):  # the fast template, and the slow path of a row holding inf
         v = four_joint_row(lay, 7, non_finite)
         d = lay.to_dict(v)
-        assert lay.cycle_json(v) == json.dumps(d, separators=(",", ":")).encode()
+        assert loads(lay.cycle_json(v)) == loads(dumps(d))  # strict JSON: a non-finite number as null
         assert d["joints"] == list(names) and len(d["q_rad"]) == 4 and d["temperature_c"] == [31, 32, 33, 34]
-        js = json.loads(lay.joint_states_json(v))
-        assert js == json.loads(json.dumps(joint_states(d))) and [j["name"] for j in js["joints"]] == list(names)
+        js = loads(lay.joint_states_json(v))
+        assert js == loads(dumps(joint_states(d))) and [j["name"] for j in js["joints"]] == list(names)
     buf = bytearray(lay.size)
     kw = {f.name: v[i : i + f.count] if f.count > 1 else v[i] for f, i in lay.slices}
     lay.pack_row(buf, 0, **kw)
@@ -477,7 +482,8 @@ def test_a_shutdown_ends_the_session_when_the_legs_release_cycles_apart(tmp_path
 def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tmp_path: Path) -> None:
     """exoctl report on a four-joint record: each leg's truth joined; one leg's alone is refused."""
     from exoctl.record.mcaplog import ChannelSpec, McapLogger
-    from exoctl.record.records import TOPIC_CYCLE, TRUTH_SCHEMA, TRUTH_TOPIC, row_layout, truth_record
+    from exoctl.record.records import TOPIC_CYCLE, TRUTH_TOPIC, row_layout, truth_record
+    from exoctl.record.schemas import TRUTH_SCHEMA
     from exoctl.runtime.interface import channels
 
     lay = row_layout(("left_hip", "left_knee", "right_hip", "right_knee"))

@@ -18,8 +18,8 @@ from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapFile, is_complete, read_messages
 from exoctl.record.records import (
-    CYCLE_SCHEMA,
     MODE_CODE,
+    ONE_LEG,
     PHASES,
     ROW,
     ROW_BYTES,
@@ -31,6 +31,7 @@ from exoctl.record.records import (
     pack_row,
     row_to_dict,
 )
+from exoctl.record.schemas import cycle_schema
 from exoctl.runtime.ipc import Region
 from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s
@@ -128,17 +129,18 @@ def test_a_packed_row_decodes_to_the_values_sent_under_their_names() -> None:
     assert d["seq"] == vals["seq"] and d["t_s"] == vals["t_s"] and d["q_rad"] == vals["q_rad"]
     assert d["mode"] == "passive" and d["stop_phase"] is None
     assert d["timing"]["phase_us"] == dict(zip(PHASES, vals["phase_us"]))
-    assert set(CYCLE_SCHEMA["required"]) <= set(d)
+    assert set(cycle_schema(ONE_LEG)["required"]) <= set(d)
     with pytest.raises(TypeError):
         pack_row(buf, 0, **{k: v for k, v in vals.items() if k != "q_rad"})  # every field, by name
 
 
 @pytest.mark.slow
-def test_the_fast_payload_encoders_give_json_dumps_bytes_for_any_row() -> None:
-    import json
+def test_the_fast_payload_encoders_give_strict_json_of_any_row_non_finite_as_null() -> None:
+    import math
     import random
 
-    dumps = json.JSONEncoder(separators=(",", ":")).encode
+    from exoctl.record.strict_json import dumps, loads
+
     rng = random.Random(7)
     odd = [0.0, -0.0, 1e-300, 1e22, -123456.789, float("nan"), float("inf"), -float("inf")]
     pick = {
@@ -149,7 +151,7 @@ def test_the_fast_payload_encoders_give_json_dumps_bytes_for_any_row() -> None:
         "B": lambda: rng.randrange(256),
         "?": lambda: rng.random() < 0.5,
     }
-    slow_rows = 0
+    non_finite_rows = 0
     for _ in range(3000):
         vals = []
         for f in ROW:
@@ -162,12 +164,18 @@ def test_the_fast_payload_encoders_give_json_dumps_bytes_for_any_row() -> None:
         raw = ROW_STRUCT.pack(*vals)
         v = ROW_STRUCT.unpack(raw)
         d = row_to_dict(raw)
-        fast = cycle_json(v)
-        assert fast == dumps(d).encode()
-        assert joint_states_json(v) == dumps(joint_states(d)).encode()
-        assert json.loads(fast)["seq"] == vals[0]
-        slow_rows += b"NaN" in fast or b"Infinity" in fast
-    assert 300 < slow_rows < 2700  # both paths were taken
+        fast, js = cycle_json(v), joint_states_json(v)
+        assert loads(fast) == loads(dumps(d))  # strict JSON: loads refuses NaN / Infinity
+        assert loads(js) == loads(dumps(joint_states(d)))
+        got = loads(fast)
+        assert got["seq"] == vals[0]
+        assert got["stamp"]["sec"] * 1_000_000_000 + got["stamp"]["nsec"] == got["stamp_ns"]
+        bad = [x for x in v if isinstance(x, float) and not math.isfinite(x)]
+        non_finite_rows += bool(bad)
+        if bad:  # each non-finite number went out as null (beside a null stop phase, temperature)
+            nulls = len(bad) + (d["stop_phase"] is None) + d["temperature_c"].count(None)
+            assert fast.count(b"null") == nulls, (bad, fast)
+    assert 300 < non_finite_rows < 2700  # both paths were taken
 
 
 def test_sequence_gaps_count_the_missing_cycles() -> None:

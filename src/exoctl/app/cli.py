@@ -324,6 +324,61 @@ def cmd_console(args: argparse.Namespace) -> int:
         client.close()
 
 
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    from exoctl.app.foxglove_bridge import serve
+
+    client = _client(args)
+    try:
+        return serve(client, args.host, args.port, args.rate, args.duration)
+    finally:
+        client.close()
+
+
+# -- urdf ---------------------------------------------------------------------------------
+def cmd_urdf(args: argparse.Namespace) -> int:
+    from exoctl.record.urdf import legs_of, urdf
+
+    cfg = _load(args)
+    if args.render:
+        if not args.record:
+            raise ExoError(
+                "--render needs --record FILE.mcap (the session whose joint angles pose the leg)", EXIT_USAGE
+            )
+        return _render_poses(cfg, legs_of(cfg), Path(args.record), Path(args.render))
+    text = urdf(cfg)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+def _render_poses(cfg: Any, legs: list[Any], record: Path, out: Path) -> int:
+    """Eight poses evenly over the record's walk, drawn from the URDF's chain."""
+    from exoctl.app.plots import leg_poses_figure
+    from exoctl.record.mcaplog import read_messages
+    from exoctl.record.records import TOPIC_CYCLE
+
+    try:
+        rows = [(m["t_s"], m["q_rad"]) for _, _, m in read_messages(record, {TOPIC_CYCLE}) if m.get("mode") == "active"]
+    except (OSError, ValueError) as exc:
+        raise ExoError(f"{record}: {exc}", EXIT_USAGE) from None
+    if len(rows) < 10 or len(rows[0][1]) != 2 * len(legs):
+        raise ExoError(f"{record}: no walk of this robot's {2 * len(legs)} joints in it", EXIT_USAGE)
+    t0, t1 = rows[0][0], rows[-1][0]
+    stride_s = t1 - t0  # the gait is slow (a cycle of the paper's eq. 31 is ~29 s): the whole walk
+    poses, it = [], iter(rows)
+    for t in (t0 + stride_s * i / 7 for i in range(8)):
+        for t_s, q in it:
+            if t_s >= t:
+                poses.append(q)
+                break
+    leg_poses_figure(legs, poses, out, f"{cfg.robot.name}: 8 poses over {stride_s:.1f} s of {record.name}")
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
 # -- certs --------------------------------------------------------------------------------
 def cmd_certs(args: argparse.Namespace) -> int:
     from exoctl.remote import certs
@@ -491,10 +546,23 @@ def _operator_commands(sub: Any) -> None:
     p.add_argument("--port", type=int, default=8080, help="HTTP port on 127.0.0.1 (default 8080; 0: any free one)")
     p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
     p.set_defaults(func=cmd_console)
+    p = _operator_options(
+        sub.add_parser("foxglove", help="the session live in Foxglove: a read-only Foxglove WebSocket server")
+    )
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port on 127.0.0.1 (default 8765; 0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
+    p.add_argument("--rate", type=float, default=50.0, help="cycles shown per second (default 50)")
+    p.add_argument("--duration", type=float, help="leave after this many seconds (default: Ctrl-C)")
+    p.set_defaults(func=cmd_foxglove)
 
 
 def _admin_commands(sub: Any) -> None:
     """dbc, certs, config: files for the lab."""
+    p = sub.add_parser("urdf", help="the robot's URDF from its link parameters (Foxglove's 3D panel, ROS tools)")
+    p.add_argument("--out", help="file to write (default: standard output)")
+    p.add_argument("--render", metavar="PNG", help="draw the leg posed from --record's walk instead")
+    p.add_argument("--record", metavar="MCAP", help="a session record (exoctld's MCAP) for --render")
+    p.set_defaults(func=cmd_urdf)
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")
     p.add_argument("--leg", help="on a robot of several legs: the leg whose bus")

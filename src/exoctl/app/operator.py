@@ -273,18 +273,17 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
     """Everything published under the key expressions (default: client.feeds()) into an
     MCAP, one channel per key."""
     from exoctl.record.mcaplog import ChannelSpec, McapFile
-    from exoctl.record.records import CYCLE_SCHEMA, LOG_SCHEMA, STATUS_SCHEMA, TRUTH_SCHEMA
+    from exoctl.record.schemas import for_sample
+    from exoctl.record.strict_json import dumps, loads
+    from exoctl.record.urdf import frame_transforms, legs_from_urdf
 
-    def channel_for(key: str) -> ChannelSpec:
-        for suffix, name, schema in (
-            ("/telemetry", "exoctl.Cycle", CYCLE_SCHEMA),
-            ("/status", "exoctl.Status", STATUS_SCHEMA),
-            ("/events", "foxglove.Log", LOG_SCHEMA),
-            ("/sim/truth", "exoctl.SimTruth", TRUTH_SCHEMA),
-        ):
-            if key.endswith(suffix):
-                return ChannelSpec(key, name, schema)
-        return ChannelSpec(key, "json", {"type": "object"})
+    def channel_for(key: str, payload: bytes) -> ChannelSpec:
+        try:
+            body = loads(payload)
+        except ValueError:
+            body = None
+        name, schema = for_sample(key, body)
+        return ChannelSpec(key, name, schema)
 
     import queue as _q
 
@@ -298,14 +297,37 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
             dropped[0] += 1
 
     out.parent.mkdir(parents=True, exist_ok=True)
+    # The robot's description, for Foxglove's 3D panel: the URDF as a message and an
+    # attachment, and the links' frames (/tf) from every joint-states sample.
+    description = client.robot_description()
+    legs = legs_from_urdf(description) if description else []
+    tf_key = f"exo/{client.robot}/tf"
     # Channels are declared as keys appear: a new MCAP per new key set would be worse,
     # so one file is written with every channel registered on first sight.
-    writer = McapFile(out, {}, chunk_kib=256, library="exoctl record")
+    writer = McapFile(
+        out,
+        {},
+        chunk_kib=256,
+        library="exoctl record",
+        attachments={"robot.urdf": ("application/xml", description.encode())} if description else None,
+    )
 
     def write(key: str, t_ns: int, payload: bytes) -> None:
         if key not in writer.topics:
-            writer.add_channel(channel_for(key))
+            writer.add_channel(channel_for(key, payload))
         writer.write(key, t_ns, payload)
+        if legs and key.endswith("/joint_states"):
+            try:
+                js = loads(payload)
+                q = [float(j["position"]) for j in js["joints"]]
+                stamp = int(js["timestamp"]["sec"]) * 1_000_000_000 + int(js["timestamp"]["nsec"])
+            except (ValueError, KeyError, TypeError):
+                return
+            if len(q) == 2 * len(legs):
+                write(tf_key, t_ns, dumps(frame_transforms(legs, q, stamp)))
+
+    if description:
+        write(f"exo/{client.robot}/robot_description", time.time_ns(), dumps({"data": description}))
 
     subs = [client.subscribe(k, on_sample) for k in key_exprs]
     stop = threading.Event()

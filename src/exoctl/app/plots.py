@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -145,3 +146,37 @@ def timing_figure(work_us: np.ndarray, lateness_us: np.ndarray, out_dir: Path, p
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def leg_poses_figure(legs: Sequence[Any], poses_rad: Sequence[Sequence[float]], out: Path, title: str = "") -> Path:
+    """The robot's legs in 3D (its URDF's chain, urdf.chain_points) at several recorded
+    joint-angle sets, oldest faintest: how Foxglove's 3D panel shows a session."""
+    from exoctl.record.urdf import chain_points
+
+    plt = _pyplot()
+    fig = plt.figure(figsize=(6.4, 6.0))
+    ax = fig.add_subplot(projection="3d")
+    n = len(poses_rad)
+    for i, q in enumerate(poses_rad):
+        alpha = 0.25 + 0.75 * (i + 1) / n
+        for k, leg in enumerate(legs):
+            pts = np.array(chain_points(leg, q[2 * k], q[2 * k + 1]))
+            colour = ("tab:blue", "tab:orange")[k % 2]
+            label = (getattr(leg, "name", "") or "leg") if i == n - 1 else None
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=colour, alpha=alpha, lw=4, ms=5, label=label)
+    sides = [getattr(leg, "side_y_m", 0.0) for leg in legs]
+    ax.plot([0, 0], [min(sides) - 0.04, max(sides) + 0.04], [0, 0], color="0.3", lw=8)  # the pelvis
+    ax.set_xlabel("x forward (m)")
+    ax.set_ylabel("y left (m)")
+    ax.set_zlabel("z up (m)")
+    ax.set_xlim(-0.5, 0.5)
+    ax.set_ylim(-0.5, 0.5)
+    ax.set_zlim(-0.95, 0.05)
+    ax.view_init(elev=12, azim=-60)
+    ax.set_title(title or "the leg from its URDF, posed from a record")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -17,7 +17,7 @@ overhead and the simulator and the 1 kHz loop evaluate these ~10⁶ times per ru
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from exoctl.core.spec import spec
 
@@ -35,24 +35,37 @@ class LinkParams:
     d2_m: float = spec(gt=0.0, lt=2.0, doc="knee to shank centre of mass")
     g_mps2: float = spec(GRAVITY_MPS2, gt=0.0, lt=30.0)
     source: str = spec("", doc="where the values come from")
+    # Not in the paper's point-mass dynamics; the robot description (URDF) needs them.
+    # Defaults: Winter, Biomechanics and Motor Control of Human Movement (4th ed.), Table 4.1,
+    # for a 1.75 m subject: leg (knee to ankle) 0.246·H; radius of gyration about the centre
+    # of mass 0.323 of the thigh, 0.416 of the leg and foot.
+    l2_m: float = spec(0.4305, gt=0.0, lt=2.0, doc="shank length, knee to ankle (Winter: 0.246·H, H = 1.75 m)")
+    rg1: float = spec(0.323, gt=0.0, lt=1.0, doc="thigh's radius of gyration about its CoM / l1 (Winter)")
+    rg2: float = spec(0.416, gt=0.0, lt=1.0, doc="shank's radius of gyration about its CoM / l2 (Winter)")
 
     def __post_init__(self) -> None:
-        for name in ("m1_kg", "m2_kg", "l1_m", "d1_m", "d2_m", "g_mps2"):
+        for name in ("m1_kg", "m2_kg", "l1_m", "d1_m", "d2_m", "g_mps2", "l2_m", "rg1", "rg2"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")
 
     def scaled(self, mass_factor: float = 1.0, length_factor: float = 1.0) -> LinkParams:
         """A mismatched copy (for plant-vs-model robustness runs)."""
-        return LinkParams(
-            self.m1_kg * mass_factor,
-            self.m2_kg * mass_factor,
-            self.l1_m * length_factor,
-            self.d1_m * length_factor,
-            self.d2_m * length_factor,
-            self.g_mps2,
-            f"{self.source} (masses ×{mass_factor}, lengths ×{length_factor})",
+        return replace(
+            self,
+            m1_kg=self.m1_kg * mass_factor,
+            m2_kg=self.m2_kg * mass_factor,
+            l1_m=self.l1_m * length_factor,
+            d1_m=self.d1_m * length_factor,
+            d2_m=self.d2_m * length_factor,
+            l2_m=self.l2_m * length_factor,
+            source=f"{self.source} (masses ×{mass_factor}, lengths ×{length_factor})",
         )
+
+    def inertia_kgm2(self) -> tuple[float, float]:
+        """Each link's moment of inertia about its centre of mass (for the URDF only: the
+        paper's dynamics, and so the controller's, take the links as point masses)."""
+        return self.m1_kg * (self.rg1 * self.l1_m) ** 2, self.m2_kg * (self.rg2 * self.l2_m) ** 2
 
 
 # The two named sets; config/exo.toml carries the same values and may add others.

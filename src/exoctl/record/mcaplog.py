@@ -50,6 +50,8 @@ class McapFile:
         metadata: Mapping[str, str] | None = None,
         profile: str = "exoctl",
         library: str = "exoctl",
+        latched: Mapping[str, bytes] | None = None,
+        attachments: Mapping[str, tuple[str, bytes]] | None = None,
     ) -> None:
         self.path = path
         # a session record is the patient's: the owner's alone, whatever the umask (and never through a link)
@@ -67,6 +69,11 @@ class McapFile:
             self._writer.add_metadata("exoctl", {k: str(v) for k, v in metadata.items()})
         self.opened_monotonic = time.monotonic()
         self.messages = 0
+        now_ns = time.time_ns()
+        for name, (media_type, data) in (attachments or {}).items():
+            self._writer.add_attachment(now_ns, now_ns, name, media_type, data)
+        for topic, payload in (latched or {}).items():  # every file opens on its own (rotation)
+            self.write(topic, now_ns, payload)
 
     @property
     def topics(self) -> list[str]:
@@ -102,14 +109,6 @@ class McapFile:
         self._stream.close()
 
 
-def _default(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    if isinstance(obj, tuple):
-        return list(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def record_files(first: Path) -> list[Path]:
     """The session's record: the first file and those a restarted interface continued it in
     (FILE-r1.mcap, FILE-r2.mcap, ...), in order."""
@@ -136,7 +135,11 @@ class McapLogger:
         queue_len: int = 20000,
         metadata: Mapping[str, str] | None = None,
         path: str | os.PathLike[str] | None = None,
+        latched: Mapping[str, bytes] | None = None,
+        attachments: Mapping[str, tuple[str, bytes]] | None = None,
     ) -> None:
+        """latched: a message per topic at the start of every file (the robot description);
+        attachments: name -> (media type, bytes) in every file."""
         self.directory = Path(directory)
         self.prefix = prefix
         self.channels = dict(channels)
@@ -145,6 +148,8 @@ class McapLogger:
         self.rotate_bytes = int(rotate_mib * 1024 * 1024)
         self.rotate_s = rotate_s
         self.metadata = dict(metadata or {})
+        self.latched = dict(latched or {})
+        self.attachments = dict(attachments or {})
         self._fixed_path = Path(path) if path else None
         # Batches, not records: a wake-up per record is dear where a thread switch is (docs/benchmarks.md).
         self._queue: queue.SimpleQueue[list[tuple[str, int, Any]] | None] = queue.SimpleQueue()
@@ -172,7 +177,9 @@ class McapLogger:
         path = self._next_path()
         if not path.parent.exists():
             path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        self._file = McapFile(path, self.channels, self.chunk_kib, self.metadata)
+        self._file = McapFile(
+            path, self.channels, self.chunk_kib, self.metadata, latched=self.latched, attachments=self.attachments
+        )
         self.files.append(path)
 
     @property
@@ -216,7 +223,8 @@ class McapLogger:
 
     def _run(self) -> None:
         last_flush = time.monotonic()
-        encode = json.JSONEncoder(separators=(",", ":"), default=_default, allow_nan=False).encode
+        from exoctl.record.strict_json import dumps as encode
+
         try:
             while True:
                 try:
@@ -230,7 +238,7 @@ class McapLogger:
                 bad = 0
                 for topic, t_ns, obj in batch:
                     try:
-                        payload = obj if isinstance(obj, bytes) else encode(obj).encode()
+                        payload = obj if isinstance(obj, bytes) else encode(obj)
                     except (TypeError, ValueError) as exc:
                         log.warning("dropping an unencodable %s message: %s", topic, exc)
                         bad += 1

@@ -78,7 +78,6 @@ FIELDS: tuple[Field, ...] = (
 PER_JOINT = frozenset(f.name for f in FIELDS if f.count == JOINT)
 _JSON_BOOL = ("false", "true")
 _TIMING = ("lateness_us", "work_us", "phase_us")
-_JSON_TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
 
 
 class RowLayout:
@@ -102,7 +101,6 @@ class RowLayout:
         self.index = {f.name: i for f, i in self.slices}
         self.pack_row = self._make_packer()
         self.cycle_json, self.joint_states_json = self._make_json_encoders()
-        self.schema = self._cycle_schema()
 
     def _make_packer(self) -> Callable[..., None]:
         names = ", ".join(f.name for f in self.fields)
@@ -125,6 +123,8 @@ class RowLayout:
         out: dict[str, Any] = {"v": SCHEMA_VERSION, "joints": list(self.joints)}
         for f, i in self.slices:
             out[f.name] = list(v[i : i + f.count]) if f.count > 1 or f.name in PER_JOINT else v[i]
+        sec, nsec = divmod(out["stamp_ns"], 1_000_000_000)
+        out["stamp"] = {"sec": sec, "nsec": nsec}
         out["mode"] = MODES[out["mode"]]
         out["stop_phase"] = STOP_PHASES[out["stop_phase"]] or None
         out["temperature_c"] = [t if t >= 0 else None for t in out["temperature_c"]]
@@ -138,8 +138,8 @@ class RowLayout:
 
     # The same payloads from the unpacked row without building a dict: the interface encodes
     # a thousand rows a second, and the dict plus json.dumps cost it ~75 µs a row (~20 µs this
-    # way). Byte for byte what json.dumps(to_dict(...)) gives (tests/test_units.py); a row
-    # holding a non-finite number takes that slower path, for its NaN / Infinity.
+    # way). The same JSON as strict_json.dumps(to_dict(...)) (tests/test_units.py); a row
+    # holding a non-finite number takes that slower path, which writes it as null.
     def _make_json_encoders(self) -> tuple[Callable[[tuple[Any, ...]], bytes], Callable[[tuple[Any, ...]], bytes]]:
         import json
 
@@ -176,13 +176,16 @@ class RowLayout:
             else:
                 parts.append(text)
                 args += a
+        st = self.index["stamp_ns"]
+        parts.append('"stamp":{"sec":%d,"nsec":%d}')  # stamp_ns exact for a JavaScript reader
+        args += [f"v[{st}] // 1_000_000_000", f"v[{st}] % 1_000_000_000"]
         template = ",".join(parts) + ',"timing":{' + ",".join(timing_parts) + "}}"
         names = "".join(self.joints).lower()
         for word in ("nan", "inf"):  # the check below looks for them in the text
             assert word not in (template + "".join(MODES) + "".join(STOP_PHASES)).lower(), word
             assert word not in names, f"a joint name may not hold {word!r}"
         ix = self.index
-        q, dq, tau, st = ix["q_rad"], ix["dq_radps"], ix["tau_sent_nm"], ix["stamp_ns"]
+        q, dq, tau = ix["q_rad"], ix["dq_radps"], ix["tau_sent_nm"]
         entries = ",".join(
             '{"name":' + json.dumps(j).replace("%", "%%") + ',"position":%r,"velocity":%r,"effort":%r}'
             for j in self.joints
@@ -202,76 +205,19 @@ class RowLayout:
             "        return _slow_js(v)\n"
             "    return s.encode()\n"
         )
-        dumps = json.JSONEncoder(separators=(",", ":")).encode
+        from exoctl.record.strict_json import dumps
+
         scope: dict[str, Any] = {
             "_T": template,
             "_J": js,
             "_MODE": tuple(json.dumps(m) for m in MODES),
             "_PHASE": tuple(json.dumps(p or None) for p in STOP_PHASES),
             "_BOOL": _JSON_BOOL,
-            "_slow": lambda v: dumps(self.to_dict(v)).encode(),
-            "_slow_js": lambda v: dumps(joint_states(self.to_dict(v))).encode(),
+            "_slow": lambda v: dumps(self.to_dict(v)),  # strict: a non-finite number as null
+            "_slow_js": lambda v: dumps(joint_states(self.to_dict(v))),
         }
         exec(src, scope)  # one %-template per payload, its arguments picked from the tuple by index
         return scope["cycle_json"], scope["joint_states_json"]
-
-    def _cycle_schema(self) -> dict[str, Any]:
-        n = len(self.joints)
-        order = f"[{', '.join(self.joints)}]"
-        props: dict[str, Any] = {
-            "v": {"type": "integer", "const": SCHEMA_VERSION},
-            "joints": {
-                "type": "array",
-                "items": {"type": "string"},
-                "description": "the order of every per-joint list",
-            },
-        }
-        for f in self.fields:
-            if f.name in _TIMING:
-                continue
-            item: dict[str, Any] = {"type": _JSON_TYPE[f.code]}
-            if f.name in PER_JOINT:
-                item = {"type": "array", "items": item, "minItems": n, "maxItems": n, "description": order}
-            if f.doc:
-                item["description"] = (item.get("description", "") + " " + f.doc).strip()
-            props[f.name] = item
-        props["mode"] = {"type": "string", "enum": list(MODES)}
-        props["stop_phase"] = {"type": ["string", "null"], "enum": [p for p in STOP_PHASES if p] + [None]}
-        props["temperature_c"] = {"type": "array", "items": {"type": ["integer", "null"]}, "description": "°C"}
-        props["motor_mode"] = {
-            "type": "array",
-            "items": {"type": "boolean"},
-            "description": "the driver is taken to be in motor mode",
-        }
-        props["timing"] = {
-            "type": "object",
-            "properties": {
-                "lateness_us": {"type": "number"},
-                "work_us": {"type": "number"},
-                "phase_us": {"type": "object", "properties": {p: {"type": "number"} for p in PHASES}},
-            },
-        }
-        return {
-            "title": "exoctl.Cycle",
-            "description": "One control cycle of exoctld (angles rad, velocities rad/s, torques N·m, joint space).",
-            "type": "object",
-            "properties": props,
-            "required": [
-                "v",
-                "joints",
-                "seq",
-                "t_s",
-                "stamp_ns",
-                "mode",
-                "q_d_rad",
-                "q_r_rad",
-                "q_rad",
-                "dq_radps",
-                "tau_sent_nm",
-                "tau_ext_hat_nm",
-                "estimate_valid",
-            ],
-        }
 
 
 ONE_LEG = RowLayout(JOINTS)  # the one-leg robot's row: joints hip, knee
@@ -363,119 +309,17 @@ def log_record(stamp_ns: int, level: str, message: str, name: str = "exoctld") -
     }
 
 
-_PAIR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2, "description": "[hip, knee]"}
-_TIME = {
-    "type": "object",
-    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-    "required": ["sec", "nsec"],
-}
-
-CYCLE_SCHEMA: dict[str, Any] = ONE_LEG.schema
-
-JOINT_STATES_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.JointStates",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "joints": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "properties": {
-                    "name": {"type": "string"},
-                    "position": {"type": "number"},
-                    "velocity": {"type": "number"},
-                    "acceleration": {"type": "number"},
-                    "effort": {"type": "number"},
-                },
-                "required": ["name"],
-            },
-        },
-    },
-    "required": ["timestamp", "joints"],
-}
-
-LOG_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Log",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer"},
-    },
-    "required": ["timestamp", "level", "message", "name", "file", "line"],
-}
-
-STATUS_SCHEMA: dict[str, Any] = {
-    "title": "exoctl.Status",
-    "description": "exoctld status, a few times a second: mode, faults, loop statistics, motors, parameters.",
-    "type": "object",
-    "properties": {
-        "v": {"type": "integer"},
-        "stamp_ns": {"type": "integer"},
-        "robot": {"type": "string"},
-        "mode": {"type": "string", "enum": list(MODES)},
-        "walking": {"type": "boolean"},
-        "stop_phase": {"type": ["string", "null"]},
-        "note": {"type": "string"},
-        "realtime": {"type": "object"},
-        "drivers": {"type": "object"},
-        "interface": {"type": "object"},
-        "fault": {"type": ["object", "null"]},
-        "faults": {"type": "array"},
-        "loop": {"type": "object"},
-        "motors": {"type": "object"},
-        "params": {"type": "object"},
-        "bus": {"type": "string"},
-        "telemetry": {"type": "object"},
-        "uptime_s": {"type": "number"},
-    },
-    "required": ["v", "stamp_ns", "mode", "loop", "motors"],
-}
-
-PARAMS_SCHEMA: dict[str, Any] = {
-    "title": "exoctl.Params",
-    "description": "The live parameters after an accepted change, with who changed what.",
-    "type": "object",
-    "properties": {
-        "v": {"type": "integer"},
-        "stamp_ns": {"type": "integer"},
-        "by": {"type": "string"},
-        "changed": {"type": "object"},
-        "params": {"type": "object"},
-    },
-    "required": ["v", "stamp_ns", "params"],
-}
-
 TOPIC_CYCLE = "/exo/cycle"
 TOPIC_JOINTS = "/exo/joint_states"
 TOPIC_EVENTS = "/exo/events"
 TOPIC_STATUS = "/exo/status"
 TOPIC_PARAMS = "/exo/params"
+TOPIC_TF = "/tf"
+TOPIC_ROBOT = "/robot_description"
 
 
 # -- exo-motorsim's ground truth (its --truth file, exo/<robot>/sim/truth) ------------------------
 TRUTH_TOPIC = "/sim/truth"
-_TRUTH_PAIR = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
-TRUTH_SCHEMA: dict[str, Any] = {
-    "title": "exoctl.SimTruth",
-    "description": "True state of the emulated leg and the patient's torque (joint space, hip then knee).",
-    "type": "object",
-    "properties": {
-        "v": {"type": "integer", "description": "schema version"},
-        "t_s": {"type": "number", "description": "session time, s since the host entered motor mode"},
-        "q_rad": _TRUTH_PAIR,
-        "dq_radps": _TRUTH_PAIR,
-        "tau_ext_nm": {**_TRUTH_PAIR, "description": "the patient's torque on each joint"},
-        "tau_motor_nm": {**_TRUTH_PAIR, "description": "what the drivers applied"},
-        "stuck": {"type": "array", "items": {"type": "boolean"}},
-        "stamp_ns": {"type": "integer", "description": "wall clock of the plant instant"},
-    },
-    "required": ["t_s", "q_rad", "dq_radps", "tau_ext_nm", "tau_motor_nm"],
-}
 
 
 def truth_record(

@@ -2,13 +2,16 @@
 
 Key space, under a robot name (`[robot] name`):
   exo/<robot>/telemetry      every cycle (or every Nth): exoctl.Cycle JSON (records.py)
+  exo/<robot>/joint_states   ~100 Hz of those samples as foxglove.JointStates JSON
   exo/<robot>/status         a few Hz, and queryable: exoctl.Status JSON
+  exo/<robot>/robot_description  queryable: the URDF as std_msgs/String JSON {"data": ...}
   exo/<robot>/events         mode changes, faults, parameter changes: foxglove.Log JSON
   exo/<robot>/params         queryable: no payload → all; ?key=K → one; payload
                              {"set": {K: V, ...}, "by": "who"} → set (all or nothing)
+  exo/<robot>/params/changed an accepted set: exoctl.Params JSON (signed)
   exo/<robot>/cmd/<start|stop|estop|reset>   queryable; replies {"ok": bool, ...}
   exo/<robot>/sim/truth      exo-motorsim's ground truth (exoctl.SimTruth JSON)
-  exo/<robot>/as/<CN>/{params,status,cmd/*}   the same queryables for a remote client
+  exo/<robot>/as/<CN>/{params,status,robot_description,cmd/*}   the same for a remote client
                              over mTLS, whose certificate's CN the ACL binds to <CN>
                              (remote/access.py; only with [remote] enabled)
 
@@ -54,9 +57,12 @@ def keys(robot: str) -> dict[str, str]:
     base = f"exo/{robot}"
     return {
         "telemetry": f"{base}/telemetry",
+        "joint_states": f"{base}/joint_states",
         "status": f"{base}/status",
+        "robot_description": f"{base}/robot_description",
         "events": f"{base}/events",
         "params": f"{base}/params",
+        "params_changed": f"{base}/params/changed",
         "cmd": f"{base}/cmd",
         "truth": f"{base}/sim/truth",
     }
@@ -189,7 +195,14 @@ class Client:
             for path, value in inserts.items():
                 cfg.insert_json5(path, value)
             base = f"exo/{robot}/as/{self.identity}"  # the ACL lets this certificate ask here only
-            self.k.update({"params": f"{base}/params", "status": f"{base}/status", "cmd": f"{base}/cmd"})
+            self.k.update(
+                {
+                    "params": f"{base}/params",
+                    "status": f"{base}/status",
+                    "cmd": f"{base}/cmd",
+                    "robot_description": f"{base}/robot_description",
+                }
+            )
         try:
             self.session = open_session(cfg)
         except ZenohError as exc:
@@ -206,7 +219,7 @@ class Client:
         client may subscribe to the daemon's feeds by their exact keys only."""
         if self.identity is None:
             return [f"exo/{self.robot}/**"]
-        return [self.k["telemetry"], self.k["status"], self.k["events"]]
+        return [self.k["telemetry"], self.k["joint_states"], self.k["status"], self.k["events"]]
 
     def close(self) -> None:
         self.session.close()
@@ -278,6 +291,12 @@ class Client:
 
     def status(self) -> dict[str, Any] | None:
         return self.query(self.k["status"])
+
+    def robot_description(self) -> str | None:
+        """The robot's URDF, as the daemon answers it (None: no answer)."""
+        r = self.query(self.k["robot_description"])
+        data = r.get("data") if isinstance(r, dict) else None
+        return data if isinstance(data, str) else None
 
     def params(self, key: str | None = None) -> dict[str, Any] | None:
         return self.query(f"{self.k['params']}?key={key}" if key else self.k["params"])

@@ -20,7 +20,6 @@ when the session ends.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import signal
@@ -38,20 +37,29 @@ from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
-    JOINT_STATES_SCHEMA,
-    LOG_SCHEMA,
-    PARAMS_SCHEMA,
     PHASES,
-    STATUS_SCHEMA,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
     TOPIC_JOINTS,
     TOPIC_PARAMS,
+    TOPIC_ROBOT,
     TOPIC_STATUS,
+    TOPIC_TF,
     RowLayout,
     log_record,
     row_layout,
 )
+from exoctl.record.schemas import (
+    FRAME_TRANSFORMS_SCHEMA,
+    JOINT_STATES_SCHEMA,
+    LOG_SCHEMA,
+    ROBOT_DESCRIPTION_SCHEMA,
+    cycle_schema,
+    params_schema,
+    status_schema,
+)
+from exoctl.record.strict_json import dumps
+from exoctl.record.urdf import frame_transforms, legs_of, urdf
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
 from exoctl.runtime.gate import Pending, RequestGate
 from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, unpack
@@ -65,15 +73,26 @@ log = logging.getLogger("exoctld")
 POLL_S = 0.005
 
 
-def channels(layout: RowLayout) -> dict[str, ChannelSpec]:
-    """The record's channels; the cycle's schema is the robot's row (its joints)."""
+def channels(layout: RowLayout, legs: tuple[str, ...] = ()) -> dict[str, ChannelSpec]:
+    """The record's channels; the cycle's and the status's schemas are the robot's (its joints, legs)."""
     return {
-        TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", layout.schema),
+        TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", cycle_schema(layout)),
         TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
         TOPIC_EVENTS: ChannelSpec(TOPIC_EVENTS, "foxglove.Log", LOG_SCHEMA),
-        TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", STATUS_SCHEMA),
-        TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", PARAMS_SCHEMA),
+        TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", status_schema(layout.joints, legs)),
+        TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", params_schema()),
+        TOPIC_TF: ChannelSpec(TOPIC_TF, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+        TOPIC_ROBOT: ChannelSpec(TOPIC_ROBOT, "std_msgs/String", ROBOT_DESCRIPTION_SCHEMA),
     }
+
+
+TF_HZ = 100.0  # the links' frames in the record: Foxglove's 3D view needs no more
+
+
+def robot_legs_named(cfg: ExoConfig) -> tuple[str, ...]:
+    """The legs' names of a robot with more than one ((): a one-leg robot)."""
+    legs = cfg.robot_legs()
+    return tuple(leg.name for leg in legs) if len(legs) > 1 else ()
 
 
 class CommandChannelError(ExoError):
@@ -104,6 +123,9 @@ class Interface:
         self._stop = False
         self._bye: tuple[dict[str, Any], dict[str, Any]] | None = None
         self.layout = row_layout(cfg.joint_names)
+        self.urdf = urdf(cfg)
+        self.robot_description_json = dumps({"data": self.urdf})  # std_msgs/String, as Foxglove takes it
+        self._legs = legs_of(cfg)
         self.key = DaemonKey()
         self.mcap: McapLogger | None = None
         self.zenoh = None
@@ -120,8 +142,18 @@ class Interface:
         if not args.no_mcap:
             self.mcap = self._closing.enter_context(self._open_mcap())
         phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
+        legs = self._legs
         self.pump = RowPump(
-            cfg.telemetry, self.rows, self.header, self.counters, phase_hists, self.mcap, self.zenoh, self.layout
+            cfg.telemetry,
+            self.rows,
+            self.header,
+            self.counters,
+            phase_hists,
+            self.mcap,
+            self.zenoh,
+            self.layout,
+            transforms=lambda q, stamp: frame_transforms(legs, q, stamp),
+            tf_every=max(1, round(1e6 / (cfg.loop.period_us * TF_HZ))),
         )
         self.setter = ParamSetter(cfg, self)
 
@@ -134,7 +166,9 @@ class Interface:
         mcap = McapLogger(
             self.args.log_dir or t.log_dir,
             f"exoctld-{self.cfg.robot.name}",
-            channels(self.layout),
+            channels(self.layout, robot_legs_named(self.cfg)),
+            latched={TOPIC_ROBOT: self.robot_description_json},
+            attachments={"robot.urdf": ("application/xml", self.urdf.encode())},
             chunk_kib=t.chunk_kib,
             flush_s=t.flush_s,
             rotate_mib=t.rotate_mib,
@@ -240,7 +274,7 @@ class Interface:
     def event(self, level: str, message: str, stamp_ns: int | None = None) -> None:
         stamp = stamp_ns or time.time_ns()
         getattr(log, level if level != "fatal" else "critical")("%s", message)
-        payload = json.dumps(log_record(stamp, level, message)).encode()
+        payload = dumps(log_record(stamp, level, message))
         if self.mcap is not None:
             self.mcap.log(TOPIC_EVENTS, payload, stamp)
         if self.zenoh is not None:
@@ -250,7 +284,7 @@ class Interface:
         self._status_dirty = False
         self._next_status = now + 1.0 / self.cfg.telemetry.status_hz
         st = self.status(final)
-        payload = json.dumps(st).encode()
+        payload = dumps(st)
         self._status_json = payload
         if self.mcap is not None:
             self.mcap.log(TOPIC_STATUS, payload, st["stamp_ns"])
@@ -312,9 +346,12 @@ class Interface:
             )
         c = self.counters.as_dict()
         z = self.zenoh
+        stamp_ns = time.time_ns()
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
         return {
             "v": 2,
-            "stamp_ns": time.time_ns(),
+            "stamp_ns": stamp_ns,
+            "stamp": {"sec": sec, "nsec": nsec},
             "robot": self.cfg.robot.name,
             "joints": list(self.layout.joints),
             "legs": st.get("legs"),
@@ -361,7 +398,7 @@ class Interface:
 
     def record_params(self, record: dict[str, Any]) -> None:
         """An applied set: into the record and onto the events feed."""
-        payload = json.dumps(record).encode()
+        payload = dumps(record)
         if self.mcap is not None:
             self.mcap.log(TOPIC_PARAMS, payload, record["stamp_ns"])
         if self.zenoh is not None:

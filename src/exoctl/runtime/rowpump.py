@@ -4,11 +4,12 @@ while still live): the interface process's main job, in slices that leave room f
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any, Protocol
 
 from exoctl.config.settings import TelemetryConfig
 from exoctl.record.mcaplog import McapLogger
-from exoctl.record.records import ONE_LEG, TOPIC_CYCLE, TOPIC_JOINTS, RowLayout
+from exoctl.record.records import ONE_LEG, TOPIC_CYCLE, TOPIC_JOINTS, TOPIC_TF, RowLayout
 from exoctl.runtime.ipc import H, RowRing
 from exoctl.runtime.loop import Counters, Histogram
 
@@ -40,9 +41,17 @@ class RowPump:
         mcap: McapLogger | None,
         zenoh: Publisher | None,
         layout: RowLayout = ONE_LEG,
+        transforms: Callable[[list[float], int], dict[str, Any]] | None = None,
+        tf_every: int = 10,
     ) -> None:
         """header: the region's header (its heartbeat); phase_hists: the cycle phases'
-        histograms, in the row's order (filled here, from the rows); layout: the robot's row."""
+        histograms, in the row's order (filled here, from the rows); layout: the robot's row;
+        transforms(q_rad, stamp_ns): the links' frames (foxglove.FrameTransforms) recorded on
+        /tf every tf_every-th cycle."""
+        self.transforms = transforms
+        self.tf_every = max(1, tf_every)
+        # joint states on Zenoh at about the /tf rate, on telemetry samples (a view needs no more)
+        self.joints_every = telemetry.decimation * max(1, round(self.tf_every / telemetry.decimation))
         self.layout = layout
         self.rows = rows
         self.header = header
@@ -54,7 +63,7 @@ class RowPump:
         self.live_ns = int(telemetry.live_within_ms * 1e6)
         self.latest: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
         self.last_estimate: tuple[float, list[float]] = (-1e9, [0.0] * len(layout.joints))  # (monotonic s, τ̂ N·m)
-        self._records: list[tuple[str, int, bytes]] = []  # encoded, for the writer's next batch
+        self._records: list[tuple[str, int, Any]] = []  # for the writer's next batch (bytes, or a dict it encodes)
         self._handed_at = 0.0
         self._latest_dict: tuple[tuple[Any, ...] | None, dict[str, Any] | None] = (None, None)
 
@@ -76,6 +85,8 @@ class RowPump:
         lay = self.layout
         unpack, cycle_json, joint_states_json = lay.struct.unpack, lay.cycle_json, lay.joint_states_json
         seq_i, stamp_i, valid_i, tau_i = (lay.index[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
+        q_i = lay.index["q_rad"]
+        transforms, tf_every, joints_every = self.transforms, self.tf_every, self.joints_every
         n_joints = len(lay.joints)
         phase_hists = tuple(enumerate(self.phase_hists, lay.index["phase_us"]))
         shed = done = 0
@@ -96,12 +107,18 @@ class RowPump:
                     hist.add(v[i])
                 payload = cycle_json(v)
                 stamp = v[stamp_i]
+                joints = joint_states_json(v)
+                seq = v[seq_i]
                 if mcap is not None:
                     add((TOPIC_CYCLE, stamp, payload))
-                    add((TOPIC_JOINTS, stamp, joint_states_json(v)))
-                if z is not None and v[seq_i] % decim == 0:
+                    add((TOPIC_JOINTS, stamp, joints))
+                    if transforms is not None and seq % tf_every == 0:  # encoded by the writer's thread
+                        add((TOPIC_TF, stamp, transforms(list(v[q_i : q_i + n_joints]), stamp)))
+                if z is not None and seq % decim == 0:
                     if stamp >= stale_before_ns:
                         z.publish("telemetry", payload)
+                        if seq % joints_every == 0:
+                            z.publish("joint_states", joints)
                     else:
                         shed += 1
                 if v[valid_i]:

@@ -17,6 +17,7 @@ import zenoh
 from exoctl.config.params import KEYS, MAX_SET_BYTES
 from exoctl.config.settings import ExoConfig
 from exoctl.core.untrusted import BadInput, clean_text, parse_object
+from exoctl.record.strict_json import dumps
 from exoctl.remote.access import daemon_settings, identity_of, refusal
 from exoctl.remote.identity import NONCE_BYTES, DaemonKey
 from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, make_config, open_session
@@ -34,6 +35,7 @@ class Host(Protocol):
     counters: Any
     params: Any
     key: DaemonKey
+    robot_description_json: bytes  # the URDF, std_msgs/String JSON
 
     @property
     def status_json(self) -> bytes: ...
@@ -75,13 +77,15 @@ class DaemonZenoh:
             name: self.session.declare_publisher(
                 self.k[name], encoding=js, congestion_control=zenoh.CongestionControl.DROP
             )
-            for name in ("telemetry", "status", "events")
+            for name in ("telemetry", "joint_states", "status", "events", "params_changed")
         }
         self.published = self.publish_errors = self.queries = self.busy = 0
         on_params, on_status = self._guarded(self._on_params), self._guarded(self._on_status)
+        on_robot = self._guarded(self._on_robot_description)
         self.queryables = [
             self.session.declare_queryable(self.k["params"], on_params),
             self.session.declare_queryable(self.k["status"], on_status),
+            self.session.declare_queryable(self.k["robot_description"], on_robot),
         ]
         for c in COMMANDS:
             self.queryables.append(self.session.declare_queryable(f"{self.k['cmd']}/{c}", self._cmd_handler(c)))
@@ -90,6 +94,7 @@ class DaemonZenoh:
             self.queryables += [
                 self.session.declare_queryable(f"{base}/params", on_params),
                 self.session.declare_queryable(f"{base}/status", on_status),
+                self.session.declare_queryable(f"{base}/robot_description", on_robot),
             ]
             for c in COMMANDS:
                 self.queryables.append(self.session.declare_queryable(f"{base}/cmd/{c}", self._cmd_handler(c)))
@@ -134,9 +139,9 @@ class DaemonZenoh:
     def publish(self, kind: str, payload: bytes) -> None:
         """Put a sample; status and events are signed (a few a second: a local peer must not
         show the console a mode of its own making), telemetry at the loop's rate is not."""
-        name = "events" if kind in ("event", "params") else kind
+        name = {"event": "events", "params": "params_changed"}.get(kind, kind)
         try:
-            if name == "telemetry":
+            if name in ("telemetry", "joint_states"):
                 self.pub[name].put(payload)
             else:
                 self.pub[name].put(payload, attachment=self.iface.key.sign(b"", self.k[name], b"", payload))
@@ -149,7 +154,7 @@ class DaemonZenoh:
     def _reply(self, query: Any, obj: dict[str, Any] | bytes) -> None:
         """Answer once, signed over the client's nonce, key and payload (identity.py)."""
         try:
-            payload = obj if isinstance(obj, bytes) else json.dumps(obj).encode()
+            payload = obj if isinstance(obj, bytes) else dumps(obj)
             att = query.attachment
             nonce = att.to_bytes()[:NONCE_BYTES] if att is not None else b""
             asked = query.payload.to_bytes() if query.payload is not None else b""
@@ -238,6 +243,11 @@ class DaemonZenoh:
     def _on_status(self, query: Any) -> None:
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
             self._reply(query, self.iface.status_json)
+
+    def _on_robot_description(self, query: Any) -> None:
+        """The URDF (std_msgs/String), to whoever may read the status."""
+        if self._admit(query, self._client(query)) and not self._denied(query, "status"):
+            self._reply(query, self.iface.robot_description_json)
 
     def _on_params(self, query: Any) -> None:
         client = self._client(query)

@@ -1,0 +1,184 @@
+"""`exoctl foxglove`: a session live in Foxglove. A Foxglove WebSocket server (the
+foxglove-sdk package) on loopback, fed as a Zenoh client like `exoctl monitor`: it never
+touches the loop. Channels: the cycle, joint states and the links' frames (/tf) decimated
+to --rate, the status, the events, the robot description (URDF), and the emulator's truth
+where one publishes it.
+
+The server is read-only: it advertises no capability (no client publishing, parameters or
+services), so a page that reaches the port (any web page can open a WebSocket to
+loopback) can watch, never move or stop the exoskeleton.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from typing import Any
+
+from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.record.records import joint_states, row_joints
+from exoctl.record.schemas import for_sample
+from exoctl.record.strict_json import dumps, loads
+from exoctl.record.urdf import LegDescription, frame_transforms, legs_from_urdf
+from exoctl.remote.zenoh_link import Client
+
+log = logging.getLogger("exoctl.foxglove")
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+MAX_RATE_HZ = 500.0
+
+
+class Bridge:
+    """Zenoh samples of one robot to Foxglove channels (created as each kind first arrives:
+    a schema names the robot's joints)."""
+
+    def __init__(self, client: Client, context: Any, rate_hz: float) -> None:
+        if not (0.0 < rate_hz <= MAX_RATE_HZ):
+            raise ExoError(f"--rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz:g}", EXIT_USAGE)
+        self.client = client
+        self.context = context
+        self.rate_hz = rate_hz
+        self.channels: dict[str, Any] = {}
+        self.description: str | None = None
+        self.legs: list[LegDescription] = []
+        self.keep_every: int | None = None  # cycles between two samples shown
+        self._first: tuple[int, float] | None = None  # (seq, t_s) of the first sample seen
+        self.forwarded = 0
+        self.bad_samples = 0
+        self._lock = threading.Lock()  # Zenoh delivers on its own threads
+
+    def channel(self, topic: str, key: str, payload: Any) -> Any:
+        import foxglove
+
+        ch = self.channels.get(topic)
+        if ch is None:
+            name, schema = for_sample(key, payload)
+            ch = self.channels[topic] = foxglove.Channel(
+                topic,
+                schema=foxglove.Schema(name=name, encoding="jsonschema", data=dumps(schema)),
+                message_encoding="json",
+                context=self.context,
+            )
+        return ch
+
+    def describe(self) -> None:
+        """Ask the daemon for the robot's URDF (again on every new subscriber: it is latched)."""
+        text = self.client.robot_description()
+        if text:
+            self.description = text
+            self.legs = legs_from_urdf(text)
+        if self.description:
+            key = f"exo/{self.client.robot}/robot_description"
+            self.channel("/robot_description", key, None).log(dumps({"data": self.description}))
+
+    def _keep(self, seq: int, t_s: float) -> bool:
+        """One sample in every keep_every cycles, at about rate_hz (from two samples' spacing)."""
+        if self.keep_every is None:
+            if self._first is None:
+                self._first = (seq, t_s)
+                return False
+            seq0, t0 = self._first
+            if seq <= seq0 or t_s <= t0:
+                self._first = (seq, t_s)
+                return False
+            period_s = (t_s - t0) / (seq - seq0)
+            step = seq - seq0  # the daemon's own decimation (or a lost sample: a multiple of it)
+            self.keep_every = step * max(1, round(1.0 / (rate_s := self.rate_hz) / (period_s * step)))
+            log.info("showing one cycle in %d (%.0f Hz of %.0f Hz)", self.keep_every, rate_s, 1.0 / period_s)
+        return seq % self.keep_every == 0
+
+    def on_telemetry(self, key: str, payload: bytes) -> None:
+        try:
+            row = loads(payload)
+            seq, t_s = int(row["seq"]), float(row["t_s"])
+            stamp = int(row["stamp_ns"])
+            joints = row_joints(row)
+        except (ValueError, KeyError, TypeError):
+            self.bad_samples += 1
+            return
+        with self._lock:
+            if not self._keep(seq, t_s):
+                return
+            self.channel("/exo/cycle", key, row).log(payload, log_time=stamp)
+            js = joint_states(row)
+            self.channel("/exo/joint_states", f"exo/{self.client.robot}/joint_states", js).log(
+                dumps(js), log_time=stamp
+            )
+            if self.legs and len(joints) == 2 * len(self.legs):
+                tf = frame_transforms(self.legs, [float(x) for x in row["q_rad"]], stamp)
+                self.channel("/tf", f"exo/{self.client.robot}/tf", tf).log(dumps(tf), log_time=stamp)
+            self.forwarded += 1
+
+    def on_feed(self, topic: str) -> Any:
+        def forward(key: str, payload: bytes) -> None:
+            try:
+                body = loads(payload)
+            except ValueError:
+                self.bad_samples += 1
+                return
+            with self._lock:
+                self.channel(topic, key, body).log(payload)
+
+        return forward
+
+
+def serve(client: Client, host: str, port: int, rate_hz: float, duration_s: float | None, say: Any = print) -> int:
+    """Run the server until SIGINT / SIGTERM (or duration_s); prints where to point Foxglove."""
+    import foxglove
+    from foxglove.websocket import ServerListener
+
+    if host not in LOOPBACK:
+        raise ExoError(f"--host {host}: loopback only ({', '.join(LOOPBACK)})", EXIT_USAGE)
+    if not (0 <= port <= 65535):
+        raise ExoError(f"--port must be 0..65535, got {port}", EXIT_USAGE)
+    context = foxglove.Context()
+    bridge = Bridge(client, context, rate_hz)
+
+    class Listener(ServerListener):
+        def on_subscribe(self, _client: Any, channel: Any) -> None:
+            if channel.topic == "/robot_description":  # latched: the newcomer gets it now
+                threading.Thread(target=bridge.describe, daemon=True).start()
+
+    try:
+        server = foxglove.start_server(
+            name=f"exoctl {client.robot}",
+            host=host,
+            port=port,
+            capabilities=[],  # read-only: no client publishing, parameters or services
+            server_listener=Listener(),
+            context=context,
+        )
+    except Exception as exc:
+        raise ExoError(f"foxglove: cannot listen on {host}:{port}: {exc}") from None
+    k = client.k
+    subs = [
+        client.subscribe(k["telemetry"], bridge.on_telemetry),
+        client.subscribe(k["status"], bridge.on_feed("/exo/status"), signed=True),
+        client.subscribe(k["events"], bridge.on_feed("/exo/events"), signed=True),
+        client.subscribe(k["truth"], bridge.on_feed("/sim/truth")),
+    ]
+    bridge.describe()
+    say(
+        f"foxglove: ws://{host}:{server.port} — in Foxglove: Open connection → Foxglove WebSocket → that URL "
+        f"({client.robot}, {rate_hz:g} Hz; Ctrl-C to leave)"
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    ask_again = time.monotonic() + 2.0
+    try:
+        while not stop.wait(0.2):
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            if bridge.description is None and now >= ask_again:
+                bridge.describe()  # a daemon that came up after the bridge
+                ask_again = now + 2.0
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        server.stop()
+    say(f"foxglove: {bridge.forwarded} samples shown, {bridge.bad_samples} malformed dropped")
+    return 0

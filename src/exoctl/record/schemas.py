@@ -1,0 +1,412 @@
+"""The JSON schemas of every channel exoctl publishes and records, in the form Foxglove loads.
+
+Foxglove's JSON-schema parser (mcap-support/src/parseJsonSchema.ts in foxglove/studio)
+takes one `type` per field, `properties` on every object, `items` on every array (of
+scalars or objects, never of arrays) and enums as `oneOf` of numeric `const`s with a
+`title`; `loadable_problems` checks those rules. A field that may be `null` (a
+non-finite number, a value not known yet) says so with `"nullable": true` and in its
+description: its type stays one (`validator` honours the keyword).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from exoctl.record.records import FIELDS, MODES, PER_JOINT, PHASES, SCHEMA_VERSION, STOP_PHASES, RowLayout
+
+JSON_SAFE_INT = 2**53  # beyond this a JavaScript reader loses digits
+_TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
+_TIMING = ("lateness_us", "work_us", "phase_us")
+
+
+def obj(props: dict[str, Any], required: Sequence[str] = (), **extra: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "object", "properties": props, **extra}
+    if required:
+        out["required"] = list(required)
+    return out
+
+
+def arr(items: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    return {"type": "array", "items": items, **extra}
+
+
+def scalar(kind: str, doc: str = "", nullable: bool = False, **extra: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": kind, **extra}
+    if nullable:
+        out["nullable"] = True
+    if doc:
+        out["description"] = doc
+    return out
+
+
+TIME = obj({"sec": scalar("integer"), "nsec": scalar("integer")}, ("sec", "nsec"))
+STAMP = {**TIME, "description": "stamp_ns as seconds and nanoseconds (exact in JavaScript; stamp_ns is not)"}
+STAMP_NS = scalar("integer", "wall clock, ns (beyond 2^53: JavaScript readers take `stamp`)")
+VEC3 = obj({k: scalar("number") for k in "xyz"}, tuple("xyz"))
+QUAT = obj({k: scalar("number") for k in "xyzw"}, tuple("xyzw"))
+
+
+# -- the cycle (exoctl.Cycle) -----------------------------------------------------------------------
+NULL_WHEN = {
+    "feedback_age_ms": "null: no reply from the driver yet",
+    "temperature_c": "null: not reported",
+    "stop_phase": "null: not stopping",
+}
+
+
+def cycle_schema(layout: RowLayout) -> dict[str, Any]:
+    joints = layout.joints
+    n = len(joints)
+    order = f"[{', '.join(joints)}]"
+    props: dict[str, Any] = {
+        "v": scalar("integer", f"schema version ({SCHEMA_VERSION})", const=SCHEMA_VERSION),
+        "joints": arr(scalar("string"), description="the order of every per-joint list"),
+        "stamp": STAMP,
+    }
+    for f in FIELDS:
+        if f.name in _TIMING:
+            continue
+        why = NULL_WHEN.get(f.name, "")
+        item = scalar(_TYPE[f.code], nullable=bool(why))
+        doc = " ".join(x for x in (f.doc, why) if x)
+        if f.name in PER_JOINT:
+            props[f.name] = arr(item, minItems=n, maxItems=n, description=f"{order} {doc}".strip())
+        else:
+            props[f.name] = {**item, **({"description": doc} if doc else {})}
+    props["stamp_ns"] = STAMP_NS
+    props["mode"] = scalar("string", "the mode machine's mode", enum=list(MODES))
+    props["stop_phase"] = scalar(
+        "string", NULL_WHEN["stop_phase"], nullable=True, enum=[p for p in STOP_PHASES if p] + [None]
+    )
+    props["temperature_c"] = arr(
+        scalar("integer", nullable=True), description=f"{order} °C; {NULL_WHEN['temperature_c']}"
+    )
+    props["motor_mode"] = arr(scalar("boolean"), description=f"{order} the driver is taken to be in motor mode")
+    props["timing"] = obj(
+        {
+            "lateness_us": scalar("number", "the cycle's start after its deadline"),
+            "work_us": scalar("number", "the previous cycle's work"),
+            "phase_us": obj({p: scalar("number") for p in PHASES}, description="per phase, µs"),
+        }
+    )
+    return obj(
+        props,
+        ("v", "joints", "seq", "t_s", "stamp_ns", "mode", "q_d_rad", "q_r_rad", "q_rad", "dq_radps")
+        + ("tau_sent_nm", "tau_ext_hat_nm", "estimate_valid"),
+        title="exoctl.Cycle",
+        description="One control cycle of exoctld (angles rad, velocities rad/s, torques N·m, joint space).",
+    )
+
+
+# -- Foxglove's own messages ----------------------------------------------------------------------------
+JOINT_STATES_SCHEMA: dict[str, Any] = obj(
+    {
+        "timestamp": TIME,
+        "joints": arr(
+            obj(
+                {
+                    "name": scalar("string"),
+                    "position": scalar("number", "rad"),
+                    "velocity": scalar("number", "rad/s"),
+                    "effort": scalar("number", "N·m, the torque sent"),
+                },
+                ("name",),
+            )
+        ),
+    },
+    ("timestamp", "joints"),
+    title="foxglove.JointStates",
+)
+
+LOG_LEVELS = ("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL")
+LOG_SCHEMA: dict[str, Any] = obj(
+    {
+        "timestamp": TIME,
+        "level": {
+            "title": "foxglove.LogLevel",
+            "description": "Log level",
+            "oneOf": [{"title": name, "const": i} for i, name in enumerate(LOG_LEVELS)],
+        },
+        "message": scalar("string"),
+        "name": scalar("string"),
+        "file": scalar("string"),
+        "line": scalar("integer"),
+    },
+    ("timestamp", "level", "message", "name", "file", "line"),
+    title="foxglove.Log",
+)
+
+FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = obj(
+    {
+        "transforms": arr(
+            obj(
+                {
+                    "timestamp": TIME,
+                    "parent_frame_id": scalar("string"),
+                    "child_frame_id": scalar("string"),
+                    "translation": VEC3,
+                    "rotation": QUAT,
+                },
+                ("timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"),
+            )
+        )
+    },
+    ("transforms",),
+    title="foxglove.FrameTransforms",
+)
+
+ROBOT_DESCRIPTION_SCHEMA: dict[str, Any] = obj(
+    {"data": scalar("string", "the robot's URDF (XML)")},
+    ("data",),
+    title="std_msgs/String",
+    description="The robot description, as Foxglove's 3D panel takes it from a topic.",
+)
+
+
+# -- status and parameters ------------------------------------------------------------------------------
+def params_props() -> dict[str, Any]:
+    """One property per live parameter (config/params.py's keys): a pair per joint of the
+    leg, a number, or the walk's mode."""
+    from exoctl.config.params import KEYS, PAIR_KEYS, SCALAR_KEYS
+
+    def typed(key: str) -> dict[str, Any]:
+        if key in PAIR_KEYS:
+            return arr(scalar("number"), minItems=2, maxItems=2, description="[hip, knee]")
+        if key in SCALAR_KEYS:
+            return scalar("number")
+        return scalar("string", "active | passive", enum=["active", "passive"])
+
+    return {k: typed(k) for k in KEYS}
+
+
+def _summary() -> dict[str, Any]:
+    return obj({k: scalar("number") for k in ("p50", "p99", "p999", "max", "mean")} | {"n": scalar("integer")})
+
+
+def _ints(*names: str) -> dict[str, Any]:
+    return {k: scalar("integer") for k in names}
+
+
+def status_schema(joints: Sequence[str], legs: Sequence[str] = ()) -> dict[str, Any]:
+    motor = obj(
+        {
+            "id": scalar("integer", "CAN id"),
+            "model": scalar("string"),
+            "position_rad": scalar("number", "null: no reply yet", nullable=True),
+            "velocity_radps": scalar("number", "null: no reply yet", nullable=True),
+            "torque_nm": scalar("number", "the torque that acted; null: no reply yet", nullable=True),
+            "temperature_c": scalar("integer", "null: not reported", nullable=True),
+            "error": scalar("integer", "the driver's error code"),
+            "feedback_age_ms": scalar("number", "null: no reply yet", nullable=True),
+            "motor_mode": scalar("boolean", "null: before the handshake", nullable=True),
+            "out_of_motor_mode": scalar("string", "why not; null: in motor mode", nullable=True),
+        }
+    )
+    leg = obj({"mode": scalar("string", enum=list(MODES)), "stop_phase": scalar("string", nullable=True)})
+    fault = obj({"t_s": scalar("number"), "cause": scalar("string"), "kind": scalar("string")})
+    loop = obj(
+        _ints("cycles", "overruns", "skipped", "late_starts", "stale_cycles", "rows_dropped")
+        | _ints("messages_dropped", "interface_restarts")
+        | {
+            "period_us": scalar("number"),
+            "lateness_us": _summary(),
+            "work_us": _summary(),
+            "phase_us": obj({p: _summary() for p in PHASES}),
+        }
+    )
+    mcap = obj(
+        _ints("written", "dropped", "queued")
+        | {"files": arr(scalar("string")), "error": scalar("string", "null: none", nullable=True)},
+        nullable=True,
+        description="the daemon's record; null: not recording",
+    )
+    return obj(
+        {
+            "v": scalar("integer"),
+            "stamp_ns": STAMP_NS,
+            "stamp": STAMP,
+            "robot": scalar("string"),
+            "joints": arr(scalar("string")),
+            "legs": obj({name: leg for name in legs}, nullable=True, description="per leg; null: a one-leg robot"),
+            "mode": scalar("string", enum=list(MODES)),
+            "walking": scalar("boolean"),
+            "stop_phase": scalar("string", "null: not stopping", nullable=True),
+            "note": scalar("string"),
+            "t_s": scalar("number"),
+            "fault": obj(
+                {"cause": scalar("string"), "kind": scalar("string")}, nullable=True, description="null: none"
+            ),
+            "faults": arr(fault, description="the latest faults, oldest first"),
+            "loop": loop,
+            "realtime": obj(
+                {
+                    "policy": scalar("string"),
+                    "priority": scalar("integer"),
+                    "mlockall": scalar("boolean"),
+                    "cpu_affinity": arr(scalar("integer")),
+                }
+            ),
+            "motors": obj({j: motor for j in joints}, description="per joint"),
+            "params": obj(params_props()),
+            "bus": scalar("string"),
+            "bus_stats": obj(_ints("sent", "received", "echoes_dropped", "undecodable", "send_errors")),
+            "telemetry": obj(
+                _ints("published", "publish_errors", "dropped", "queries", "busy", "behind_rows", "shed")
+                | {"mcap": mcap}
+            ),
+            "interface": obj(_ints("pid", "generation", "restarts")),
+            "uptime_s": scalar("number"),
+            "final": scalar("boolean", "the last status of the daemon's run"),
+        },
+        ("v", "stamp_ns", "mode", "loop", "motors"),
+        title="exoctl.Status",
+        description="exoctld status, a few times a second: mode, faults, loop statistics, motors, parameters.",
+    )
+
+
+def params_schema() -> dict[str, Any]:
+    props = params_props()
+    return obj(
+        {
+            "v": scalar("integer"),
+            "stamp_ns": STAMP_NS,
+            "stamp": STAMP,
+            "by": scalar("string", "who set them"),
+            "changed": obj(props, description="the keys that changed, with their new values"),
+            "params": obj(props),
+        },
+        ("v", "stamp_ns", "params"),
+        title="exoctl.Params",
+        description="The live parameters after an accepted change, with who changed what.",
+    )
+
+
+_TRUTH_PAIR = arr(scalar("number"), minItems=2, maxItems=2, description="[hip, knee]")
+TRUTH_SCHEMA: dict[str, Any] = obj(
+    {
+        "v": scalar("integer", "schema version"),
+        "t_s": scalar("number", "session time, s since the host entered motor mode"),
+        "q_rad": _TRUTH_PAIR,
+        "dq_radps": _TRUTH_PAIR,
+        "tau_ext_nm": {**_TRUTH_PAIR, "description": "[hip, knee] the patient's torque on each joint"},
+        "tau_motor_nm": {**_TRUTH_PAIR, "description": "[hip, knee] what the drivers applied"},
+        "stuck": arr(scalar("boolean")),
+        "stamp_ns": STAMP_NS,
+    },
+    ("t_s", "q_rad", "dq_radps", "tau_ext_nm", "tau_motor_nm"),
+    title="exoctl.SimTruth",
+    description="True state of the emulated leg and the patient's torque (joint space, hip then knee).",
+)
+
+
+# -- the rules ---------------------------------------------------------------------------------------------
+_SCALARS = ("boolean", "string", "number", "integer")
+
+
+def loadable_problems(schema: dict[str, Any], path: str = "") -> list[str]:
+    """Where Foxglove's JSON-schema parser would throw on this schema (none: it loads)."""
+    out: list[str] = []
+    where = path or "(root)"
+    if schema.get("type") != "object":
+        return [f'{where}: expected "type": "object", got {schema.get("type")!r}']
+    props = schema.get("properties")
+    if not isinstance(props, dict):
+        return [f"{where}: an object without properties"]
+    for name, field in props.items():
+        at = f"{path}.{name}" if path else name
+        if not isinstance(field, dict):
+            out.append(f"{at}: not a schema")
+            continue
+        if "oneOf" in field:
+            alts = field["oneOf"]
+            if not (isinstance(alts, list) and all(isinstance(a.get("const"), int | float) for a in alts)):
+                out.append(f"{at}: oneOf alternatives must have number values")
+            continue
+        kind = field.get("type")
+        if kind in ("boolean", "number", "integer"):
+            continue
+        if kind == "string":
+            if field.get("contentEncoding") not in (None, "base64"):
+                out.append(f"{at}: unsupported contentEncoding {field['contentEncoding']!r}")
+        elif kind == "object":
+            out += loadable_problems(field, at)
+        elif kind == "array":
+            item = field.get("items")
+            if not isinstance(item, dict):
+                out.append(f"{at}: an array without items")
+            elif item.get("type") == "object":
+                out += loadable_problems(item, f"{at}[]")
+            elif item.get("type") not in _SCALARS:
+                out.append(f"{at}[]: unsupported array item type {item.get('type')!r}")
+            elif item.get("type") == "string" and item.get("contentEncoding") is not None:
+                out.append(f"{at}[]: unsupported contentEncoding for an array item")
+        else:
+            out.append(f"{at}: unsupported type {kind!r}")
+    return out
+
+
+def validator(schema: dict[str, Any]) -> Any:
+    """A jsonschema validator of this schema that takes `null` where a field says `nullable`."""
+    import jsonschema
+
+    base = jsonschema.Draft202012Validator
+    type_check = base.VALIDATORS["type"]
+    enum_check = base.VALIDATORS["enum"]
+
+    def nullable_type(v: Any, types: Any, instance: Any, sch: dict[str, Any]) -> Iterator[Any]:
+        if instance is None and sch.get("nullable"):
+            return iter(())
+        return type_check(v, types, instance, sch)
+
+    def nullable_enum(v: Any, enums: Any, instance: Any, sch: dict[str, Any]) -> Iterator[Any]:
+        if instance is None and sch.get("nullable"):
+            return iter(())
+        return enum_check(v, enums, instance, sch)
+
+    cls = jsonschema.validators.extend(base, {"type": nullable_type, "enum": nullable_enum})
+    return cls(schema)
+
+
+def undeclared(message: Any, schema: dict[str, Any], path: str = "") -> list[str]:
+    """Keys a message carries that its schema does not declare (Foxglove would not offer them)."""
+    out: list[str] = []
+    if isinstance(message, dict) and schema.get("type") == "object":
+        props = schema.get("properties", {})
+        for k, v in message.items():
+            at = f"{path}.{k}" if path else k
+            if k not in props:
+                out.append(at)
+            else:
+                out += undeclared(v, props[k], at)
+    elif isinstance(message, list) and schema.get("type") == "array":
+        for v in message[:1]:
+            out += undeclared(v, schema.get("items", {}), f"{path}[]")
+    return out
+
+
+def for_sample(key: str, payload: Any) -> tuple[str, dict[str, Any]]:
+    """(schema name, schema) of a sample published under key (exo/<robot>/...), from its
+    decoded payload where the schema depends on the robot (its joints, its legs)."""
+    from exoctl.record.records import row_joints, row_layout
+
+    body = payload if isinstance(payload, dict) else {}
+    if key.endswith("/telemetry"):
+        return "exoctl.Cycle", cycle_schema(row_layout(tuple(row_joints(body))))
+    if key.endswith("/joint_states"):
+        return "foxglove.JointStates", JOINT_STATES_SCHEMA
+    if key.endswith("/status"):
+        joints = [j for j in body.get("joints") or ("hip", "knee") if isinstance(j, str)]
+        legs = body.get("legs")
+        return "exoctl.Status", status_schema(joints, [str(name) for name in legs] if isinstance(legs, dict) else [])
+    if key.endswith("/events"):
+        return "foxglove.Log", LOG_SCHEMA
+    if key.endswith("/params/changed"):
+        return "exoctl.Params", params_schema()
+    if key.endswith("/sim/truth"):
+        return "exoctl.SimTruth", TRUTH_SCHEMA
+    if key.endswith("/tf"):
+        return "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA
+    if key.endswith("robot_description"):
+        return "std_msgs/String", ROBOT_DESCRIPTION_SCHEMA
+    return "json", obj({}, description="a sample exoctl has no schema for")
