@@ -13,6 +13,8 @@ patient, and reads the daemon's --stats and MCAP record:
   flood        8 client threads querying status / params and sending refused sets as
                fast as they go for 10 s; every answer is classified (ok, refused, busy)
   subscribers  `exoctl monitor`, `exoctl record` and a 1 kHz telemetry subscriber at once
+  foxglove     15 s alone, then 15 s with `exoctl foxglove` and a Foxglove protocol client
+               subscribed to every channel: the loop's overruns and late starts in each half
   kill         the interface process SIGKILLed while walking; the torque around it, and
                how long until the status answers again
   shipped      the daemon's shipped config without its shared-host overlay (feedback
@@ -362,6 +364,72 @@ def during_subscribers(sub_s: float = 30.0):
     return go
 
 
+def during_foxglove(half_s: float = 15.0, rate_hz: float = 50.0):
+    """half_s walking alone, then half_s with `exoctl foxglove` and a Foxglove protocol client
+    subscribed to every channel: the loop's overruns and late starts in each half."""
+
+    def counts(c: Client) -> tuple[int, int, int]:
+        loop = c.status()["loop"]
+        return loop["cycles"], loop["overruns"], loop["late_starts"]
+
+    def go(s: Session) -> dict[str, Any]:
+        from websockets.sync.client import connect
+
+        with Client("leg1", [s.endpoint], 2.0) as c:
+            a = counts(c)
+            time.sleep(half_s)
+            b = counts(c)
+            bridge = subprocess.Popen(
+                [exe("exoctl"), "--config", str(CFG / "exo.toml"), "foxglove", "--connect", s.endpoint]
+                + ["--port", "0", "--rate", f"{rate_hz:g}", "--duration", f"{half_s + 30:g}"],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                env=dict(s.env),
+            )
+            try:
+                assert bridge.stdout is not None
+                url = next(line for line in bridge.stdout if "ws://" in line).split("ws://", 1)[1].split()[0]
+                got = 0
+                with connect(f"ws://{url}", subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+                    channels: list[dict[str, Any]] = []
+                    t_end = time.monotonic() + 2.0
+                    while time.monotonic() < t_end:
+                        try:
+                            m = ws.recv(timeout=0.2)
+                        except TimeoutError:
+                            continue
+                        if isinstance(m, str) and json.loads(m).get("op") == "advertise":
+                            channels += json.loads(m)["channels"]
+                    subs = [{"id": i + 1, "channelId": ch["id"]} for i, ch in enumerate(channels)]
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    c0 = counts(c)
+                    t_end = time.monotonic() + half_s
+                    while time.monotonic() < t_end:
+                        try:
+                            m = ws.recv(timeout=0.2)
+                        except TimeoutError:
+                            continue
+                        got += isinstance(m, bytes)
+                    d = counts(c)
+            finally:
+                bridge.terminate()
+                bridge.wait(30)
+
+        def half(x: tuple[int, int, int], y: tuple[int, int, int]) -> dict[str, int]:
+            return {"cycles": y[0] - x[0], "overruns": y[1] - x[1], "late_starts": y[2] - x[2]}
+
+        out = {"without": half(a, b), "with": half(c0, d), "messages": got, "messages_per_s": got / half_s}
+        print(
+            f"  foxglove: overruns {out['without']['overruns']} without, {out['with']['overruns']} with "
+            f"({got / half_s:.0f} messages/s to the client)",
+            flush=True,
+        )
+        return {"foxglove": out}
+
+    return go
+
+
 def during_kill(at_s: float = 5.0):
     def go(s: Session) -> dict[str, Any]:
         time.sleep(at_s)
@@ -628,6 +696,7 @@ def main() -> int:
             "hogs": lambda: run_walk(tmp, "hogs", env, shared, T, during=during_hogs(T)),
             "flood": lambda: run_walk(tmp, "flood", env, shared, 20.0, during=during_flood()),
             "subscribers": lambda: run_walk(tmp, "subscribers", env, shared, 40.0, during=during_subscribers()),
+            "foxglove": lambda: run_walk(tmp, "foxglove", env, shared, 45.0, during=during_foxglove()),
             "kill": lambda: run_walk(tmp, "kill", env, shared, 20.0, during=during_kill()),
             "shipped": lambda: run_walk(
                 tmp, "shipped", env, False, T, "[safety]\nfeedback_timeout_ms = 1000.0\n", shared_sim=shared

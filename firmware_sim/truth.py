@@ -35,6 +35,8 @@ def _row_to_record(raw: bytes) -> tuple[int, dict[str, Any]]:
     v = _ROW.unpack(raw)
     rec = truth_record(v[1], (v[2], v[3], v[4], v[5]), (v[6], v[7]), (v[8], v[9]), [v[10], v[11]])
     rec["stamp_ns"] = v[0]
+    sec, nsec = divmod(v[0], 1_000_000_000)
+    rec["stamp"] = {"sec": sec, "nsec": nsec}  # exact for a JavaScript reader (stamp_ns is beyond 2**53)
     return v[0], rec
 
 
@@ -147,7 +149,8 @@ def _run(args: argparse.Namespace) -> int:
         session = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=listen_endpoints(args.zenoh_config)))
         pub = session.declare_publisher(keys(args.robot)["truth"])
     done = False
-    dumps = json.JSONEncoder(separators=(",", ":")).encode
+    from exoctl.record.strict_json import dumps
+
     while True:
         batch = rows.read(4096)
         records = []

@@ -338,9 +338,48 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
     bridge.wait(30)
     rig.close()
     # the daemon's record and `exoctl record`'s: every message valid, the URDF and /tf in both
+    from mcap.reader import make_reader
+
+    with open(rig.mcap, "rb") as f:
+        attached = {a.name: a.data for a in make_reader(f).iter_attachments()}
+    assert legs_from_urdf(attached["robot.urdf"].decode()) == legs_of(load_config(rig.config_paths()))
+    check_record(rig.truth)
     counts = check_record(rig.mcap)
     assert counts["/robot_description"] >= 1 and counts["/tf"] > 0 and counts["/exo/cycle"] > 10 * counts["/tf"] / 2
     rec = check_record(tmp_path / "rec.mcap")
     assert rec.get("exo/leg1/joint_states", 0) > 100 and rec.get("exo/leg1/tf", 0) > 100, rec
     assert rec.get("exo/leg1/robot_description") == 1
     print(f"overruns while walking: {after - before} with exoctl foxglove and exoctl record running")
+
+
+# -- the shipped layout ------------------------------------------------------------------------------------
+def panels(node: Any) -> list[dict[str, Any]]:
+    if isinstance(node, dict):
+        if node.get("type") == "panel":
+            return [node]
+        return [p for v in node.values() for p in panels(v)]
+    if isinstance(node, list):
+        return [p for v in node for p in panels(v)]
+    return []
+
+
+def test_the_shipped_layout_is_the_robot_s_and_every_plot_path_names_a_field_of_the_cycle() -> None:
+    from exoctl.app.foxglove_layout import layout_json
+
+    root = Path(__file__).resolve().parent.parent
+    shipped = json.loads((root / "docs" / "foxglove-layout.json").read_text())
+    assert shipped == json.loads(layout_json(("hip", "knee"))), "docs/foxglove-layout.json: regenerate it"
+    props = cycle_schema(ONE_LEG)["properties"]
+    found = panels(shipped)
+    kinds = {p["panelType"] for p in found}
+    assert kinds == {"Plot", "ThreeDee", "Log"}, kinds  # foxglove-sdk's names
+    paths = [s["value"] for p in found if p["panelType"] == "Plot" for s in p["config"]["paths"]]
+    assert len(paths) == 10  # per joint: q_d, q_r, q; τ̂, τ sent
+    for path in paths:
+        topic, _, rest = path.partition(".")
+        field, _, index = rest.partition("[")
+        assert topic == "/exo/cycle" and props[field]["type"] == "array" and int(index.rstrip("]")) < 2, path
+    three_d = next(p for p in found if p["panelType"] == "ThreeDee")
+    urdf_layer = three_d["config"]["layers"]["urdf"]
+    assert urdf_layer["sourceType"] == "topic" and urdf_layer["topic"] == "/robot_description"
+    assert three_d["config"]["followTf"] == "pelvis"

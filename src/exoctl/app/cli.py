@@ -327,6 +327,13 @@ def cmd_console(args: argparse.Namespace) -> int:
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from exoctl.app.foxglove_bridge import serve
 
+    if args.write_layout:
+        from exoctl.app.foxglove_layout import layout_json
+
+        text = json.dumps(json.loads(layout_json(_load(args).joint_names)), indent=2, ensure_ascii=False) + "\n"
+        Path(args.write_layout).write_text(text)
+        print(f"wrote {args.write_layout}: in Foxglove, Layouts → Import from file")
+        return EXIT_OK
     client = _client(args)
     try:
         return serve(client, args.host, args.port, args.rate, args.duration)
@@ -553,6 +560,7 @@ def _operator_commands(sub: Any) -> None:
     p.add_argument("--host", default="127.0.0.1", help="loopback only (127.0.0.1, localhost, ::1)")
     p.add_argument("--rate", type=float, default=50.0, help="cycles shown per second (default 50)")
     p.add_argument("--duration", type=float, help="leave after this many seconds (default: Ctrl-C)")
+    p.add_argument("--write-layout", metavar="FILE", help="write the robot's Foxglove layout to FILE and exit")
     p.set_defaults(func=cmd_foxglove)
 
 

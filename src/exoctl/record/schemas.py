@@ -293,6 +293,7 @@ TRUTH_SCHEMA: dict[str, Any] = obj(
         "tau_motor_nm": {**_TRUTH_PAIR, "description": "[hip, knee] what the drivers applied"},
         "stuck": arr(scalar("boolean")),
         "stamp_ns": STAMP_NS,
+        "stamp": STAMP,
     },
     ("t_s", "q_rad", "dq_radps", "tau_ext_nm", "tau_motor_nm"),
     title="exoctl.SimTruth",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from exoctl.core.model import LinkParams
@@ -35,7 +35,7 @@ class LegDescription:
     l1_m: float  # thigh: hip to knee
     l2_m: float  # shank: knee to ankle
     side_y_m: float
-    link: LinkParams | None = None  # its masses and inertia (None: read from a URDF)
+    link: LinkParams | None = field(default=None, compare=False)  # masses, inertia (None: read from a URDF)
 
     def frame(self, part: str) -> str:
         return f"{self.name}_{part}" if self.name else part
