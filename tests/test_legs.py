@@ -572,3 +572,41 @@ def test_the_consoles_joints_come_from_the_signed_status_never_from_a_sample() -
     assert feed.joints == names
     feed.on_status("k", json.dumps({"stamp_ns": 3, "mode": "idle", "joints": ["y" * 500]}).encode())
     assert feed.joints == names  # not a list a page draws: kept as it was
+
+
+def test_the_recorder_joins_two_legs_values_in_joint_order_each_cycle(tmp_path: Path) -> None:
+    from exoctl.core.modes import Request
+    from exoctl.record.records import row_layout
+    from exoctl.runtime.ipc import Region
+    from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram
+    from exoctl.runtime.recorder import CycleRecorder
+    from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout
+
+    rig = bilateral_rig(tmp_path, [])
+    with Region.create(shared_layout(rig.cfg)) as region:
+        counters = Counters(COUNTERS, region.counters())
+        hists = [Histogram(*region.histogram_buffers(i)) for i in range(len(HISTOGRAMS))]
+        loop = FixedRateLoop(rig.cfg.loop.period_us, 0, stats=counters)
+        ports = [leg.motors for leg in rig.legs]
+        rows = region.rows()
+        recorder = CycleRecorder(rows, rig.robot, ports, loop, counters, hists[2:])
+        lay = row_layout(rig.cfg.joint_names)
+        period_ns = int(rig.period_s * 1e9)
+        checked = 0
+        for k in range(1500):
+            rig.advance(rig.t0_ns + k * period_ns)
+            for port in ports:
+                port.drain()
+            outs = rig.robot.update(ports, k * rig.period_s, rig.t0_ns + k * period_ns,
+                                    [Request("start", None, "test", 1)] if k == 0 else [])  # fmt: skip
+            rig.robot.write(ports, outs)
+            recorder.record(k * rig.period_s, outs, 0, fill_histograms=False)
+            (raw,) = rows.read(1)
+            row = lay.to_dict(lay.unpack(raw))
+            assert row["q_rad"] == [*outs[0].q, *outs[1].q]
+            assert row["tau_ext_hat_nm"] == [*outs[0].result.tau_ext_nm, *outs[1].result.tau_ext_nm]
+            assert row["tau_sent_nm"] == [*rig.robot.cores[0].sent_nm, *rig.robot.cores[1].sent_nm]
+            assert row["estimate_valid"] == (outs[0].estimate_valid and outs[1].estimate_valid)
+            assert row["stale"] == (outs[0].stale or outs[1].stale)
+            checked += row["estimate_valid"]
+        assert checked > 500  # the walk's estimate became valid: the and of two true flags was seen

@@ -181,24 +181,32 @@ class Robot:
     def _couple(self, outs: list[Output]) -> None:
         """One leg's fault for every leg (next cycle); each leg's hold told the others' estimates."""
         modes = [out.mode for out in outs]
-        latched = next((k for k, m in enumerate(modes) if m in LATCHED), None)
-        self._out_of_step = self._out_of_step + 1 if len({m in TORQUE_MODES for m in modes}) > 1 else 0
+        torque_on = [m in TORQUE_MODES for m in modes]
+        self._out_of_step = self._out_of_step + 1 if any(torque_on) and not all(torque_on) else 0
         cause: str | None = None
-        if latched is not None:
-            f = self.cores[latched].machine.fault
-            cause = f"{self.legs[latched].name} leg: {f.cause if f else modes[latched].value}"
-        elif self._out_of_step > OUT_OF_STEP_CYCLES:
-            cause = "legs out of step: " + ", ".join(f"{leg.name} {m.value}" for leg, m in zip(self.legs, modes))
-        est = [o.result.tau_ext_nm if o.result is not None else (0.0, 0.0) for o in outs]
+        for k, m in enumerate(modes):
+            if m in LATCHED:
+                f = self.cores[k].machine.fault
+                cause = f"{self.legs[k].name} leg: {f.cause if f else m.value}"
+                break
+        else:
+            if self._out_of_step > OUT_OF_STEP_CYCLES:
+                cause = "legs out of step: " + ", ".join(f"{leg.name} {m.value}" for leg, m in zip(self.legs, modes))
+        # every leg's |τ̂| once; each leg is told the largest of the others' (a cycle late)
+        seen = []
+        for o in outs:
+            e = o.result.tau_ext_nm if o.result is not None else (0.0, 0.0)
+            seen.append((abs(e[0]), abs(e[1]), o.estimate_valid))
         for k, core in enumerate(self.cores):
             if cause is not None and modes[k] not in LATCHED:
                 core.coupled = Verdict(cause, "coupled")
             hip = knee = 0.0
             valid = True
-            for j, o in enumerate(outs):
+            for j, (h, kn, v) in enumerate(seen):
                 if j != k:
-                    hip, knee = max(hip, abs(est[j][0])), max(knee, abs(est[j][1]))
-                    valid = valid and o.estimate_valid
+                    hip = h if h > hip else hip
+                    knee = kn if kn > knee else knee
+                    valid = valid and v
             core.partner_estimate = ((hip, knee), valid)
 
     # -- what the status shows ---------------------------------------------------------------------

@@ -261,8 +261,7 @@ class LoopProcess:
         now = time.monotonic_ns()
         requests = self._requests(t_s)
         robot, ports = self.core, self.ports
-        for port in ports:  # read every bus, update every leg, write every bus
-            port.drain()
+        self._drain(ports)  # read every bus, update every leg, write every bus
         outs = robot.update(ports, t_s, now, requests, self.counters.consecutive_overruns)
         robot.write(ports, outs)
         t0 = time.perf_counter_ns()
@@ -280,6 +279,23 @@ class LoopProcess:
         self._handoff_ns = time.perf_counter_ns() - t0
         self._housekeeping(t_s, now)
         return not d.finished
+
+    def _drain(self, ports: list[MotorClient]) -> None:
+        """Every bus's waiting replies. A bus per leg: one select for all of them (a poll per
+        bus is a system call each, and the idle wait has usually taken every reply already)."""
+        if len(ports) == 1 or len(self._fds) != len(ports):  # one bus, or legs sharing one
+            for port in ports:
+                port.drain()
+            return
+        t0 = time.perf_counter_ns()
+        ready = select.select(self._fds, (), (), 0.0)[0]
+        spent = time.perf_counter_ns() - t0
+        for port in ports:
+            if port.fd in ready:
+                port.drain()
+            else:
+                port.recv_ns = port.decode_ns = 0
+        ports[0].recv_ns += spent  # the receive phase counts the select
 
     def _idle(self, timeout_s: float) -> None:
         """Between cycles: wait for the buses' frames and take them."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from functools import reduce
 from typing import Any
 
 from exoctl.engine.cycle import Output
@@ -55,24 +56,29 @@ class CycleRecorder:
         if fill_histograms:
             for hist, value in zip(self.phase_hists, phases_us):
                 hist.add(value)
-        values = self._one_leg(outs[0]) if len(outs) == 1 else self._joined(outs)
+        robot, ports = self.robot, self.ports
+        if len(outs) == 1:
+            values = self._leg(outs[0], robot.cores[0], ports[0])
+        else:  # every leg's values, then joined in the robot's joint order
+            values = reduce(self._join, [self._leg(o, c, p) for o, c, p in zip(outs, robot.cores, ports)])
         self._pack(off, t_s, values, phases_us)
         rows.commit(off)
 
-    def _one_leg(self, out: Output) -> tuple[Any, ...]:
-        """The row's per-joint values straight from the leg's tuples (the usual robot's cost)."""
+    @staticmethod
+    def _leg(out: Output, core: Any, port: MotorClient) -> tuple[Any, ...]:
+        """One leg's row values: a tuple per per-joint field (its two joints), and the two flags."""
         r = out.result
         assert r is not None
-        fb0, fb1 = self.ports[0].ordered[0].feedback, self.ports[0].ordered[1].feedback
+        fb0, fb1 = port.ordered[0].feedback, port.ordered[1].feedback
         return (
-            r.q_d,
+            r.q_d[:2],
             r.q_d[2:4],
-            r.q_r,
+            r.q_r[:2],
             r.q_r[2:4],
             out.q,
             out.dq,
             r.tau_nm,
-            self.robot.cores[0].sent_nm,
+            core.sent_nm,
             out.kd_nms,
             out.acted_nm,
             r.tau_ext_nm,
@@ -91,41 +97,17 @@ class CycleRecorder:
             (fb0.error & 0xFF, fb1.error & 0xFF),
         )
 
-    def _joined(self, outs: Sequence[Output]) -> tuple[Any, ...]:
-        """Every leg's values joined in the robot's joint order (one pass over the legs)."""
-        empty: tuple[Any, ...] = ()
-        q_d = dq_d = q_r = dq_r = q = dq = tau_cmd = sent = kd = acted = tau_hat = k_hat = s2 = empty
-        ages = silence = acting = motor_mode = temperature = errors = empty
-        valid, stale = True, False
-        for out, core, port in zip(outs, self.robot.cores, self.ports):
-            r = out.result
-            assert r is not None
-            q_d += r.q_d[:2]
-            dq_d += r.q_d[2:4]
-            q_r += r.q_r[:2]
-            dq_r += r.q_r[2:4]
-            q += out.q
-            dq += out.dq
-            tau_cmd += r.tau_nm
-            sent += core.sent_nm
-            kd += out.kd_nms
-            acted += out.acted_nm
-            tau_hat += r.tau_ext_nm
-            k_hat += r.k_hat_nm
-            s2 += r.s2
-            ages += out.ages_ms
-            silence += out.silence_ms
-            acting += out.acting
-            motor_mode += out.motor_mode
-            valid = valid and out.estimate_valid
-            stale = stale or out.stale
-            for ch in port.ordered:
-                f = ch.feedback
-                temperature += (f.temperature_c if f.temperature_c is not None else -1,)
-                errors += (f.error & 0xFF,)
+    @staticmethod
+    def _join(a: tuple[Any, ...], b: tuple[Any, ...]) -> tuple[Any, ...]:
+        """Two legs' values in joint order (a's joints, then b's): the estimate valid if both
+        legs' are, the feedback stale if either's is. Spelt out: ~1 µs, a loop ~10."""
         return (
-            q_d, dq_d, q_r, dq_r, q, dq, tau_cmd, sent, kd, acted, tau_hat, valid, k_hat, s2,
-            ages, silence, stale, acting, motor_mode, temperature, errors,
+            a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3], a[4] + b[4], a[5] + b[5],
+            a[6] + b[6], a[7] + b[7], a[8] + b[8], a[9] + b[9], a[10] + b[10],
+            a[11] and b[11],
+            a[12] + b[12], a[13] + b[13], a[14] + b[14], a[15] + b[15],
+            a[16] or b[16],
+            a[17] + b[17], a[18] + b[18], a[19] + b[19], a[20] + b[20],
         )  # fmt: skip
 
     def _pack(self, off: int, t_s: float, v: tuple[Any, ...], phases_us: tuple[float, ...]) -> None:
