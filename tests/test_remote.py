@@ -141,12 +141,20 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
             time.sleep(2.0)
             sub.undeclare()
             assert len(seqs) > 1000  # 1 kHz over TLS
+            js: list[bytes] = []
+            sub = viewer.subscribe(viewer.k["joint_states"], lambda k, p: js.append(p))
+            time.sleep(1.0)
+            sub.undeclare()
+            assert len(js) > 50  # foxglove.JointStates, ~100 Hz, a feed of the viewer's too
+            description = viewer.robot_description()  # the URDF: who may read the status may read it
+            assert description is not None and '<joint name="hip" type="revolute">' in description
             assert viewer.query("exo/leg1/as/olga/cmd/stop", b"{}", timeout_s=1.0) is None  # not bob's to ask
             assert viewer.query("exo/leg1/cmd/stop", b"{}", timeout_s=1.0) is None  # nor the local keys
 
         # strangers: a revoked certificate of our CA is let in by TLS and then refused everything
         with Client("leg1", [remote["endpoint"]], timeout_s=1.5, cert=remote["kept"] / "zed") as revoked:
             assert revoked.status() is None and revoked.command("stop", {}) is None
+            assert revoked.robot_description() is None
         for cert in (d / "old", remote["rogue"] / "eve"):  # expired; another CA: no session at all
             with pytest.raises(ZenohError):
                 Client("leg1", [remote["endpoint"]], timeout_s=1.0, cert=cert)
