@@ -84,8 +84,8 @@ class Bridge:
                 return False
             period_s = (t_s - t0) / (seq - seq0)
             step = seq - seq0  # the daemon's own decimation (or a lost sample: a multiple of it)
-            self.keep_every = step * max(1, round(1.0 / (rate_s := self.rate_hz) / (period_s * step)))
-            log.info("showing one cycle in %d (%.0f Hz of %.0f Hz)", self.keep_every, rate_s, 1.0 / period_s)
+            self.keep_every = step * max(1, round(1.0 / (self.rate_hz * period_s * step)))
+            log.info("showing one cycle in %d (%.0f Hz of %.0f Hz)", self.keep_every, self.rate_hz, 1.0 / period_s)
         return seq % self.keep_every == 0
 
     def on_telemetry(self, key: str, payload: bytes) -> None:
