@@ -70,6 +70,9 @@ def test_walks_estimates_and_stops_safely(rig, reference) -> None:
         assert rms_steady[j] <= 2.0 * reference["tracking_rmse_rad"][j], (rms_steady, reference)
         assert s["tracking_max_rad"][j] < 0.35  # never near the tracking limit
         assert s["estimation_rmse_nm"][j] < 0.4, s  # the patient's 3-6 N·m, seen through the motors
+        # the patient's work from the estimate, against the emulator's truth (issue 24's participation)
+        est, true = s["participation_j"][j], s["participation_truth_j"][j]
+        assert abs(est - true) <= max(0.2 * abs(true), 0.05), (s["participation_j"], s["participation_truth_j"])
     # The last commands were zero torque, then exit motor mode: the leg hangs free.
     truth = load_truth(rig.truth)
     after = truth.stamp_ns > session.stamp_ns[-1] + int(5e6)

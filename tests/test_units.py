@@ -303,3 +303,19 @@ def test_the_mcap_logger_takes_a_batch_up_to_its_room_and_counts_the_rest(tmp_pa
     got = [m["k"] for _, _, m in read_messages(tmp_path / "t.mcap")]
     assert got == list(range(10)) and logger.queued == 0 and logger.written == 10
     assert is_complete(tmp_path / "t.mcap")
+
+
+def test_the_patient_s_work_is_the_sum_of_torque_times_velocity_over_valid_cycles_only() -> None:
+    import numpy as np
+
+    from exoctl.record.score import patient_work_j
+
+    t = np.arange(2000) * 1e-3  # 2 s at 1 kHz
+    dq = np.column_stack([np.full(2000, 0.5), np.full(2000, -0.5)])
+    tau = np.column_stack([np.full(2000, 2.0), np.full(2000, 2.0)])  # drives the hip, resists the knee
+    first_second = t < 1.0 - 1e-9
+    work = patient_work_j(tau, dq, t, first_second)
+    assert work == pytest.approx([1.0, -1.0], abs=2e-3)  # 2 N·m · 0.5 rad/s · 1 s
+    assert patient_work_j(tau, dq, t, np.zeros(2000, dtype=bool)) == [0.0, 0.0]
+    paused = np.concatenate([t[:1000], t[1000:] + 3.0])  # a 3 s pause: at most 5 periods of it count
+    assert patient_work_j(tau, dq, paused, np.ones(2000, dtype=bool)) == pytest.approx([2.0, -2.0], abs=1e-2)

@@ -433,6 +433,8 @@ def format_report(m: dict[str, Any]) -> str:
         f"    away from host pauses ({m['steady_fraction'] * 100:.0f} % of cycles): "
         f"{pair(m['tracking_rmse_steady_rad'])} rad",
         f"  torque estimate RMSE vs ground truth: {pair(m['estimation_rmse_nm'] or [None, None])} N·m",
+        f"  the patient's work ∫τ̂·q̇ dt: {pair(m.get('participation_j') or [None, None], '+.2f')} J "
+        f"(true: {pair(m.get('participation_truth_j') or [None, None], '+.2f')} J)",
         f"  loop: lateness p50 {m['lateness_us']['p50']:.0f} / p99 {m['lateness_us']['p99']:.0f} / max "
         f"{m['lateness_us']['max']:.0f} µs; work p50 {m['work_us']['p50']:.0f} / p99 {m['work_us']['p99']:.0f} µs; "
         f"overruns {m['overruns']}",

@@ -174,6 +174,23 @@ def percentiles(values: np.ndarray) -> dict[str, float]:
     }
 
 
+def patient_work_j(tau_nm: np.ndarray, dq_radps: np.ndarray, t_s: np.ndarray, sel: np.ndarray) -> list[float]:
+    """The patient's mechanical work per joint over the selected cycles, J: the sum of
+    τ·q̇·Δt (positive: the patient drove the motion; negative: they resisted it). A cycle's
+    Δt is its time since the one before, at most 5 periods (a pause is not work)."""
+    dt = np.diff(t_s, prepend=t_s[0] if len(t_s) else 0.0)
+    period = float(np.median(dt[1:])) if len(dt) > 1 else 0.0
+    dt = np.clip(dt, 0.0, 5.0 * period)
+    return [float(np.sum(tau_nm[sel, j] * dq_radps[sel, j] * dt[sel])) for j in range(tau_nm.shape[1])]
+
+
+def truth_velocity_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
+    """The true q̇ (N, joints) at the given wall-clock stamps (linear interpolation)."""
+    x = (truth.stamp_ns - truth.stamp_ns[0]).astype(float)
+    xi = (stamp_ns - truth.stamp_ns[0]).astype(float)
+    return np.stack([np.interp(xi, x, truth.dq[:, j]) for j in range(truth.dq.shape[1])], axis=1)
+
+
 def score(session: Session, truth: Truth | None) -> dict[str, Any]:
     """Tracking and estimation errors over the walking cycles, and loop timing."""
     walk = session.walking
@@ -189,7 +206,13 @@ def score(session: Session, truth: Truth | None) -> dict[str, Any]:
         "lateness_us": percentiles(session.lateness_us[1:]),
         "work_us": percentiles(session.work_us[1:]),
     }
+    counted = walk & (session.valid if session.valid is not None else True)  # only a valid estimate counts
+    out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, counted)
     if truth is not None:
+        both = counted & truth_window(session, truth)
+        true_tau, true_dq = truth_at(truth, session.stamp_ns), truth_velocity_at(truth, session.stamp_ns)
+        out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, both)
+        out["participation_truth_j"] = patient_work_j(true_tau, true_dq, session.t_s, both)
         sel = walk & truth_window(session, truth) & (session.valid if session.valid is not None else True)
         if sel.any():
             true_tau = truth_at(truth, session.stamp_ns[sel])
