@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
-from exoctl.record.records import TRUTH_TOPIC, truth_record
+from exoctl.record.records import TRUTH_TOPIC, foxglove_time, truth_record
 from exoctl.record.schemas import TRUTH_SCHEMA
 from exoctl.runtime.ipc import H, Layout, Region, pack, unpack
 
@@ -35,8 +35,7 @@ def _row_to_record(raw: bytes) -> tuple[int, dict[str, Any]]:
     v = _ROW.unpack(raw)
     rec = truth_record(v[1], (v[2], v[3], v[4], v[5]), (v[6], v[7]), (v[8], v[9]), [v[10], v[11]])
     rec["stamp_ns"] = v[0]
-    sec, nsec = divmod(v[0], 1_000_000_000)
-    rec["stamp"] = {"sec": sec, "nsec": nsec}  # exact for a JavaScript reader (stamp_ns is beyond 2**53)
+    rec["stamp"] = foxglove_time(v[0])
     return v[0], rec
 
 

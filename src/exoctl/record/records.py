@@ -77,7 +77,14 @@ FIELDS: tuple[Field, ...] = (
 )
 PER_JOINT = frozenset(f.name for f in FIELDS if f.count == JOINT)
 _JSON_BOOL = ("false", "true")
-_TIMING = ("lateness_us", "work_us", "phase_us")
+TIMING = ("lateness_us", "work_us", "phase_us")  # the row's fields the payload nests under "timing"
+
+
+def foxglove_time(stamp_ns: int) -> dict[str, int]:
+    """A wall-clock stamp as Foxglove's time, {sec, nsec}: exact in JavaScript, which
+    stamp_ns (~1.8·10¹⁸, beyond 2⁵³) is not."""
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
 
 
 class RowLayout:
@@ -123,8 +130,7 @@ class RowLayout:
         out: dict[str, Any] = {"v": SCHEMA_VERSION, "joints": list(self.joints)}
         for f, i in self.slices:
             out[f.name] = list(v[i : i + f.count]) if f.count > 1 or f.name in PER_JOINT else v[i]
-        sec, nsec = divmod(out["stamp_ns"], 1_000_000_000)
-        out["stamp"] = {"sec": sec, "nsec": nsec}
+        out["stamp"] = foxglove_time(out["stamp_ns"])
         out["mode"] = MODES[out["mode"]]
         out["stop_phase"] = STOP_PHASES[out["stop_phase"]] or None
         out["temperature_c"] = [t if t >= 0 else None for t in out["temperature_c"]]
@@ -170,7 +176,7 @@ class RowLayout:
         timing_args: list[str] = []
         for f, i in self.slices:
             text, a = member(f, i, PHASES if f.name == "phase_us" else None)
-            if f.name in _TIMING:
+            if f.name in TIMING:
                 timing_parts.append(text)
                 timing_args += a
             else:
@@ -282,10 +288,9 @@ class SequenceGaps:
 
 def joint_states(row: dict[str, Any]) -> dict[str, Any]:
     """foxglove.JointStates of the measured joints (effort: the torque sent)."""
-    sec, nsec = divmod(row["stamp_ns"], 1_000_000_000)
     q, dq, tau = row["q_rad"], row["dq_radps"], row["tau_sent_nm"]
     return {
-        "timestamp": {"sec": sec, "nsec": nsec},
+        "timestamp": foxglove_time(row["stamp_ns"]),
         "joints": [
             {"name": name, "position": q[j], "velocity": dq[j], "effort": tau[j]}
             for j, name in enumerate(row_joints(row))
@@ -298,9 +303,8 @@ LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 def log_record(stamp_ns: int, level: str, message: str, name: str = "exoctld") -> dict[str, Any]:
     """foxglove.Log (events, mode transitions, faults, parameter changes)."""
-    sec, nsec = divmod(stamp_ns, 1_000_000_000)
     return {
-        "timestamp": {"sec": sec, "nsec": nsec},
+        "timestamp": foxglove_time(stamp_ns),
         "level": LOG_LEVEL[level],
         "message": message,
         "name": name,

@@ -13,11 +13,10 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from exoctl.record.records import FIELDS, MODES, PER_JOINT, PHASES, SCHEMA_VERSION, STOP_PHASES, RowLayout
+from exoctl.record.records import FIELDS, MODES, PER_JOINT, PHASES, SCHEMA_VERSION, STOP_PHASES, TIMING, RowLayout
 
 JSON_SAFE_INT = 2**53  # beyond this a JavaScript reader loses digits
 _TYPE = {"d": "number", "f": "number", "q": "integer", "h": "integer", "B": "integer", "?": "boolean"}
-_TIMING = ("lateness_us", "work_us", "phase_us")
 
 
 def obj(props: dict[str, Any], required: Sequence[str] = (), **extra: Any) -> dict[str, Any]:
@@ -65,7 +64,7 @@ def cycle_schema(layout: RowLayout) -> dict[str, Any]:
         "stamp": STAMP,
     }
     for f in FIELDS:
-        if f.name in _TIMING:
+        if f.name in TIMING:
             continue
         why = NULL_WHEN.get(f.name, "")
         item = scalar(_TYPE[f.code], nullable=bool(why))

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from exoctl.core.model import LinkParams
+from exoctl.record.records import foxglove_time
 
 ROOT_FRAME = "pelvis"
 HIP_OFFSET_Y_M = 0.09  # display only: half the distance between the hip joints (not in the model)
@@ -174,8 +175,7 @@ def _quat(axis: Sequence[float], angle_rad: float) -> dict[str, float]:
 def frame_transforms(legs: Sequence[LegDescription], q_rad: Sequence[float], stamp_ns: int) -> dict[str, Any]:
     """foxglove.FrameTransforms of every leg's thigh and shank at these joint angles (the
     robot's joint order: each leg's hip then knee)."""
-    sec, nsec = divmod(stamp_ns, 1_000_000_000)
-    t = {"sec": sec, "nsec": nsec}
+    t = foxglove_time(stamp_ns)
     out = []
     for k, leg in enumerate(legs):
         q1, q2 = q_rad[2 * k], q_rad[2 * k + 1]

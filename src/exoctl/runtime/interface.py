@@ -46,6 +46,7 @@ from exoctl.record.records import (
     TOPIC_STATUS,
     TOPIC_TF,
     RowLayout,
+    foxglove_time,
     log_record,
     row_layout,
 )
@@ -347,11 +348,10 @@ class Interface:
         c = self.counters.as_dict()
         z = self.zenoh
         stamp_ns = time.time_ns()
-        sec, nsec = divmod(stamp_ns, 1_000_000_000)
         return {
             "v": 2,
             "stamp_ns": stamp_ns,
-            "stamp": {"sec": sec, "nsec": nsec},
+            "stamp": foxglove_time(stamp_ns),
             "robot": self.cfg.robot.name,
             "joints": list(self.layout.joints),
             "legs": st.get("legs"),
