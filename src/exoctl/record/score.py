@@ -131,11 +131,20 @@ def truth_window(session: Session, truth: Truth) -> np.ndarray:
     return (session.stamp_ns >= truth.stamp_ns[0]) & (session.stamp_ns <= truth.stamp_ns[-1])
 
 
-def truth_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
-    """The true τ_ext (N, joints) at the given wall-clock stamps (linear interpolation)."""
+def _interpolated(truth: Truth, values: np.ndarray, stamp_ns: np.ndarray) -> np.ndarray:
     x = (truth.stamp_ns - truth.stamp_ns[0]).astype(float)
     xi = (stamp_ns - truth.stamp_ns[0]).astype(float)
-    return np.stack([np.interp(xi, x, truth.tau_ext[:, j]) for j in range(truth.tau_ext.shape[1])], axis=1)
+    return np.stack([np.interp(xi, x, values[:, j]) for j in range(values.shape[1])], axis=1)
+
+
+def truth_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
+    """The true τ_ext (N, joints) at the given wall-clock stamps (linear interpolation)."""
+    return _interpolated(truth, truth.tau_ext, stamp_ns)
+
+
+def truth_velocity_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
+    """The true q̇ (N, joints) at the given wall-clock stamps (linear interpolation)."""
+    return _interpolated(truth, truth.dq, stamp_ns)
 
 
 def joined_truth(truths: Sequence[Truth]) -> Truth:
@@ -184,13 +193,6 @@ def patient_work_j(tau_nm: np.ndarray, dq_radps: np.ndarray, t_s: np.ndarray, se
     return [float(np.sum(tau_nm[sel, j] * dq_radps[sel, j] * dt[sel])) for j in range(tau_nm.shape[1])]
 
 
-def truth_velocity_at(truth: Truth, stamp_ns: np.ndarray) -> np.ndarray:
-    """The true q̇ (N, joints) at the given wall-clock stamps (linear interpolation)."""
-    x = (truth.stamp_ns - truth.stamp_ns[0]).astype(float)
-    xi = (stamp_ns - truth.stamp_ns[0]).astype(float)
-    return np.stack([np.interp(xi, x, truth.dq[:, j]) for j in range(truth.dq.shape[1])], axis=1)
-
-
 def score(session: Session, truth: Truth | None) -> dict[str, Any]:
     """Tracking and estimation errors over the walking cycles, and loop timing."""
     walk = session.walking
@@ -207,18 +209,17 @@ def score(session: Session, truth: Truth | None) -> dict[str, Any]:
         "work_us": percentiles(session.work_us[1:]),
     }
     counted = walk & (session.valid if session.valid is not None else True)  # only a valid estimate counts
+    if truth is None:
+        out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, counted)
+        return out
+    counted &= truth_window(session, truth)  # the same cycles for the estimate and the truth
+    true_tau, true_dq = truth_at(truth, session.stamp_ns), truth_velocity_at(truth, session.stamp_ns)
     out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, counted)
-    if truth is not None:
-        both = counted & truth_window(session, truth)
-        true_tau, true_dq = truth_at(truth, session.stamp_ns), truth_velocity_at(truth, session.stamp_ns)
-        out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, both)
-        out["participation_truth_j"] = patient_work_j(true_tau, true_dq, session.t_s, both)
-        sel = walk & truth_window(session, truth) & (session.valid if session.valid is not None else True)
-        if sel.any():
-            true_tau = truth_at(truth, session.stamp_ns[sel])
-            est_err = true_tau - session.tau_hat[sel]
-            out["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in joints]
-            out["estimation_max_nm"] = [max_abs(est_err[:, j]) for j in joints]
-        else:
-            out["estimation_rmse_nm"] = none
+    out["participation_truth_j"] = patient_work_j(true_tau, true_dq, session.t_s, counted)
+    if counted.any():
+        est_err = true_tau[counted] - session.tau_hat[counted]
+        out["estimation_rmse_nm"] = [rmse(est_err[:, j]) for j in joints]
+        out["estimation_max_nm"] = [max_abs(est_err[:, j]) for j in joints]
+    else:
+        out["estimation_rmse_nm"] = none
     return out

@@ -107,9 +107,10 @@ class RowPump:
                     hist.add(v[i])
                 payload = cycle_json(v)
                 stamp = v[stamp_i]
-                joints = joint_states_json(v)
                 seq = v[seq_i]
+                joints = None
                 if mcap is not None:
+                    joints = joint_states_json(v)
                     add((TOPIC_CYCLE, stamp, payload))
                     add((TOPIC_JOINTS, stamp, joints))
                     if transforms is not None and seq % tf_every == 0:  # encoded by the writer's thread
@@ -118,7 +119,7 @@ class RowPump:
                     if stamp >= stale_before_ns:
                         z.publish("telemetry", payload)
                         if seq % joints_every == 0:
-                            z.publish("joint_states", joints)
+                            z.publish("joint_states", joints or joint_states_json(v))
                     else:
                         shed += 1
                 if v[valid_i]:

@@ -28,6 +28,9 @@ Reply = Callable[[dict[str, Any]], None]
 BODY_KEYS = {"start": {"by", "mode"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
 
 
+PUBLISHED_AS = {"event": "events", "params": "params_changed"}  # the interface's kinds -> their keys
+
+
 class Host(Protocol):
     """What the front needs of the interface process that serves it."""
 
@@ -139,7 +142,7 @@ class DaemonZenoh:
     def publish(self, kind: str, payload: bytes) -> None:
         """Put a sample; status and events are signed (a few a second: a local peer must not
         show the console a mode of its own making), telemetry at the loop's rate is not."""
-        name = {"event": "events", "params": "params_changed"}.get(kind, kind)
+        name = PUBLISHED_AS.get(kind, kind)
         try:
             if name in ("telemetry", "joint_states"):
                 self.pub[name].put(payload)
