@@ -25,6 +25,7 @@ from typing import Any
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import TRUTH_TOPIC, foxglove_time, truth_record
 from exoctl.record.schemas import TRUTH_SCHEMA
+from exoctl.record.strict_json import dumps
 from exoctl.runtime.ipc import H, Layout, Region, pack, unpack
 
 # one record: stamp_ns, t_s, q (2), dq (2), tau_ext (2), tau_motor (2), stuck (2)
@@ -148,8 +149,6 @@ def _run(args: argparse.Namespace) -> int:
         session = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=listen_endpoints(args.zenoh_config)))
         pub = session.declare_publisher(keys(args.robot)["truth"])
     done = False
-    from exoctl.record.strict_json import dumps
-
     while True:
         batch = rows.read(4096)
         records = []

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from support.schemas import undeclared, validator
 
 from exoctl.config.files import shipped_dir
 from exoctl.config.settings import load_config
@@ -30,8 +31,6 @@ from exoctl.record.schemas import (
     loadable_problems,
     params_schema,
     status_schema,
-    undeclared,
-    validator,
 )
 from exoctl.record.strict_json import dumps, loads
 from exoctl.record.urdf import chain_points, frame_transforms, legs_from_urdf, legs_of, urdf

@@ -27,6 +27,8 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from exoctl.record.strict_json import dumps
+
 log = logging.getLogger("exoctl.mcap")
 
 
@@ -223,8 +225,6 @@ class McapLogger:
 
     def _run(self) -> None:
         last_flush = time.monotonic()
-        from exoctl.record.strict_json import dumps as encode
-
         try:
             while True:
                 try:
@@ -238,7 +238,7 @@ class McapLogger:
                 bad = 0
                 for topic, t_ns, obj in batch:
                     try:
-                        payload = obj if isinstance(obj, bytes) else encode(obj)
+                        payload = obj if isinstance(obj, bytes) else dumps(obj)
                     except (TypeError, ValueError) as exc:
                         log.warning("dropping an unencodable %s message: %s", topic, exc)
                         bad += 1

@@ -14,6 +14,7 @@ from typing import Any
 
 from exoctl.core.modes import Mode as _Mode
 from exoctl.core.vocabulary import JOINTS
+from exoctl.record.strict_json import dumps
 
 SCHEMA_VERSION = 3  # 3: the row names its joints (2: hip, knee, one leg)
 MODES = tuple(m.value for m in _Mode)
@@ -211,8 +212,6 @@ class RowLayout:
             "        return _slow_js(v)\n"
             "    return s.encode()\n"
         )
-        from exoctl.record.strict_json import dumps
-
         scope: dict[str, Any] = {
             "_T": template,
             "_J": js,

@@ -47,11 +47,20 @@ def legs_of(cfg: Any) -> list[LegDescription]:
     legs = cfg.robot_legs()
     out = []
     for i, leg in enumerate(legs):
-        side = 0.0 if len(legs) == 1 else (HIP_OFFSET_Y_M if "left" in leg.name or i == 0 else -HIP_OFFSET_Y_M)
+        side = 0.0 if len(legs) == 1 else _side_y_m(leg.name, i)
         hip, knee = leg.joints
         link = cfg.leg_config(leg).model.link
         out.append(LegDescription(leg.name if len(legs) > 1 else "", hip, knee, link.l1_m, link.l2_m, side, link))
     return out
+
+
+def _side_y_m(name: str, index: int) -> float:
+    """Where a leg's hip is drawn: a left leg on +y, a right one on −y, others by order."""
+    if name.startswith("left"):
+        return HIP_OFFSET_Y_M
+    if name.startswith("right"):
+        return -HIP_OFFSET_Y_M
+    return HIP_OFFSET_Y_M if index == 0 else -HIP_OFFSET_Y_M
 
 
 def legs_from_urdf(text: str) -> list[LegDescription]:
