@@ -312,11 +312,29 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
             )
             h.send(junk)
         h.send(b"\x01" + b"\x00" * 2_000_000)  # client message data on no channel
-        fox.pump(10.0)
+        deadline = time.monotonic() + 60
+        while recorder.poll() is None and time.monotonic() < deadline:  # the client keeps reading meanwhile
+            fox.pump(0.1)  # (exoctl record keeps what is published, an impostor's too: not its test)
+        # a local impostor on the unsigned telemetry key: junk, a 1000-joint sample, joints of ints
+        import zenoh
+
+        from exoctl.remote.zenoh_link import make_config, open_session
+
+        impostor = stack.enter_context(open_session(make_config(listen=[], connect=[rig.endpoint])))
+        fake = lambda joints: json.dumps({"seq": 0, "t_s": 1.0, "stamp_ns": 1, "joints": joints}).encode()  # noqa: E731
+        junk = [b"not json", b"[" * 5000, fake([f"j{i}" for i in range(1000)]), fake([1, 2]), fake(["knee", "hip"])]
+        pub = impostor.declare_publisher("exo/leg1/telemetry", congestion_control=zenoh.CongestionControl.DROP)
+        t_end = time.monotonic() + 10.0
+        while time.monotonic() < t_end:
+            for j in junk:
+                pub.put(j)
+            fox.pump(0.05)
     js = fox.messages.get("/exo/joint_states", [])
     cycles = fox.messages.get("/exo/cycle", [])
     span_s = js[-1][2] - js[0][2] if len(js) > 1 else 0.0
     assert span_s > 9.0 and (len(js) - 1) / span_s >= 50.0, (len(js), span_s)
+    assert all(loads(p)["joints"] == ["hip", "knee"] for _, p, _ in cycles)  # none of the impostor's
+    assert json.loads(fox.channels["/exo/cycle"]["schema"])["properties"]["q_rad"]["maxItems"] == 2
     seqs = [loads(p)["seq"] for _, p, _ in cycles]
     steps = {b - a for a, b in zip(seqs, seqs[1:])}
     assert len(steps) == 1, sorted(steps)[:10]  # no gap in their sequence
@@ -334,7 +352,9 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
         after = c.status()["loop"]["overruns"]
     recorder.wait(60)
     bridge.terminate()
-    bridge.wait(30)
+    out, _ = bridge.communicate(timeout=30)
+    dropped = int(out.rsplit("shown, ", 1)[1].split()[0])
+    assert dropped > 100, out  # the impostor's samples, counted and dropped
     rig.close()
     # the daemon's record and `exoctl record`'s: every message valid, the URDF and /tf in both
     from mcap.reader import make_reader
@@ -348,7 +368,10 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
     rec = check_record(tmp_path / "rec.mcap")
     assert rec.get("exo/leg1/joint_states", 0) > 100 and rec.get("exo/leg1/tf", 0) > 100, rec
     assert rec.get("exo/leg1/robot_description") == 1
-    print(f"overruns while walking: {after - before} with exoctl foxglove and exoctl record running")
+    print(
+        f"joint states {(len(js) - 1) / span_s:.1f} Hz over {span_s:.1f} s, one cycle in {steps.pop()}; "
+        f"overruns while walking: {after - before} with exoctl foxglove and exoctl record running"
+    )
 
 
 # -- the shipped layout ------------------------------------------------------------------------------------

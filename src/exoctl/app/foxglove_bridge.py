@@ -42,6 +42,7 @@ class Bridge:
         self.channels: dict[str, Any] = {}
         self.description: str | None = None
         self.legs: list[LegDescription] = []
+        self.joints: list[str] = []  # the robot's, from its URDF (the daemon's signed answer)
         self.keep_every: int | None = None  # cycles between two samples shown
         self._first: tuple[int, float] | None = None  # (seq, t_s) of the first sample seen
         self.forwarded = 0
@@ -68,6 +69,7 @@ class Bridge:
         if text:
             self.description = text
             self.legs = legs_from_urdf(text)
+            self.joints = [j for leg in self.legs for j in (leg.hip, leg.knee)]
         if self.description:
             key = f"exo/{self.client.robot}/robot_description"
             self.channel("/robot_description", key, None).log(dumps({"data": self.description}))
@@ -97,6 +99,9 @@ class Bridge:
         except (ValueError, KeyError, TypeError):
             self.bad_samples += 1
             return
+        if joints != self.joints:  # telemetry is unsigned: only a sample of this robot's joints
+            self.bad_samples += 1  # (its schema names them; none before the URDF came)
+            return
         with self._lock:
             if not self._keep(seq, t_s):
                 return
@@ -105,7 +110,7 @@ class Bridge:
             self.channel("/exo/joint_states", f"exo/{self.client.robot}/joint_states", js).log(
                 dumps(js), log_time=stamp
             )
-            if self.legs and len(joints) == 2 * len(self.legs):
+            if self.legs:
                 tf = frame_transforms(self.legs, [float(x) for x in row["q_rad"]], stamp)
                 self.channel("/tf", f"exo/{self.client.robot}/tf", tf).log(dumps(tf), log_time=stamp)
             self.forwarded += 1
