@@ -99,48 +99,58 @@ def spawn(*args: str) -> subprocess.Popen[str]:
 def run(n_robots: int, seconds: float, rate_hz: float) -> dict[str, Any]:
     router_port, direct_port = free_loopback_port(), free_loopback_port()
     router = spawn("--serve-router", str(router_port))
-    # the subscriber: a client of the router, and a peer the direct robot connects to
-    sub_session = zenoh.open(config("peer", [f"tcp/127.0.0.1:{direct_port}"], [f"tcp/127.0.0.1:{router_port}"]))
-    got: dict[str, list[tuple[int, int, int]]] = {}  # robot -> (seq, sent ns, received ns)
+    children = [router]
+    try:
+        # the subscriber: a client of the router, and a peer the direct robot connects to
+        sub_session = zenoh.open(config("peer", [f"tcp/127.0.0.1:{direct_port}"], [f"tcp/127.0.0.1:{router_port}"]))
+        got: dict[str, list[tuple[int, int, int]]] = {}  # robot -> (seq, sent ns, received ns)
 
-    def on_sample(s: Any) -> None:
-        now = time.time_ns()
-        robot = str(s.key_expr).split("/")[1]
-        payload = s.payload.to_bytes()
-        # seq and stamp_ns sit early in the payload: read them without a full parse
-        i = payload.index(b'"seq":') + 6
-        seq = int(payload[i : payload.index(b",", i)])
-        j = payload.index(b'"stamp_ns":') + 11
-        stamp = int(payload[j : payload.index(b",", j)])
-        got.setdefault(robot, []).append((seq, stamp, now))
+        def on_sample(s: Any) -> None:
+            now = time.time_ns()
+            robot = str(s.key_expr).split("/")[1]
+            payload = s.payload.to_bytes()
+            # seq and stamp_ns sit early in the payload: read them without a full parse
+            i = payload.index(b'"seq":') + 6
+            seq = int(payload[i : payload.index(b",", i)])
+            j = payload.index(b'"stamp_ns":') + 11
+            stamp = int(payload[j : payload.index(b",", j)])
+            got.setdefault(robot, []).append((seq, stamp, now))
 
-    sub = sub_session.declare_subscriber("exo/*/telemetry", on_sample)
-    robots = [
-        spawn("--publish", f"robot{k}", f"tcp/127.0.0.1:{router_port}", "client", str(rate_hz), str(seconds))
-        for k in range(n_robots)
-    ]
-    direct = spawn("--publish", "direct", f"tcp/127.0.0.1:{direct_port}", "peer", str(rate_hz), str(seconds))
-    time.sleep(1.5)  # routes and subscriptions settle
-    router_cpu0 = cpu_s(router.pid)
-    t0 = time.monotonic()
-    for p in [*robots, direct]:
-        assert p.stdin is not None
-        p.stdin.write("go\n")
-        p.stdin.flush()
-    pubs_cpu = 0.0
-    for p in robots:  # each publisher's CPU from its exit (its /proc entry goes with it)
-        _, status, usage = os.wait4(p.pid, 0)
-        p.returncode = os.waitstatus_to_exitcode(status)
-        pubs_cpu += usage.ru_utime + usage.ru_stime
-    direct.wait(seconds + 60)
-    wall_s = time.monotonic() - t0
-    router_cpu = cpu_s(router.pid) - router_cpu0
-    time.sleep(0.5)
-    sub.undeclare()
-    sub_session.close()
-    assert router.stdin is not None
-    router.stdin.close()
-    router.wait(30)
+        sub = sub_session.declare_subscriber("exo/*/telemetry", on_sample)
+        robots = []
+        for k in range(n_robots):  # each into children as it starts: a failed start leaves none behind
+            robots.append(
+                spawn("--publish", f"robot{k}", f"tcp/127.0.0.1:{router_port}", "client", str(rate_hz), str(seconds))
+            )
+            children.append(robots[-1])
+        direct = spawn("--publish", "direct", f"tcp/127.0.0.1:{direct_port}", "peer", str(rate_hz), str(seconds))
+        children.append(direct)
+        time.sleep(1.5)  # routes and subscriptions settle
+        router_cpu0 = cpu_s(router.pid)
+        t0 = time.monotonic()
+        for p in [*robots, direct]:
+            assert p.stdin is not None
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        pubs_cpu = 0.0
+        for p in robots:  # each publisher's CPU from its exit (its /proc entry goes with it)
+            _, status, usage = os.wait4(p.pid, 0)
+            p.returncode = os.waitstatus_to_exitcode(status)
+            pubs_cpu += usage.ru_utime + usage.ru_stime
+        direct.wait(seconds + 60)
+        wall_s = time.monotonic() - t0
+        router_cpu = cpu_s(router.pid) - router_cpu0
+        time.sleep(0.5)
+        sub.undeclare()
+        sub_session.close()
+        assert router.stdin is not None
+        router.stdin.close()
+        router.wait(30)
+    finally:  # a failure half-way leaves no router or publisher behind
+        for p in children:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
     sent = int(seconds * rate_hz)
     per_robot = []
     routed_lat: list[float] = []

@@ -405,3 +405,22 @@ def test_the_shipped_layout_is_the_robot_s_and_every_plot_path_names_a_field_of_
     urdf_layer = three_d["config"]["layers"]["urdf"]
     assert urdf_layer["sourceType"] == "topic" and urdf_layer["topic"] == "/robot_description"
     assert three_d["config"]["followTf"] == "pelvis"
+
+
+@pytest.mark.parametrize(
+    "args, said",
+    [
+        (["--host", "0.0.0.0"], "loopback only"),
+        (["--rate", "0"], "--rate must be in"),
+        (["--rate", "nan"], "--rate must be in"),
+        (["--port", "70000"], "--port must be 0..65535"),
+    ],
+)
+def test_exoctl_foxglove_refuses_a_bad_option_in_one_line_and_serves_nothing(args: list[str], said: str) -> None:
+    from support.procs import exe
+
+    r = subprocess.run(
+        [exe("exoctl"), "foxglove", *args, "--duration", "1"], capture_output=True, text=True, timeout=60
+    )
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and said in lines[0] and "ws://" not in r.stdout, (r.stdout, r.stderr)
