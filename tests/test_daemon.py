@@ -134,7 +134,12 @@ def test_lost_motors_fault_within_the_feedback_timeout(rig, how) -> None:
     assert d.wait_exit(20) == 0
     t_fault, message = first_fault(rig.mcap)
     assert "feedback timeout" in message
-    longest_ms, shortest_ms = (t_fault - t_lost) / 1e6, (t_fault - t_sent) / 1e6
+    # the drivers' last replies, as the record has them: on one CPU the starved emulator may
+    # have fallen silent before this process killed it (CI: a fault 251 ms after the kill)
+    rows = [(log_ns, m) for _, log_ns, m in read_messages(rig.mcap, {"/exo/cycle"}) if log_ns < t_fault]
+    log_ns, last = rows[-1]
+    t_replied = log_ns - int(max(last["feedback_age_ms"]) * 1e6)
+    longest_ms, shortest_ms = (t_fault - min(t_lost, t_replied)) / 1e6, (t_fault - t_sent) / 1e6
     # timeout + 2 cycles, plus what a busy host may add (its pauses reach ~100 ms)
     assert timeout_ms - 5.0 <= longest_ms and shortest_ms <= timeout_ms + 2.0 + 120.0, (longest_ms, shortest_ms)
     assert_no_torque_after(rig.mcap, t_fault)
