@@ -181,8 +181,14 @@ def cmd_operator(args: argparse.Namespace) -> int:
         if args.command == "set":
             return op.set_params(client, args.assignments, args.json)
         if args.command in ("start", "stop", "estop", "reset"):
+            checked_patient(getattr(args, "patient", None))
             return op.command(
-                client, args.command, args.json, getattr(args, "mode", None), release=getattr(args, "release", False)
+                client,
+                args.command,
+                args.json,
+                getattr(args, "mode", None),
+                release=getattr(args, "release", False),
+                patient=getattr(args, "patient", None),
             )
         if args.command == "monitor":
             return op.monitor(client, args.duration, args.rate, args.json)
@@ -195,6 +201,29 @@ def cmd_operator(args: argparse.Namespace) -> int:
     raise ExoError(f"unknown command {args.command}", EXIT_USAGE)
 
 
+# -- sessions, progress ---------------------------------------------------------------------
+def checked_patient(value: str | None) -> str | None:
+    """A --patient as given, or a one-line usage error (nothing done)."""
+    from exoctl.core.untrusted import patient_id
+
+    return None if value is None else patient_id(value)
+
+
+def cmd_sessions(args: argparse.Namespace) -> int:
+    from exoctl.app import clinic
+
+    for given in (args.patient, getattr(args, "export", None)):
+        checked_patient(given)
+    index = Path(args.index) if args.index else clinic.default_index(_load(args))
+    if args.command == "progress":
+        return clinic.progress(index, args.patient, Path(args.out), args.json)
+    if args.export:
+        return clinic.export(index, args.export, Path(args.out) if args.out else None)
+    if args.out:
+        raise ExoError("--out goes with --export ID", EXIT_USAGE)
+    return clinic.sessions(index, args.patient, args.json)
+
+
 # -- demo ---------------------------------------------------------------------------------
 def cmd_demo(args: argparse.Namespace) -> int:
     from exoctl.app.demo import format_report, run_demo
@@ -205,6 +234,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.legs == 2 and len(cfg.robot_legs()) != 2:
         raise ExoError(f"--legs 2: {' + '.join(cfg.paths)} has {len(cfg.robot_legs())} leg(s)", EXIT_USAGE)
     paths = [str(p) for p in (args.config or [default_config_path()])]
+    checked_patient(args.patient)
+    if args.duration is None:  # with a patient, long enough for a whole gait cycle (28.9 s at speed 1)
+        args.duration = 20.0 if args.patient is None else 40.0
     if not (math.isfinite(args.duration) and args.duration >= 8.0):
         raise ExoError("--duration must be at least 8 s (3 s blend in, 3 s blend out)", EXIT_USAGE)
     out = Path(args.out)
@@ -214,7 +246,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"demo: {msg}", file=sys.stderr, flush=True)
 
     try:
-        metrics = run_demo(paths, cfg, out, args.duration, args.scenario, shared, say, seed=args.seed)
+        metrics = run_demo(
+            paths, cfg, out, args.duration, args.scenario, shared, say, seed=args.seed, patient=args.patient
+        )
     except RuntimeError as exc:
         raise ExoError(str(exc).splitlines()[0] if str(exc) else "demo failed") from None
     if args.json:
@@ -472,7 +506,7 @@ def _offline_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("demo", help="run exo-motorsim + exoctld on the default bus for a session, then report")
-    p.add_argument("--duration", type=float, default=20.0, help="session seconds (default 20)")
+    p.add_argument("--duration", type=float, help="session seconds (default 20; 40 with --patient)")
     p.add_argument(
         "--scenario",
         default="paper-eq33",
@@ -484,6 +518,10 @@ def _offline_commands(sub: Any) -> None:
         "--legs", type=int, choices=(1, 2), default=1, help="2: both legs (config/bilateral.toml unless --config)"
     )
     p.add_argument("--json", action="store_true", help="print metrics.json")
+    p.add_argument(
+        "--patient",
+        help="a pseudonymous patient ID: the session goes into ./LOG_DIR/sessions.sqlite (default 40 s: a stride)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")
     g.add_argument("--no-shared-host", action="store_true", help="never use them (real-time host)")
@@ -504,6 +542,15 @@ def _offline_commands(sub: Any) -> None:
     )
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_study)
+    p = sub.add_parser("sessions", help="the session index: every session's summary (steps, cadence, ROM, work)")
+    p.add_argument("--patient", help="one patient's sessions")
+    p.add_argument("--export", metavar="ID", help="write patient ID's sessions as CSV (--out or stdout)")
+    p.add_argument("--out", help="with --export: the CSV file")
+    _index_options(p)
+    p = sub.add_parser("progress", help="a patient's trend across sessions: PNG figures and progress.html")
+    p.add_argument("--patient", required=True)
+    p.add_argument("--out", required=True, help="folder for progress.html and its figures")
+    _index_options(p)
     p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
     p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
     p.add_argument(
@@ -517,6 +564,12 @@ def _offline_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_operator)
 
 
+def _index_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--index", help="the session index (default: the config's log_dir/sessions.sqlite)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_sessions)
+
+
 def _operator_commands(sub: Any) -> None:
     """status, get, set, start, stop, estop, reset, monitor, record, console: a running daemon's."""
     _operator_options(sub.add_parser("status", help="the daemon's mode, faults, loop timing, motors, parameters"))
@@ -528,6 +581,7 @@ def _operator_commands(sub: Any) -> None:
     p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
     p = _operator_options(sub.add_parser("start", help="start walking (blends from the current pose)"))
     p.add_argument("--mode", choices=("active", "passive"), help="walk mode (default: the mode parameter)")
+    p.add_argument("--patient", help="the patient's pseudonymous ID (P001): into the session's record")
     p = _operator_options(
         sub.add_parser(
             "stop", help="stop walking: blend to standing, hold while the patient pushes, then release into damping"

@@ -167,6 +167,7 @@ def run_demo(
     seed: int = 0,
     sim_sets: tuple[str, ...] = (),
     daemon_overlays: tuple[str, ...] = (),
+    patient: str | None = None,
 ) -> dict[str, Any]:
     """One session of the real processes (the emulator with `sim_sets` on top, the daemon
     with `daemon_overlays`), then its report in `out`."""
@@ -187,6 +188,8 @@ def run_demo(
         for leg in legs
     ]
     daemon_args = _daemon_command(daemon_cfgs, out, duration_s)
+    if patient is not None:  # the session indexed where `exoctl sessions`, run from here, looks
+        daemon_args += ["--patient", patient, "--log-dir", str(Path(cfg.telemetry.log_dir).resolve())]
     budget_s = duration_s + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 30.0
     daemon_rc, sim_rcs = _session(sims, daemon_args, out, root.parent, duration_s, budget_s, say)
     say(f"exoctld exited {daemon_rc}, exo-motorsim exited {', '.join(str(rc) for rc in sim_rcs)}")
@@ -435,6 +438,9 @@ def format_report(m: dict[str, Any]) -> str:
         f"  torque estimate RMSE vs ground truth: {pair(m['estimation_rmse_nm'] or [None, None])} N·m",
         f"  the patient's work ∫τ̂·q̇ dt: {pair(m.get('participation_j') or [None, None], '+.2f')} J "
         f"(true: {pair(m.get('participation_truth_j') or [None, None], '+.2f')} J)",
+        f"  steps (gait cycles): {m.get('steps', 0)}; cadence "
+        f"{'—' if m.get('cadence_per_min') is None else format(m['cadence_per_min'], '.2f')} /min; range of motion "
+        f"{pair([None if r is None else r * 57.29578 for r in m.get('rom_rad') or [None, None]], '.1f')}°",
         f"  loop: lateness p50 {m['lateness_us']['p50']:.0f} / p99 {m['lateness_us']['p99']:.0f} / max "
         f"{m['lateness_us']['max']:.0f} µs; work p50 {m['work_us']['p50']:.0f} / p99 {m['work_us']['p99']:.0f} µs; "
         f"overruns {m['overruns']}",

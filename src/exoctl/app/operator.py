@@ -157,10 +157,14 @@ def set_params(client: Client, items: list[str], as_json: bool) -> int:
     return EXIT_OK
 
 
-def command(client: Client, cmd: str, as_json: bool, mode: str | None = None, release: bool = False) -> int:
+def command(
+    client: Client, cmd: str, as_json: bool, mode: str | None = None, release: bool = False, patient: str | None = None
+) -> int:
     body: dict[str, Any] = {"by": who()}
     if mode:
         body["mode"] = mode
+    if patient:
+        body["patient"] = patient
     if release:
         body["release"] = True
     r = client.command(cmd, body)

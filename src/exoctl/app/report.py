@@ -24,6 +24,23 @@ def fault_events(session: Session) -> list[str]:
     return [e["message"] for e in session.events if "→ fault" in e["message"] or "→ estop" in e["message"]]
 
 
+def session_numbers(session: Session, truth: Truth | None, out: Path, period_us: float | None) -> dict[str, Any]:
+    """The therapist's numbers of the record's walks (core/strides.py) and each one's page
+    (summary.html; summary-2.html, ... for a record of several walks)."""
+    from exoctl.app.summary import write_summary
+    from exoctl.record.sessions import sessions_of
+
+    found = sessions_of(session, truth, period_us * 1e-6 if period_us else None)
+    pages = [
+        write_summary(s, out, "summary.html" if k == 0 else f"summary-{k + 1}.html").name for k, s in enumerate(found)
+    ]
+    numbers: dict[str, Any] = {"steps": sum(s["steps"] for s in found), "sessions": found, "summary_pages": pages}
+    if len(found) == 1:  # the usual record: one walk
+        numbers.update({k: found[0][k] for k in ("walk_time_s", "cadence_per_min", "rom_rad", "rom_gait_rad")})
+        numbers["participation_strides_j"] = [st["work_j"] for st in found[0]["strides"]]
+    return numbers
+
+
 def try_truth(path: Path | None) -> Truth | None:
     """The ground truth in `path` (an emulator's --truth file, or a recording with it), if any."""
     if path is None or not path.exists():
@@ -61,6 +78,7 @@ def session_report(
     )
     m.update(extra or {})
     out.mkdir(parents=True, exist_ok=True)
+    m.update(session_numbers(session, truth, out, period_us))
     figs = tracking_figures(
         {"exoctld": {"t_s": session.t_s, "q_d": session.q_d, "q_r": session.q_r, "q": session.q}},
         out,

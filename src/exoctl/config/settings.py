@@ -191,6 +191,9 @@ class TelemetryConfig:
     status_hz: float = spec(4.0, gt=0.0, hi=100.0)
     mcap: bool = spec(True)
     log_dir: str = spec("logs", doc="MCAP files (relative: to the working directory)")
+    sessions: bool = spec(
+        True, doc="index every session (log_dir/sessions.sqlite) and write its summary page (log_dir/sessions/)"
+    )
     chunk_kib: int = spec(256, lo=16, hi=65536, doc="MCAP chunk size")
     flush_s: float = spec(0.5, gt=0.0, hi=10.0, doc="close a chunk at least this often")
     rotate_mib: float = spec(512.0, gt=0.0, hi=1e6)

@@ -121,6 +121,7 @@ class GaitPattern:
         self.speed = SmoothSetpoint(speed, transition_s, t_s)
         self.amplitude = SmoothSetpoint(amplitude, transition_s, t_s)
         self._phase_origin = self.speed.integral(t_s)
+        self.last_phase_s = -phase_offset_s  # the phase of the latest evaluate()
 
     def restart(self, t_s: float) -> None:
         """Phase 0 at t_s (a new walk starts from the gait's beginning)."""
@@ -130,7 +131,7 @@ class GaitPattern:
         return self.speed.integral(t_s) - self._phase_origin - self.phase_offset_s
 
     def evaluate(self, t_s: float) -> JointTrajectory:
-        phase = self.phase_s(t_s)
+        self.last_phase_s = phase = self.phase_s(t_s)
         if t_s >= self.speed.settled_from_s and t_s >= self.amplitude.settled_from_s:
             # No transition under way (the usual case): constant speed and amplitude.
             sp = self.speed.target
@@ -239,6 +240,14 @@ class GaitGenerator:
         """True when holding a pose with no blend under way."""
         self._collapse(t_s)
         return isinstance(self._current, Hold)
+
+    def cycles(self) -> float:
+        """Gait cycles walked since the start, at the latest evaluate() (0.0 at the start,
+        2.25: a quarter into the third; this leg's offset below 0), NaN unless walking: the
+        stride counter's clock (strides.py)."""
+        if not self._walking:
+            return math.nan
+        return self.pattern.last_phase_s / self.pattern.hip.cycle_s
 
     def walk_now(self, t_s: float) -> None:
         """Be on the gait at t_s with no blend (the paper's simulations start so)."""

@@ -19,6 +19,8 @@ this same class, so the paper's figures and the daemon cannot drift apart.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,6 +47,7 @@ class StepResult:
     tau_ext_nm: Pair
     k_hat_nm: Pair
     s2: Pair
+    gait_cycles: float = math.nan  # GaitGenerator.cycles(): NaN unless walking on the gait
 
 
 class ControlPipeline:
@@ -196,7 +199,7 @@ class ControlPipeline:
             k_hat, s2 = ctl.params.k_nm, (ctl.s2[0], ctl.s2[1])
         else:
             k_hat, s2 = (0.0, 0.0), (0.0, 0.0)
-        return StepResult(tau, q_d, q_r, est, k_hat, s2)
+        return StepResult(tau, q_d, q_r, est, k_hat, s2, self.gait.cycles())
 
     def _observe(self, m: Measured, dt_s: float) -> None:
         t_meas, q, dq, tau_applied_nm = m

@@ -72,3 +72,29 @@ def clean_text(value: Any, limit: int = 100) -> str:
     if not isinstance(value, str):
         return ""
     return _CONTROL.sub("", value)[:limit].strip()
+
+
+PATIENT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{1,31}")
+
+
+def patient_id(value: Any) -> str:
+    """A pseudonymous patient ID (P001, ward3-017): 2–32 letters, digits, '-' or '_', with at
+    least one digit, so that a name ("anna", "Anna Smith") is refused and never stored."""
+    if not isinstance(value, str):
+        raise BadInput(f"patient: expected a pseudonymous ID such as P001, got {type(value).__name__}")
+    if not PATIENT_ID.fullmatch(value) or not any(ch.isdigit() for ch in value):
+        shown = clean_text(value, 40)
+        raise BadInput(
+            f"patient: {shown!r} is not a pseudonymous ID (2-32 letters, digits, - or _, with a digit; no names)"
+        )
+    return value
+
+
+def patient_arg(value: str) -> str:
+    """patient_id for argparse (`type=`): a bad ID is a usage error on one line."""
+    import argparse
+
+    try:
+        return patient_id(value)
+    except BadInput as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -30,6 +30,7 @@ from mcap.writer import CompressionType, Writer
 from exoctl.record.strict_json import dumps
 
 log = logging.getLogger("exoctl.mcap")
+METADATA = "\x00metadata"  # a queued record that is an MCAP metadata record, not a message
 
 
 @dataclass(frozen=True)
@@ -98,6 +99,9 @@ class McapFile:
         )
         self.messages += 1
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._writer.add_metadata(name, dict(data))
+
     def flush(self) -> None:
         """Close the chunk under way and push it to the file."""
         self._writer.flush()
@@ -150,6 +154,7 @@ class McapLogger:
         self.rotate_bytes = int(rotate_mib * 1024 * 1024)
         self.rotate_s = rotate_s
         self.metadata = dict(metadata or {})
+        self.metadata_records: dict[str, dict[str, str]] = {}  # add_metadata's, for the files that follow
         self.latched = dict(latched or {})
         self.attachments = dict(attachments or {})
         self._fixed_path = Path(path) if path else None
@@ -182,6 +187,8 @@ class McapLogger:
         self._file = McapFile(
             path, self.channels, self.chunk_kib, self.metadata, latched=self.latched, attachments=self.attachments
         )
+        for name, data in self.metadata_records.items():
+            self._file.add_metadata(name, data)
         self.files.append(path)
 
     @property
@@ -197,6 +204,10 @@ class McapLogger:
     def queued(self) -> int:
         """Messages handed over and not yet written."""
         return self._queued
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> bool:
+        """An MCAP metadata record (name -> strings) in this file and every later one (rotation)."""
+        return self.log(METADATA, (name, dict(data)), 0)
 
     def log(self, topic: str, obj: Any, log_time_ns: int | None = None) -> bool:
         """Queue one message (never blocks); False if it was dropped (queue full)."""
@@ -237,6 +248,10 @@ class McapLogger:
                 assert f is not None
                 bad = 0
                 for topic, t_ns, obj in batch:
+                    if topic == METADATA:
+                        self.metadata_records[obj[0]] = obj[1]
+                        f.add_metadata(*obj)
+                        continue
                     try:
                         payload = obj if isinstance(obj, bytes) else dumps(obj)
                     except (TypeError, ValueError) as exc:

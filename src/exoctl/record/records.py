@@ -16,7 +16,7 @@ from exoctl.core.modes import Mode as _Mode
 from exoctl.core.vocabulary import JOINTS
 from exoctl.record.strict_json import dumps
 
-SCHEMA_VERSION = 3  # 3: the row names its joints (2: hip, knee, one leg)
+SCHEMA_VERSION = 4  # 4: gait_cycles (3: the row names its joints; 2: hip, knee, one leg)
 MODES = tuple(m.value for m in _Mode)
 MODE_CODE = {m: i for i, m in enumerate(MODES)}
 STOP_PHASES = ("", "blend", "hold", "release")
@@ -66,6 +66,7 @@ FIELDS: tuple[Field, ...] = (
     Field("silence_ms", "d", JOINT, "since the first command the driver has left unanswered (0: it answered)"),
     Field("stale", "?", 1, "no fresh reply: models waited, last command held"),
     Field("t_ctrl_s", "d", 1, "control time (the gait's clock; stops on stale feedback)"),
+    Field("gait_cycles", "d", JOINT, "the joint's leg's gait cycles since its start (null: not walking)"),
     Field("acting", "?", JOINT, "the joint's torque acts as commanded (else no adaptation)"),
     Field("motor_mode", "B", JOINT, "1: the driver is taken to be in motor mode"),
     Field("temperature_c", "h", JOINT, "-1: not reported"),
@@ -319,6 +320,8 @@ TOPIC_STATUS = "/exo/status"
 TOPIC_PARAMS = "/exo/params"
 TOPIC_TF = "/tf"
 TOPIC_ROBOT = "/robot_description"
+TOPIC_SESSION = "/exo/session"  # a session begins (its patient, operator, parameters) and ends (its summary)
+TOPIC_STRIDE = "/exo/stride"  # every completed stride (strides.py)
 
 
 # -- exo-motorsim's ground truth (its --truth file, exo/<robot>/sim/truth) ------------------------

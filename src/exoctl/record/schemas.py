@@ -257,6 +257,7 @@ def status_schema(joints: Sequence[str], legs: Sequence[str] = ()) -> dict[str, 
             "interface": obj(_ints("pid", "generation", "restarts")),
             "uptime_s": scalar("number"),
             "final": scalar("boolean", "the last status of the daemon's run"),
+            "session": _session_status(),
         },
         ("v", "stamp_ns", "mode", "loop", "motors"),
         title="exoctl.Status",
@@ -278,6 +279,120 @@ def params_schema() -> dict[str, Any]:
         ("v", "stamp_ns", "params"),
         title="exoctl.Params",
         description="The live parameters after an accepted change, with who changed what.",
+    )
+
+
+# -- sessions: strides, begin and end (record/sessions.py, core/strides.py) --------------------------
+def _per_joint(doc: str, nullable: bool = False) -> dict[str, Any]:
+    return arr(scalar("number", nullable=nullable), description=f"per joint, in `joints` order: {doc}")
+
+
+STRIDE_PROPS: dict[str, Any] = {
+    "leg": scalar("string", "the leg's name (leg: a one-leg robot)"),
+    "index": scalar("integer", "1, 2, ... per leg in its session"),
+    "start_t_s": scalar("number", "loop time at the stride's start"),
+    "duration_s": scalar("number"),
+    "cadence_per_min": scalar("number", "60 / duration_s"),
+    "joints": arr(scalar("string")),
+    "rom_rad": _per_joint("range of motion, max q - min q"),
+    "rom_gait_rad": _per_joint("the gait's own range of motion over the stride"),
+    "work_j": _per_joint("the patient's work, sum of tau_hat*dq*dt over valid cycles (> 0: drove, < 0: resisted)"),
+    "work_truth_j": {**_per_joint("the same of the emulator's true torque"), "nullable": True},
+    "mean_abs_tau_stance_nm": _per_joint("mean |tau_hat| in stance (first 60 % of the cycle); null: none valid", True),
+    "mean_abs_tau_swing_nm": _per_joint("mean |tau_hat| in swing; null: none valid", True),
+    "guidance_rms_rad": _per_joint("RMS of q_r - q_d: how far the admittance moved the gait"),
+    "guidance_max_rad": _per_joint("max |q_r - q_d|"),
+    "valid_fraction": scalar("number", "of the stride's cycles with a valid estimate"),
+}
+STRIDE_SCHEMA: dict[str, Any] = obj(
+    {"session": scalar("string", "the session's id", nullable=True), "stamp": STAMP, **STRIDE_PROPS},
+    ("leg", "index", "duration_s", "joints", "work_j"),
+    title="exoctl.Stride",
+    description="One completed gait cycle of one leg: what the patient did in it.",
+)
+
+
+def session_schema() -> dict[str, Any]:
+    """exoctl.Session: a walk's begin (patient, operator, parameters) and end (its summary)."""
+    summary = obj(
+        {
+            "v": scalar("integer"),
+            "id": scalar("string"),
+            "patient": scalar("string", "pseudonymous ID; null: none given", nullable=True),
+            "operator": scalar("string", "who started it", nullable=True),
+            "robot": scalar("string"),
+            "started_ns": STAMP_NS,
+            "ended_ns": STAMP_NS,
+            "record": scalar("string", nullable=True),
+            "recovered": scalar("boolean", "summarised from the record after its daemon was killed"),
+            "complete": scalar("boolean"),
+            "joints": arr(scalar("string")),
+            "legs": arr(scalar("string")),
+            "walk_time_s": scalar("number", "time on the gait"),
+            "steps": scalar("integer", "completed gait cycles, every leg's"),
+            "cadence_per_min": scalar("number", "gait cycles a minute; null: none completed", nullable=True),
+            "rom_rad": _per_joint("mean range of motion per stride (the walk's, with no whole stride)", True),
+            "rom_gait_rad": _per_joint("the gait's", True),
+            "participation_j": _per_joint("the patient's work over the session, J"),
+            "participation_truth_j": {**_per_joint("the same of the true torque"), "nullable": True},
+            "valid_fraction": scalar("number"),
+            "strides": arr(obj(STRIDE_PROPS)),
+            "params": obj(params_props()),
+        },
+        nullable=True,
+    )
+    return obj(
+        {
+            "v": scalar("integer"),
+            "event": scalar("string", "begin | end", enum=["begin", "end"]),
+            "id": scalar("string"),
+            "patient": scalar("string", "pseudonymous ID; null: none given", nullable=True),
+            "operator": scalar("string", nullable=True),
+            "robot": scalar("string"),
+            "started_ns": STAMP_NS,
+            "stamp": STAMP,
+            "params": obj(params_props()),
+            "config": scalar("string"),
+            "summary": summary,
+        },
+        ("v", "event", "id"),
+        title="exoctl.Session",
+        description="A session begins (who walks, who runs it, with what) and ends (what the patient did).",
+    )
+
+
+def _session_status() -> dict[str, Any]:
+    current = obj(
+        {
+            "leg": scalar("string"),
+            "stride": scalar("integer", "the stride under way; null: off the gait", nullable=True),
+            "counts": scalar("boolean", "seen from its start: it will count"),
+            "work_j": _per_joint("the patient's work in it so far", True),
+        }
+    )
+    return obj(
+        {
+            "id": scalar("string", nullable=True),
+            "patient": scalar("string", nullable=True),
+            "walking": scalar("boolean"),
+            "steps": scalar("integer"),
+            "walk_time_s": scalar("number"),
+            "participation_j": _per_joint("the session's so far"),
+            "current": arr(current),
+            "strides": arr(obj({"leg": scalar("string"), "index": scalar("integer"), "work_j": _per_joint("J")})),
+            "last_session": obj(
+                {
+                    "id": scalar("string"),
+                    "patient": scalar("string", nullable=True),
+                    "walk_time_s": scalar("number"),
+                    "steps": scalar("integer"),
+                    "participation_j": _per_joint("J"),
+                },
+                nullable=True,
+            ),
+        },
+        nullable=True,
+        description="the session under way (biofeedback: the recent strides' participation); null: none kept",
     )
 
 
@@ -362,6 +477,8 @@ def for_sample(key: str, payload: Any) -> tuple[str, dict[str, Any]]:
         return "exoctl.Status", status_schema(joints, [str(name) for name in legs] if isinstance(legs, dict) else [])
     if key.endswith("/events"):
         return "foxglove.Log", LOG_SCHEMA
+    if key.endswith("/strides"):
+        return "exoctl.Stride", STRIDE_SCHEMA
     if key.endswith("/params/changed"):
         return "exoctl.Params", params_schema()
     if key.endswith("/sim/truth"):

@@ -9,6 +9,7 @@ daemon): what was written is scored.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ import numpy as np
 from exoctl.core.metrics import max_abs, rmse
 from exoctl.core.modes import TORQUE_MODES
 from exoctl.record.mcaplog import read_messages
-from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS, row_joints
+from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_SESSION, row_joints
 
 TRACKING_MODES = frozenset(m.value for m in TORQUE_MODES)  # the controller tracks a reference
 
@@ -45,6 +46,8 @@ class Session:
     stale: np.ndarray | None = None  # cycles without fresh feedback
     valid: np.ndarray | None = None  # the estimate meant something (torque on and acting, ...)
     joints: list[str] = field(default_factory=lambda: ["hip", "knee"])  # the columns of every joint array
+    gait_cycles: np.ndarray | None = None  # the legs' gait phase in cycles (NaN: not walking; None: v<4 rows)
+    session_records: list[dict[str, Any]] = field(default_factory=list)  # the record's /exo/session messages
 
     @property
     def walking(self) -> np.ndarray:
@@ -65,6 +68,7 @@ def load_session(paths: Iterable[str | Path]) -> Session:
     """The cycles (and events) of one or more consecutive MCAP files (rotation)."""
     rows: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
+    sessions: list[dict[str, Any]] = []
     for path in paths:
         for topic, log_ns, msg in read_messages(path):
             # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
@@ -72,6 +76,8 @@ def load_session(paths: Iterable[str | Path]) -> Session:
                 rows.append(msg)
             elif topic == TOPIC_EVENTS or topic.endswith("/events"):
                 events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
+            elif topic == TOPIC_SESSION:
+                sessions.append(msg)
     if not rows:
         raise ValueError("no cycle records in " + ", ".join(map(str, paths)))
 
@@ -96,7 +102,14 @@ def load_session(paths: Iterable[str | Path]) -> Session:
         stale=np.array([bool(r.get("stale", False)) for r in rows]),
         valid=np.array([bool(r.get("estimate_valid", True)) for r in rows]),
         joints=row_joints(rows[0]),
+        gait_cycles=_cycles(rows) if "gait_cycles" in rows[0] else None,
+        session_records=sessions,
     )
+
+
+def _cycles(rows: list[dict[str, Any]]) -> np.ndarray:
+    """gait_cycles, null (not walking) as NaN."""
+    return np.array([[math.nan if c is None else c for c in r["gait_cycles"]] for r in rows], dtype=float)
 
 
 @dataclass

@@ -32,7 +32,7 @@ WHAT = {
     "status": "read the status",
     "estop": "e-stop",
 }
-FEEDS = ("telemetry", "joint_states", "status", "events")  # what a remote client may subscribe to
+FEEDS = ("telemetry", "joint_states", "status", "events", "strides")  # what a remote client may subscribe to
 log = logging.getLogger("exoctld")
 
 

@@ -61,6 +61,7 @@ def keys(robot: str) -> dict[str, str]:
         "status": f"{base}/status",
         "robot_description": f"{base}/robot_description",
         "events": f"{base}/events",
+        "strides": f"{base}/strides",
         "params": f"{base}/params",
         "params_changed": f"{base}/params/changed",
         "cmd": f"{base}/cmd",

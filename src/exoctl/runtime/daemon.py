@@ -47,6 +47,7 @@ from exoctl.config.settings import ExoConfig, default_config_path, load_config  
 from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
+from exoctl.core.untrusted import patient_arg  # noqa: E402
 from exoctl.engine.robot import Robot  # noqa: E402
 from exoctl.record.records import PHASES  # noqa: E402
 from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, State, unpack  # noqa: E402
@@ -460,6 +461,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "overrides on top (e.g. --config config/exo.toml --config config/site.toml)",
     )
     ap.add_argument("--autostart", action="store_true", help="start walking once the motors answer")
+    ap.add_argument("--patient", type=patient_arg, help="with --autostart: the walk's patient (pseudonymous ID)")
     ap.add_argument("--duration", type=float, help="stop safely after this many seconds of loop time")
     ap.add_argument("--log-dir", help="MCAP folder (default: [telemetry] log_dir)")
     ap.add_argument("--mcap", help="record to exactly this MCAP file")

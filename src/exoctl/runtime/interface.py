@@ -35,6 +35,7 @@ from exoctl.config.params import LiveParams
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
+from exoctl.core.untrusted import patient_arg
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
     PHASES,
@@ -43,7 +44,9 @@ from exoctl.record.records import (
     TOPIC_JOINTS,
     TOPIC_PARAMS,
     TOPIC_ROBOT,
+    TOPIC_SESSION,
     TOPIC_STATUS,
+    TOPIC_STRIDE,
     TOPIC_TF,
     RowLayout,
     foxglove_time,
@@ -55,8 +58,10 @@ from exoctl.record.schemas import (
     JOINT_STATES_SCHEMA,
     LOG_SCHEMA,
     ROBOT_DESCRIPTION_SCHEMA,
+    STRIDE_SCHEMA,
     cycle_schema,
     params_schema,
+    session_schema,
     status_schema,
 )
 from exoctl.record.strict_json import dumps
@@ -66,6 +71,7 @@ from exoctl.runtime.gate import Pending, RequestGate
 from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, unpack
 from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.rowpump import RowPump
+from exoctl.runtime.sessions import SessionKeeper
 from exoctl.runtime.setter import ParamSetter
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
 
@@ -84,6 +90,8 @@ def channels(layout: RowLayout, legs: tuple[str, ...] = ()) -> dict[str, Channel
         TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", params_schema()),
         TOPIC_TF: ChannelSpec(TOPIC_TF, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
         TOPIC_ROBOT: ChannelSpec(TOPIC_ROBOT, "std_msgs/String", ROBOT_DESCRIPTION_SCHEMA),
+        TOPIC_SESSION: ChannelSpec(TOPIC_SESSION, "exoctl.Session", session_schema()),
+        TOPIC_STRIDE: ChannelSpec(TOPIC_STRIDE, "exoctl.Stride", STRIDE_SCHEMA),
     }
 
 
@@ -144,6 +152,21 @@ class Interface:
             self.mcap = self._closing.enter_context(self._open_mcap())
         phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
         legs = self._legs
+        folder = Path(args.log_dir or cfg.telemetry.log_dir)
+        self.sessions = SessionKeeper(
+            self.layout,
+            cfg.robot.name,
+            cfg.loop.period_us * 1e-6,
+            folder if cfg.telemetry.sessions and not args.no_mcap else None,
+            self.mcap,
+            self.zenoh.publish if self.zenoh is not None else None,
+            lambda: self.params.as_dict(),
+            str(cfg.path),
+            patient=args.patient,
+        )
+        self._closing.callback(self.sessions.close)  # before the record closes: its end goes in
+        if self.mcap is not None and self.mcap.path is not None:
+            self.sessions.recover(self.mcap.path.parent, self.mcap.path)
         self.pump = RowPump(
             cfg.telemetry,
             self.rows,
@@ -155,6 +178,7 @@ class Interface:
             self.layout,
             transforms=lambda q, stamp: frame_transforms(legs, q, stamp),
             tf_every=max(1, round(1e6 / (cfg.loop.period_us * TF_HZ))),
+            on_row=self.sessions.add_row,
         )
         self.setter = ParamSetter(cfg, self)
 
@@ -209,6 +233,7 @@ class Interface:
                     break
             self.gate.expire(now)
             if self._status_dirty or now >= self._next_status:
+                self.sessions.tick()
                 self._publish_status(now)
             if not busy:
                 time.sleep(POLL_S)
@@ -381,6 +406,7 @@ class Interface:
             "interface": {"pid": os.getpid(), "generation": self.generation, "restarts": c["interface_restarts"]},
             "uptime_s": (time.time_ns() - self.hello.get("started_ns", time.time_ns())) * 1e-9,
             "final": final,
+            "session": self.sessions.status(),
         }
 
     # -- requests ------------------------------------------------------------------------------------
@@ -389,6 +415,9 @@ class Interface:
 
     def forward(self, kind: str, payload: Any, by: str, on_answer: Callable[[dict[str, Any]], None]) -> str | None:
         return self.gate.forward(kind, payload, by, on_answer)
+
+    def on_started(self, answer: dict[str, Any], patient: str | None, who: str) -> None:
+        self.sessions.on_started(answer, patient, who)
 
     def submit_set(self, changes: Any, by: str, reply: Callable[[dict[str, Any]], None]) -> str | None:
         return self.setter.submit(changes, by, reply)
@@ -444,6 +473,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--mcap")
     ap.add_argument("--log-dir")
     ap.add_argument("--no-mcap", action="store_true")
+    ap.add_argument("--patient", type=patient_arg, help="the autostarted walk's patient (pseudonymous ID)")
     ap.add_argument("--no-zenoh", action="store_true")
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap.parse_args(argv)

@@ -95,6 +95,7 @@ class CycleRecorder:
                 fb1.temperature_c if fb1.temperature_c is not None else -1,
             ),
             (fb0.error & 0xFF, fb1.error & 0xFF),
+            (r.gait_cycles, r.gait_cycles),
         )
 
     @staticmethod
@@ -107,7 +108,7 @@ class CycleRecorder:
             a[11] and b[11],
             a[12] + b[12], a[13] + b[13], a[14] + b[14], a[15] + b[15],
             a[16] or b[16],
-            a[17] + b[17], a[18] + b[18], a[19] + b[19], a[20] + b[20],
+            a[17] + b[17], a[18] + b[18], a[19] + b[19], a[20] + b[20], a[21] + b[21],
         )  # fmt: skip
 
     def _pack(self, off: int, t_s: float, v: tuple[Any, ...], phases_us: tuple[float, ...]) -> None:
@@ -140,6 +141,7 @@ class CycleRecorder:
             silence_ms=v[15],
             stale=v[16],
             t_ctrl_s=self.robot.cores[0].out.t_ctrl_s,
+            gait_cycles=v[21],
             acting=v[17],
             motor_mode=v[18],
             temperature_c=v[19],

@@ -43,12 +43,14 @@ class RowPump:
         layout: RowLayout = ONE_LEG,
         transforms: Callable[[list[float], int], dict[str, Any]] | None = None,
         tf_every: int = 10,
+        on_row: Callable[[tuple[Any, ...]], None] | None = None,
     ) -> None:
         """header: the region's header (its heartbeat); phase_hists: the cycle phases'
         histograms, in the row's order (filled here, from the rows); layout: the robot's row;
         transforms(q_rad, stamp_ns): the links' frames (foxglove.FrameTransforms) recorded on
         /tf every tf_every-th cycle."""
         self.transforms = transforms
+        self.on_row = on_row  # every row, unpacked (the session meter)
         self.tf_every = max(1, tf_every)
         # joint states on Zenoh at about the /tf rate, on telemetry samples (a view needs no more)
         self.joints_every = telemetry.decimation * max(1, round(self.tf_every / telemetry.decimation))
@@ -86,7 +88,7 @@ class RowPump:
         unpack, cycle_json, joint_states_json = lay.struct.unpack, lay.cycle_json, lay.joint_states_json
         seq_i, stamp_i, valid_i, tau_i = (lay.index[k] for k in ("seq", "stamp_ns", "estimate_valid", "tau_ext_hat_nm"))
         q_i = lay.index["q_rad"]
-        transforms, tf_every, joints_every = self.transforms, self.tf_every, self.joints_every
+        transforms, tf_every, joints_every, on_row = self.transforms, self.tf_every, self.joints_every, self.on_row
         n_joints = len(lay.joints)
         phase_hists = tuple(enumerate(self.phase_hists, lay.index["phase_us"]))
         shed = done = 0
@@ -124,6 +126,8 @@ class RowPump:
                         shed += 1
                 if v[valid_i]:
                     estimate = list(v[tau_i : tau_i + n_joints])
+                if on_row is not None:
+                    on_row(v)
             done += len(rows)
             now_ns = time.monotonic_ns()
             header[beat] = now_ns  # alive while it catches up

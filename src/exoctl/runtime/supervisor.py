@@ -106,6 +106,7 @@ class InterfaceSupervisor:
             cmd += ["--config", p]
         cmd += ["--mcap", a.mcap] if a.mcap else []
         cmd += ["--log-dir", a.log_dir] if a.log_dir else []
+        cmd += ["--patient", a.patient] if getattr(a, "patient", None) and self.generation == 1 else []
         cmd += [] if t.mcap else ["--no-mcap"]
         cmd += [] if t.zenoh else ["--no-zenoh"]
         cmd += ["-v"] if a.verbose else []

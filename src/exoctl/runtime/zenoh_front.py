@@ -16,7 +16,7 @@ import zenoh
 
 from exoctl.config.params import KEYS, MAX_SET_BYTES
 from exoctl.config.settings import ExoConfig
-from exoctl.core.untrusted import BadInput, clean_text, parse_object
+from exoctl.core.untrusted import BadInput, clean_text, parse_object, patient_id
 from exoctl.record.strict_json import dumps
 from exoctl.remote.access import daemon_settings, identity_of, refusal
 from exoctl.remote.identity import NONCE_BYTES, DaemonKey
@@ -25,10 +25,14 @@ from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, m
 log = logging.getLogger("exoctl.zenoh")
 
 Reply = Callable[[dict[str, Any]], None]
-BODY_KEYS = {"start": {"by", "mode"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
+BODY_KEYS = {"start": {"by", "mode", "patient"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
 
 
-PUBLISHED_AS = {"event": "events", "params": "params_changed"}  # the interface's kinds -> their keys
+PUBLISHED_AS = {
+    "event": "events",
+    "params": "params_changed",
+    "stride": "strides",
+}  # the interface's kinds -> their keys
 
 
 class Host(Protocol):
@@ -48,6 +52,8 @@ class Host(Protocol):
     def submit_set(self, changes: dict[str, Any], who: str, reply: Reply) -> str | None: ...
 
     def forward(self, cmd: str, arg: Any, who: str, reply: Reply) -> str | None: ...
+
+    def on_started(self, answer: dict[str, Any], patient: str | None, who: str) -> None: ...
 
 
 class DaemonZenoh:
@@ -80,7 +86,7 @@ class DaemonZenoh:
             name: self.session.declare_publisher(
                 self.k[name], encoding=js, congestion_control=zenoh.CongestionControl.DROP
             )
-            for name in ("telemetry", "joint_states", "status", "events", "params_changed")
+            for name in ("telemetry", "joint_states", "status", "events", "params_changed", "strides")
         }
         self.published = self.publish_errors = self.queries = self.busy = 0
         on_params, on_status = self._guarded(self._on_params), self._guarded(self._on_status)
@@ -297,6 +303,18 @@ class DaemonZenoh:
             arg = body.get("mode")
             if arg is not None and arg not in ("active", "passive"):
                 return self._reply(query, {"ok": False, "error": f"mode: must be active or passive, got {arg!r}"})
+            try:
+                patient = None if body.get("patient") is None else patient_id(body["patient"])
+            except BadInput as exc:
+                return self._reply(query, {"ok": False, "error": str(exc)})
+            who = self._who(body.get("by"), query)
+
+            def started(answer: dict[str, Any]) -> None:  # the walk is this patient's once the loop says so
+                self.iface.on_started(answer, patient, who)
+                self._reply(query, answer)
+
+            busy = self.iface.forward(cmd, arg, who, started)
+            return self._busy(query, busy) if busy else None
         elif cmd == "stop" and body.get("release"):
             arg = {"release": True}
         busy = self.iface.forward(cmd, arg, self._who(body.get("by"), query), lambda r: self._reply(query, r))
