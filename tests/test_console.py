@@ -50,6 +50,11 @@ def wait_for(page, selector: str, timeout_ms: int) -> None:
         raise AssertionError(f"{selector} not shown in {timeout_ms} ms; the page showed {shown}") from e
 
 
+def rig_time_s(status: dict) -> float:
+    """The emulator's clock, about: the daemon's uptime (both start within a second)."""
+    return float(status.get("uptime_s", 0.0))
+
+
 def series(page, name: str) -> list:
     return page.evaluate(f"() => data.{name}.map((s) => s.slice())")
 
@@ -140,3 +145,51 @@ def test_the_console_walks_stops_refuses_and_survives_the_daemon(rig, page, tmp_
     wait_for(page, '#mode[data-mode="idle"]', 10000)
     console.p.send_signal(signal.SIGTERM)
     assert console.p.wait(10) == 0
+
+
+@pytest.mark.slow
+def test_the_console_starts_a_patients_session_and_shows_participation_per_stride(rig, page, tmp_path) -> None:
+    """A patient ID typed on the console goes into the session (a name is refused there, one line,
+    nothing starts); while walking the page shows each stride's work as the daemon measured it."""
+    rig.require_steady_loop()
+    fast = rig.overlay("fast-gait.toml", "[gait]\nspeed = 2.0\n")  # a stride in 14.5 s, not 28.9 s
+    console = ConsoleProc(rig)
+    page.goto(console.url)
+    # the patient pushes through the first stride, and has stopped by the time the test stops the walk
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 0.0, "end_s": 18.0}')
+    daemon = rig.start_daemon(overlays=(fast,))
+    wait_for(page, '#mode[data-mode="idle"]', 15000)
+    page.fill("#patient", "Anna Smith")
+    page.click("#start-active")
+    page.wait_for_function("() => document.getElementById('reply').textContent.includes('refused')", timeout=5000)
+    assert "pseudonymous" in page.inner_text("#reply")
+    time.sleep(1.0)
+    assert page.get_attribute("#mode", "data-mode") == "idle"
+    page.fill("#patient", "P042")
+    page.click("#start-active")
+    wait_for(page, '#mode[data-mode="active"]', 15000)
+    page.wait_for_function("() => document.getElementById('stride-now').textContent.includes('P042')", timeout=5000)
+    wait_for(page, "#stride-bars .stride", 30000)  # the first whole stride, shown as it ends
+    time.sleep(1.0)
+    shown = page.evaluate(
+        "() => [...document.querySelectorAll('#stride-bars .stride .bar')].map((b) => Number(b.dataset.work))"
+    )
+    with rig.client() as c:
+        st = c.status()
+    (first,) = [s for s in st["session"]["strides"] if s["index"] == 1]
+    assert shown[:2] == pytest.approx(first["work_j"], abs=1e-9) and any(abs(w) > 0.05 for w in shown)
+    assert st["session"]["patient"] == "P042" and page.inner_text("#steps").strip() == str(st["session"]["steps"])
+    shot = tmp_path / "console-strides.png"
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.stat().st_size > 20_000
+    if os.environ.get("EXOCTL_SCREENSHOT_DIR"):
+        shutil.copy(shot, Path(os.environ["EXOCTL_SCREENSHOT_DIR"]) / "console-strides.png")
+    while rig_time_s(st) < 19.0:  # the patient has let go
+        time.sleep(0.2)
+        with rig.client() as c:
+            st = c.status()
+    page.click("#stop")
+    wait_for(page, '#mode[data-mode="idle"]', 30000)
+    page.wait_for_function("() => document.getElementById('stride-now').textContent.includes('last session')")
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait_exit(30) == 0

@@ -41,14 +41,21 @@ def sessions(index: Path, patient: str | None, as_json: bool) -> int:
     if not rows:
         print(f"no sessions{' of ' + patient if patient else ''} in {index}")
         return EXIT_OK
-    print(
-        f"{'started':16}  {'patient':10} {'robot':8} {'walk':>6} {'steps':>5} {'cadence':>7}  {'ROM °':>11}  {'work J':>13}  id"
+    head: tuple[tuple[str, int, str], ...] = (
+        ("started", 16, "<"),
+        ("patient", 10, "<"),
+        ("robot", 8, "<"),
+        ("walk", 6, ">"),
+        ("steps", 5, ">"),
     )
+    head += ("cadence", 7, ">"), ("ROM °", 11, ">"), ("work J", 13, ">")
+    print("  ".join(f"{h:{a}{w}}" for h, w, a in head) + "  id")
     for r in rows:
         print(
-            f"{when(r.get('started_ns')):16}  {(r.get('patient') or '—'):10} {str(r.get('robot')):8} "
-            f"{fmt(r.get('walk_time_s'), '.0f', ' s'):>6} {r.get('steps', 0):>5} {fmt(r.get('cadence_per_min'), '.2f'):>7}  "
-            f"{_pair(r.get('rom_rad'), DEG):>11}  {_pair(r.get('participation_j'), 1.0, '+.2f'):>13}  {r.get('id')}"
+            f"{when(r.get('started_ns')):16}  {(r.get('patient') or '—'):10}  {str(r.get('robot')):8}  "
+            f"{fmt(r.get('walk_time_s'), '.0f', ' s'):>6}  {r.get('steps', 0):>5}  "
+            f"{fmt(r.get('cadence_per_min'), '.2f'):>7}  {_pair(r.get('rom_rad'), DEG):>11}  "
+            f"{_pair(r.get('participation_j'), 1.0, '+.2f'):>13}  {r.get('id')}"
             + ("  (recovered)" if r.get("recovered") else "")
         )
     return EXIT_OK

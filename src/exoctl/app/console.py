@@ -40,7 +40,7 @@ from aiohttp import WSMsgType, web
 
 from exoctl.app.operator import who
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.untrusted import BadInput, parse_object
+from exoctl.core.untrusted import BadInput, parse_object, patient_id
 from exoctl.remote.zenoh_link import Client
 
 log = logging.getLogger("exoctl.console")
@@ -332,6 +332,11 @@ class Console:
         if kind == "cmd" and cmd in ("start", "reset"):
             if cmd == "start" and req.get("mode") in WALKING:
                 body["mode"] = req["mode"]
+            if cmd == "start" and req.get("patient") is not None:
+                try:
+                    body["patient"] = patient_id(req["patient"])
+                except BadInput as exc:
+                    return str(exc)
             return self.pool, lambda: self.client.command(str(cmd), body)
         if kind == "set" and isinstance(req.get("changes"), dict) and req["changes"]:
             changes = req["changes"]

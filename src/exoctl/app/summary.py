@@ -91,6 +91,10 @@ def per_stride_figures(summary: dict[str, Any], out: Path) -> list[Path]:
     return figs
 
 
+STRIDE_HEAD: tuple[str, ...] = ("leg", "stride", "joint", "duration", "ROM", "work", "true work")
+STRIDE_HEAD += ("mean |τ̂| stance", "mean |τ̂| swing", "guidance RMS")
+
+
 def _row(cells: Sequence[str], tag: str = "td") -> str:
     return "<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>"
 
@@ -165,7 +169,7 @@ summed over the cycles with a valid estimate: positive, the patient drove the mo
 resisted it; near zero, they rode along. Range of motion is the mean per stride.</p>
 {imgs}
 <h2>Per stride</h2>
-<table>{_row(["leg", "stride", "joint", "duration", "ROM", "work", "true work", "mean |τ̂| stance", "mean |τ̂| swing", "guidance RMS"], "th")}
+<table>{_row(STRIDE_HEAD, "th")}
 {"".join(stride_rows) or _row(["no whole stride in this session"])}</table>
 <p class="small">Stance: the first 60 % of each gait cycle. Guidance: how far the admittance moved the gait
 (RMS of q_r − q_d). docs/therapist.md says how each number is computed.</p>

@@ -129,6 +129,20 @@ class Spring:
         return out[0], out[1]
 
 
+@dataclass(frozen=True)
+class Resist:
+    """The patient holds back: a viscous brake on each joint, τ = −B q̇, from `start_s` (its work
+    on the leg is −B q̇² ≤ 0: the participation a resisting patient must show)."""
+
+    damping_nms_per_rad: Pair = (2.0, 1.0)
+    start_s: float = 5.0
+
+    def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
+        if t_s < self.start_s:
+            return 0.0, 0.0
+        return -self.damping_nms_per_rad[0] * dq[0], -self.damping_nms_per_rad[1] * dq[1]
+
+
 class Tabulated:
     """Torque from a table (time s, hip N·m, knee N·m), linearly interpolated, held at the ends."""
 
@@ -169,7 +183,7 @@ def load_csv(path: str) -> Tabulated:
     return Tabulated(t, hip, knee)
 
 
-SCENARIOS = ("none", "paper-eq32", "paper-eq33", "step", "spring", "csv:PATH")
+SCENARIOS = ("none", "paper-eq32", "paper-eq33", "step", "spring", "resist", "csv:PATH")
 
 
 def make_patient(name: str, seed: int = 0, options: dict | None = None) -> PatientTorque:
@@ -191,6 +205,10 @@ def make_patient(name: str, seed: int = 0, options: dict | None = None) -> Patie
             if key in opts:
                 opts[key] = tuple(opts[key])
         return Spring(**opts)
+    if name == "resist":
+        if "damping_nms_per_rad" in opts:
+            opts["damping_nms_per_rad"] = tuple(opts["damping_nms_per_rad"])
+        return Resist(**opts)
     if name.startswith("csv:"):
         return load_csv(name[4:])
     raise ValueError(f"unknown patient scenario {name!r} (one of: {', '.join(SCENARIOS)})")

@@ -20,7 +20,6 @@ this same class, so the paper's figures and the daemon cannot drift apart.
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 

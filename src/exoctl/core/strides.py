@@ -255,7 +255,7 @@ class SessionMeter:
 
     def current(self) -> list[dict[str, Any]]:
         """Per leg, the stride under way: how far into it (0–1) and the patient's work so far, J."""
-        out = []
+        out: list[dict[str, Any]] = []
         for (leg, _), s in zip(self.legs, self._under_way):
             if s is None:
                 out.append({"leg": leg, "stride": None, "work_j": None})

@@ -35,6 +35,10 @@ _COLUMNS = (
     "recovered",
 )
 
+_INSERT = (
+    f"INSERT OR IGNORE INTO sessions ({', '.join(_COLUMNS)}, summary) VALUES ({', '.join('?' * (len(_COLUMNS) + 1))})"
+)
+
 
 class SessionIndexError(ExoError):
     """The index cannot be read or written (one line)."""
@@ -103,10 +107,7 @@ class SqliteIndex:
         values = [summary.get(c) for c in _COLUMNS]
         values[_COLUMNS.index("recovered")] = int(bool(summary.get("recovered")))
         try:
-            cur = self._db.execute(
-                f"INSERT OR IGNORE INTO sessions ({', '.join(_COLUMNS)}, summary) VALUES ({', '.join('?' * (len(_COLUMNS) + 1))})",
-                (*values, json.dumps(summary, allow_nan=False)),
-            )
+            cur = self._db.execute(_INSERT, (*values, json.dumps(summary, allow_nan=False)))
         except (sqlite3.Error, ValueError) as exc:
             raise SessionIndexError(f"{self.path}: {exc}") from None
         return cur.rowcount == 1

@@ -28,10 +28,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from exoctl.core.modes import TORQUE_MODES
 from exoctl.core.strides import SessionMeter
 from exoctl.record.index import INDEX_FILE, SessionIndexError, SqliteIndex
 from exoctl.record.mcaplog import McapLogger, read_messages
-from exoctl.record.records import TOPIC_SESSION, TOPIC_STRIDE, RowLayout, foxglove_time
+from exoctl.record.records import MODES, TOPIC_SESSION, TOPIC_STRIDE, RowLayout, foxglove_time
 from exoctl.record.sessions import begin_record, end_record, new_session_id, sessions_of, summary_of
 from exoctl.record.strict_json import dumps
 
@@ -39,7 +40,15 @@ log = logging.getLogger("exoctld")
 
 NAME_WITHIN_S = 2.0  # a confirmed start names the walk that began this long before its answer came
 LAST_STRIDES = 12  # the status's biofeedback: this many recent strides
-DRIVING = frozenset({"passive", "active", "stopping", "holding"})
+DRIVING = frozenset(m.value for m in TORQUE_MODES)  # a session goes on while the controller drives
+ROW_FIELDS: tuple[str, ...] = (
+    "t_s",
+    "stamp_ns",
+    "mode",
+    "estimate_valid",
+    "gait_cycles",
+)  # what the meter reads of a row
+ROW_FIELDS += ("q_rad", "q_d_rad", "q_r_rad", "dq_radps", "tau_ext_hat_nm")
 
 
 class SessionKeeper:
@@ -78,23 +87,7 @@ class SessionKeeper:
         lay = layout
         n = len(lay.joints)
         self._n = n
-        self._ix = tuple(
-            lay.index[k]
-            for k in (
-                "t_s",
-                "stamp_ns",
-                "mode",
-                "estimate_valid",
-                "gait_cycles",
-                "q_rad",
-                "q_d_rad",
-                "q_r_rad",
-                "dq_radps",
-                "tau_ext_hat_nm",
-            )
-        )
-        from exoctl.record.records import MODES
-
+        self._ix = tuple(lay.index[k] for k in ROW_FIELDS)
         self._driving_codes = frozenset(i for i, m in enumerate(MODES) if m in DRIVING)
         self._work: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
         self._children: list[subprocess.Popen[bytes]] = []
@@ -291,7 +284,7 @@ class SessionKeeper:
                 ]
             except Exception:
                 continue
-            open_ids = {i for e, i in ids if e == "begin"} - {i for e, i in ids if e == "end"}
+            open_ids = {str(i) for e, i in ids if e == "begin"} - {str(i) for e, i in ids if e == "end"}
             if not open_ids or all(index.has(i) for i in open_ids):
                 continue
             try:

@@ -28,11 +28,8 @@ Reply = Callable[[dict[str, Any]], None]
 BODY_KEYS = {"start": {"by", "mode", "patient"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
 
 
-PUBLISHED_AS = {
-    "event": "events",
-    "params": "params_changed",
-    "stride": "strides",
-}  # the interface's kinds -> their keys
+# the interface's kinds -> their keys
+PUBLISHED_AS = {"event": "events", "params": "params_changed", "stride": "strides"}
 
 
 class Host(Protocol):

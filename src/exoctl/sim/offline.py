@@ -82,6 +82,7 @@ class SimRecord:
     tau_ext_nm: np.ndarray
     estimates_nm: dict[str, np.ndarray] = field(default_factory=dict)
     k_hat_nm: np.ndarray | None = None
+    gait_cycles: np.ndarray | None = None  # (N,): the gait's phase in cycles (NaN: not walking)
     wall_s: float = 0.0
 
 
@@ -167,6 +168,7 @@ def simulate(
     rows: list[tuple[float, ...]] = []
     est_rows: list[tuple[float, ...]] = []
     k_rows: list[tuple[float, float]] = []
+    cycle_rows: list[float] = []
     tau = (0.0, 0.0)  # the torque acting on the leg now
     tau_acted = (0.0, 0.0)  # what the observer is told acted over the last interval
     measured = x  # what this cycle measures
@@ -221,6 +223,7 @@ def simulate(
             cmd = quant[1](cmd)
         rows.append((t, q_d[0], q_d[1], ref[0], ref[1], x[0], x[1], x[2], x[3], cmd[0], cmd[1], truth[0], truth[1]))
         est_rows.append(sum((o.tau_ext_nm for o in obs_list), ()) if len(obs_list) > 1 else est)
+        cycle_rows.append(out.gait_cycles)
         if record_k:
             k_rows.append(out.k_hat_nm)
         if bus:
@@ -260,6 +263,7 @@ def simulate(
             record.estimates_nm[name] = e[:, 2 * i : 2 * i + 2]
     if k_rows:
         record.k_hat_nm = np.asarray(k_rows)
+    record.gait_cycles = np.asarray(cycle_rows, dtype=float)
     record.wall_s = time.perf_counter() - t_wall
     return record
 

@@ -186,6 +186,54 @@ function showStatus(st) {
     $("motor-" + joint).textContent = `${temp}, ${err}${mm}`;
   }
   if (st.params) showParams(st.params);
+  showSession(st.session);
+}
+
+// -- biofeedback: the patient's work per stride, from the daemon's status ----------------------
+const BAR_PX = 45;  // a bar's height at the largest |work| shown, above or below the zero line
+
+function showSession(se) {
+  const now = $("stride-now");
+  const bars = $("stride-bars");
+  if (!se || !(se.walking || (se.strides || []).length)) {
+    now.textContent = se && se.last_session
+      ? `last session (${se.last_session.patient || "no patient"}): ${se.last_session.steps} steps, work ` +
+        (se.last_session.participation_j || []).map((w) => fmt(w, 2)).join(" / ") + " J"
+      : "no session under way";
+    bars.textContent = "";
+    $("steps").textContent = "—";
+    return;
+  }
+  $("steps").textContent = String(se.steps);
+  const cur = (se.current || []).filter((c) => c.stride != null);
+  now.textContent = (se.patient ? `patient ${se.patient} · ` : "") + (cur.length
+    ? cur.map((c) => `stride ${c.stride}${c.counts ? "" : " (not whole)"} so far: ` +
+        (c.work_j || []).map((w) => fmt(w, 2)).join(" / ") + " J").join(" · ")
+    : "off the gait");
+  const strides = (se.strides || []).slice(-12);
+  const scale = Math.max(0.5, ...strides.flatMap((s) => (s.work_j || []).map((w) => Math.abs(w) || 0)));
+  bars.textContent = "";
+  for (const s of strides) {
+    const group = document.createElement("div");
+    group.className = "stride";
+    group.dataset.stride = `${s.leg}-${s.index}`;
+    for (const [k, w] of (s.work_j || []).entries()) {
+      const bar = document.createElement("div");
+      const h = Math.max(1, Math.round(BAR_PX * Math.min(1, Math.abs(w) / scale)));
+      bar.className = "bar " + (w >= 0 ? "drove" : "resisted");
+      bar.style.height = h + "px";
+      bar.style.marginTop = (w >= 0 ? BAR_PX - h : BAR_PX) + "px";
+      bar.style.background = PALETTE[k % PALETTE.length];
+      bar.title = `${s.leg} stride ${s.index}: ${fmt(w, 2)} J`;
+      bar.dataset.work = String(w);
+      group.append(bar);
+    }
+    const label = document.createElement("span");
+    label.textContent = `${strides.length > 1 && joints.length > 2 ? s.leg + " " : ""}#${s.index}: ` +
+      (s.work_j || []).map((w) => (w >= 0 ? "+" : "") + fmt(w, 2)).join(" / ");
+    group.append(label);
+    bars.append(group);
+  }
 }
 
 function showParams(p) {
@@ -246,8 +294,14 @@ $("estop").addEventListener("click", (ev) => { if (ev.detail === 0) estop(); });
 document.addEventListener("keydown", (ev) => {
   if (ev.key === "Escape") { ev.preventDefault(); estop(); }
 });
-$("start-active").onclick = () => send({ type: "cmd", cmd: "start", mode: "active" }).then((r) => say(r, "Start"));
-$("start-passive").onclick = () => send({ type: "cmd", cmd: "start", mode: "passive" }).then((r) => say(r, "Start"));
+function start(mode) {
+  const req = { type: "cmd", cmd: "start", mode };
+  const patient = $("patient").value.trim();
+  if (patient) req.patient = patient;  // checked by the console server and by the daemon
+  send(req).then((r) => say(r, "Start"));
+}
+$("start-active").onclick = () => start("active");
+$("start-passive").onclick = () => start("passive");
 $("stop").onclick = () => send({ type: "cmd", cmd: "stop" }).then((r) => say(r, "Stop"));
 $("reset").onclick = () => {
   if (window.confirm("Reset: clear the fault or e-stop and go back to idle?")) {
