@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from support.schemas import undeclared, validator
+from support.schemas import check_record, validator
 
 from exoctl.config.files import shipped_dir
 from exoctl.config.settings import load_config
@@ -23,13 +23,14 @@ from exoctl.record.records import ONE_LEG, row_layout
 from exoctl.record.schemas import (
     FRAME_TRANSFORMS_SCHEMA,
     JOINT_STATES_SCHEMA,
-    JSON_SAFE_INT,
     LOG_SCHEMA,
     ROBOT_DESCRIPTION_SCHEMA,
+    STRIDE_SCHEMA,
     TRUTH_SCHEMA,
     cycle_schema,
     loadable_problems,
     params_schema,
+    session_schema,
     status_schema,
 )
 from exoctl.record.strict_json import dumps, loads
@@ -47,6 +48,8 @@ ALL_SCHEMAS = {
     "foxglove.FrameTransforms": FRAME_TRANSFORMS_SCHEMA,
     "std_msgs/String": ROBOT_DESCRIPTION_SCHEMA,
     "exoctl.SimTruth": TRUTH_SCHEMA,
+    "exoctl.Stride": STRIDE_SCHEMA,
+    "exoctl.Session": session_schema(),
 }
 
 
@@ -169,44 +172,6 @@ def test_exoctl_urdf_prints_it_and_a_bad_render_request_is_one_line(tmp_path: Pa
 
 
 # -- a record, checked message by message -----------------------------------------------------------------
-def check_record(path: Path) -> dict[str, int]:
-    """Every message strict JSON, valid against its channel's schema, every key declared,
-    every integer one JavaScript holds (stamp_ns with an exact `stamp` beside it);
-    every schema loadable. Returns the messages per topic."""
-    from mcap.reader import make_reader
-
-    counts: dict[str, int] = {}
-    checks: dict[str, tuple[Any, dict[str, Any]]] = {}
-    with open(path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages():
-            if channel.topic not in checks:
-                sch = loads(schema.data)
-                assert loadable_problems(sch) == [], (channel.topic, loadable_problems(sch))
-                checks[channel.topic] = (validator(sch), sch)
-            check, sch = checks[channel.topic]
-            body = loads(message.data)
-            errors = [e.message for e in check.iter_errors(body)]
-            assert not errors, (channel.topic, errors[:3])
-            assert undeclared(body, sch) == [], (channel.topic, undeclared(body, sch))
-            for where, value in big_ints(body):
-                assert where.endswith("stamp_ns") and "stamp" in body, (channel.topic, where, value)
-                assert body["stamp"]["sec"] * 10**9 + body["stamp"]["nsec"] == value
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-    return counts
-
-
-def big_ints(x: Any, path: str = "") -> list[tuple[str, int]]:
-    if isinstance(x, bool):
-        return []
-    if isinstance(x, int):
-        return [(path, x)] if abs(x) > JSON_SAFE_INT else []
-    if isinstance(x, dict):
-        return [b for k, v in x.items() for b in big_ints(v, f"{path}.{k}")]
-    if isinstance(x, list):
-        return [b for v in x for b in big_ints(v, f"{path}[]")]
-    return []
-
-
 # -- live, over Foxglove's WebSocket protocol -------------------------------------------------------------
 def ws_url(proc: subprocess.Popen, timeout_s: float) -> str:
     deadline = time.monotonic() + timeout_s

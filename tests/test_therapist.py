@@ -19,6 +19,7 @@ import time
 import pytest
 from conftest import CONFIG, exe
 from support.rig import wait_mode
+from support.schemas import check_record
 
 from exoctl.record.mcaplog import is_complete, read_messages
 from exoctl.record.records import TOPIC_SESSION, TOPIC_STRIDE
@@ -122,6 +123,8 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
     events = [(m["event"], m["id"]) for _, _, m in read_messages(rig.mcap, {TOPIC_SESSION})]
     assert events == [(e, r["id"]) for r in rows for e in ("begin", "end")]
     assert len(list(read_messages(rig.mcap, {TOPIC_STRIDE}))) == len(live)
+    counts = check_record(rig.mcap)  # every message valid against its channel's schema, as Foxglove loads it
+    assert counts[TOPIC_SESSION] == 4 and counts[TOPIC_STRIDE] == len(live)
 
 
 def test_a_killed_daemons_session_is_indexed_when_its_record_is_recovered(rig) -> None:

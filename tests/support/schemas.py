@@ -5,7 +5,11 @@ message carries that its schema does not declare. The jsonschema package is a te
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
+
+from exoctl.record.schemas import JSON_SAFE_INT, loadable_problems
+from exoctl.record.strict_json import loads
 
 
 def validator(schema: dict[str, Any]) -> Any:
@@ -45,3 +49,41 @@ def undeclared(message: Any, schema: dict[str, Any], path: str = "") -> list[str
         for v in message[:1]:
             out += undeclared(v, schema.get("items", {}), f"{path}[]")
     return out
+
+
+def check_record(path: Path) -> dict[str, int]:
+    """Every message strict JSON, valid against its channel's schema, every key declared,
+    every integer one JavaScript holds (stamp_ns with an exact `stamp` beside it);
+    every schema loadable. Returns the messages per topic."""
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    checks: dict[str, tuple[Any, dict[str, Any]]] = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in checks:
+                sch = loads(schema.data)
+                assert loadable_problems(sch) == [], (channel.topic, loadable_problems(sch))
+                checks[channel.topic] = (validator(sch), sch)
+            check, sch = checks[channel.topic]
+            body = loads(message.data)
+            errors = [e.message for e in check.iter_errors(body)]
+            assert not errors, (channel.topic, errors[:3])
+            assert undeclared(body, sch) == [], (channel.topic, undeclared(body, sch))
+            for where, value in big_ints(body):
+                assert where.endswith("stamp_ns") and "stamp" in body, (channel.topic, where, value)
+                assert body["stamp"]["sec"] * 10**9 + body["stamp"]["nsec"] == value
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def big_ints(x: Any, path: str = "") -> list[tuple[str, int]]:
+    if isinstance(x, bool):
+        return []
+    if isinstance(x, int):
+        return [(path, x)] if abs(x) > JSON_SAFE_INT else []
+    if isinstance(x, dict):
+        return [b for k, v in x.items() for b in big_ints(v, f"{path}.{k}")]
+    if isinstance(x, list):
+        return [b for v in x for b in big_ints(v, f"{path}[]")]
+    return []

@@ -51,6 +51,7 @@ NULL_WHEN = {
     "feedback_age_ms": "null: no reply from the driver yet",
     "temperature_c": "null: not reported",
     "stop_phase": "null: not stopping",
+    "gait_cycles": "null: not walking on the gait",
 }
 
 
@@ -321,8 +322,8 @@ def session_schema() -> dict[str, Any]:
             "patient": scalar("string", "pseudonymous ID; null: none given", nullable=True),
             "operator": scalar("string", "who started it", nullable=True),
             "robot": scalar("string"),
-            "started_ns": STAMP_NS,
-            "ended_ns": STAMP_NS,
+            "started": {**TIME, "description": "the walk's first cycle"},
+            "ended": {**TIME, "description": "the session's end"},
             "record": scalar("string", nullable=True),
             "recovered": scalar("boolean", "summarised from the record after its daemon was killed"),
             "complete": scalar("boolean"),
@@ -349,7 +350,7 @@ def session_schema() -> dict[str, Any]:
             "patient": scalar("string", "pseudonymous ID; null: none given", nullable=True),
             "operator": scalar("string", nullable=True),
             "robot": scalar("string"),
-            "started_ns": STAMP_NS,
+            "stamp_ns": STAMP_NS,
             "stamp": STAMP,
             "params": obj(params_props()),
             "config": scalar("string"),
@@ -367,7 +368,7 @@ def _session_status() -> dict[str, Any]:
             "leg": scalar("string"),
             "stride": scalar("integer", "the stride under way; null: off the gait", nullable=True),
             "counts": scalar("boolean", "seen from its start: it will count"),
-            "work_j": _per_joint("the patient's work in it so far", True),
+            "work_j": {**_per_joint("the patient's work in it so far; null: off the gait"), "nullable": True},
         }
     )
     return obj(

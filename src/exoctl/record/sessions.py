@@ -46,7 +46,7 @@ def begin_record(
         "patient": patient,
         "operator": operator,
         "robot": robot,
-        "started_ns": started_ns,
+        "stamp_ns": started_ns,  # the walk's first row
         "stamp": foxglove_time(started_ns),
         "params": params,
         "config": config,
@@ -67,7 +67,7 @@ def summary_of(
         "patient": begin.get("patient"),
         "operator": begin.get("operator"),
         "robot": begin.get("robot"),
-        "started_ns": begin["started_ns"],
+        "started_ns": begin["stamp_ns"],
         "ended_ns": ended_ns,
         "record": record,
         "recovered": recovered,
@@ -78,12 +78,18 @@ def summary_of(
 
 
 def end_record(summary: dict[str, Any]) -> dict[str, Any]:
+    """The /exo/session message a walk ends with: its summary, times as {sec, nsec} (a
+    JavaScript reader, Foxglove's, loses digits of an integer in ns)."""
+    body = {k: v for k, v in summary.items() if k not in ("started_ns", "ended_ns")}
+    body["started"] = foxglove_time(summary["started_ns"])
+    body["ended"] = foxglove_time(summary["ended_ns"])
     return {
         "v": SUMMARY_VERSION,
         "event": "end",
         "id": summary["id"],
+        "stamp_ns": summary["ended_ns"],
         "stamp": foxglove_time(summary["ended_ns"]),
-        "summary": summary,
+        "summary": body,
     }
 
 
@@ -154,7 +160,7 @@ def _summarised(
     robot: str,
     cut: bool = False,
 ) -> dict[str, Any]:
-    near = [b for b in begins if abs(int(b.get("started_ns", 0)) - first_ns) <= MATCH_NS]
+    near = [b for b in begins if abs(int(b.get("stamp_ns", 0)) - first_ns) <= MATCH_NS]
     begin = (
         near[-1]
         if near

@@ -155,10 +155,10 @@ class SessionKeeper:
             return
         self._named = True
         if self.mcap is not None:
-            self.mcap.log(TOPIC_SESSION, dumps(b), b["started_ns"])
+            self.mcap.log(TOPIC_SESSION, dumps(b), b["stamp_ns"])
             self.mcap.add_metadata(
                 f"session {b['id']}",
-                {k: str(b[k]) for k in ("id", "patient", "operator", "robot", "started_ns", "config")}
+                {k: str(b[k]) for k in ("id", "patient", "operator", "robot", "stamp_ns", "config")}
                 | {"params": json.dumps(b["params"], sort_keys=True)},
             )
         log.info("session %s: patient %s, started by %s", b["id"], b["patient"] or "(none given)", b["operator"])
