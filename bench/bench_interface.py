@@ -39,6 +39,8 @@ def sample_row(seq: int, stamp_ns: int) -> tuple:
     for f in ROW:
         if f.name == "seq":
             values.append(seq)
+        elif f.name == "gait_cycles":  # walking: the gait's phase, one cycle in 28.9 s at 1 kHz
+            values += [seq * 1e-3 / 28.9] * f.count
         elif f.name == "stamp_ns":
             values.append(stamp_ns)
         elif f.code in "?B":
@@ -50,16 +52,25 @@ def sample_row(seq: int, stamp_ns: int) -> tuple:
     return tuple(values)
 
 
-def run_once(n_rows: int, tmp: Path) -> dict:
+def run_once(n_rows: int, tmp: Path, sessions: bool = True) -> dict:
+    """sessions: the session meter reads every row (as it does in exoctld); False: not at all."""
     cfg = load_config(ROOT / "config" / "exo.toml")
     region = Region.create(shared_layout(cfg))
     try:
         args = SimpleNamespace(
-            generation=1, no_mcap=False, no_zenoh=True, mcap=str(tmp / "bench.mcap"), log_dir=str(tmp), parent=0
+            generation=1,
+            no_mcap=False,
+            no_zenoh=True,
+            mcap=str(tmp / "bench.mcap"),
+            log_dir=str(tmp),
+            parent=0,
+            patient=None,
         )
         iface = Interface(args, cfg, region)
+        if not sessions:
+            iface.pump.on_row = None
         ring = region.rows()
-        raw = [ROW_STRUCT.pack(*sample_row(k, time.time_ns())) for k in range(256)]
+        raw = [ROW_STRUCT.pack(*sample_row(k, time.time_ns())) for k in range(n_rows)]
         cpu0, wall0 = time.process_time(), time.perf_counter()
         written = 0
         while written < n_rows:
@@ -67,7 +78,7 @@ def run_once(n_rows: int, tmp: Path) -> dict:
             for k in range(chunk):
                 off = ring.reserve()
                 assert off >= 0, "ring full"
-                region.buf[off : off + ROW_STRUCT.size] = raw[k % len(raw)]
+                region.buf[off : off + ROW_STRUCT.size] = raw[written + k]
                 ring.commit(off)
             while ring.backlog > 0:
                 if not iface.pump.pump(512):
@@ -79,6 +90,7 @@ def run_once(n_rows: int, tmp: Path) -> dict:
             time.sleep(0.001)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         mcap.close()
+        iface.sessions.close()
         if iface.zenoh is not None:
             iface.zenoh.close()
         return {"cpu_us_per_row": cpu / n_rows * 1e6, "wall_us_per_row": wall / n_rows * 1e6, "messages": mcap.written}
@@ -90,17 +102,26 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=40_000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--sessions", action="store_true", help="also without the session meter, alternating (its cost per row)"
+    )
     a = ap.parse_args()
-    runs = []
+    runs, bare = [], []
     for _ in range(a.repeats):
         with tempfile.TemporaryDirectory() as tmp:
             runs.append(run_once(a.rows, Path(tmp)))
+        if a.sessions:
+            with tempfile.TemporaryDirectory() as tmp:
+                bare.append(run_once(a.rows, Path(tmp), sessions=False))
     cpu = statistics.median(r["cpu_us_per_row"] for r in runs)
     wall = statistics.median(r["wall_us_per_row"] for r in runs)
     print(f"interface: {cpu:.1f} µs CPU per row (median of {a.repeats} × {a.rows} rows), {wall:.1f} µs wall")
-    path = write(
-        "interface", {"rows": a.rows, "runs": runs, "cpu_us_per_row_median": cpu, "wall_us_per_row_median": wall}
-    )
+    out = {"rows": a.rows, "runs": runs, "cpu_us_per_row_median": cpu, "wall_us_per_row_median": wall}
+    if bare:
+        cpu_bare = statistics.median(r["cpu_us_per_row"] for r in bare)
+        print(f"  without the session meter: {cpu_bare:.1f} µs CPU per row; the meter: {cpu - cpu_bare:+.1f} µs")
+        out |= {"without_sessions": bare, "cpu_us_per_row_median_without_sessions": cpu_bare}
+    path = write("interface", out)
     print(f"wrote {path}")
     return 0
 

@@ -24,7 +24,7 @@ from support.schemas import check_record
 from exoctl.record.mcaplog import is_complete, read_messages
 from exoctl.record.records import TOPIC_SESSION, TOPIC_STRIDE
 
-pytestmark = [pytest.mark.slow, pytest.mark.parametrize("bus", ["udp"], indirect=True)]
+pytestmark = pytest.mark.slow
 FAST_GAIT = "[gait]\nspeed = 2.0\n"
 WALK_S = 17.0
 
@@ -57,6 +57,7 @@ def wait_rows(rig, n: int, timeout_s: float = 30.0) -> list[dict]:
     raise AssertionError(f"{len(index_rows(rig))} sessions indexed within {timeout_s} s, expected {n}")
 
 
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
 def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, tmp_path) -> None:
     fast = rig.overlay("fast-gait.toml", FAST_GAIT)
     rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 0.0}')
@@ -127,6 +128,7 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
     assert counts[TOPIC_SESSION] == 4 and counts[TOPIC_STRIDE] == len(live)
 
 
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
 def test_a_killed_daemons_session_is_indexed_when_its_record_is_recovered(rig) -> None:
     rig.start_motorsim("patient.scenario=paper-eq33")
     d = rig.start_daemon()
@@ -146,3 +148,33 @@ def test_a_killed_daemons_session_is_indexed_when_its_record_is_recovered(rig) -
     assert row["operator"].startswith("[local]")
     assert second.stop() == 0
     assert len(index_rows(rig)) == 1  # the next start does not index it again
+
+
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
+def test_two_demos_of_one_patient_are_two_rows_and_a_trend(bus, tmp_path) -> None:
+    """The README's main job with a patient, twice, from the clinician's folder: the index
+    under ./logs (where `exoctl sessions` looks), each demo's metrics with the patient's numbers."""
+    for k in (1, 2):
+        r = subprocess.run(
+            [exe("exoctl"), "demo", "--patient", "P001", "--duration", "10", "--out", f"out/demo{k}"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert "steps (gait cycles): 0" in r.stdout  # 10 s is a third of the paper's gait cycle
+        m = json.loads((tmp_path / f"out/demo{k}/metrics.json").read_text())
+        assert m["steps"] == 0 and len(m["participation_j"]) == 2 and len(m["participation_truth_j"]) == 2
+        assert (tmp_path / f"out/demo{k}/summary.html").exists()
+    r = subprocess.run(
+        [exe("exoctl"), "sessions", "--patient", "P001", "--json"], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert len(rows) == 2 and all(x["patient"] == "P001" and 8.0 < x["walk_time_s"] < 11.0 for x in rows)
+    r = subprocess.run(
+        [exe("exoctl"), "progress", "--patient", "P001", "--out", "trend"], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "trend" / "trend-walk_time.png").stat().st_size > 5000

@@ -172,6 +172,7 @@ def run_demo(
     """One session of the real processes (the emulator with `sim_sets` on top, the daemon
     with `daemon_overlays`), then its report in `out`."""
     root = Path(cfg.path).resolve().parent
+    out = out.resolve()  # the processes run from the project's folder, not the caller's
     _fresh_outputs(out)
     worst, shared_host = _check_host(shared_host, say)
     sim_cfgs, daemon_cfgs, placed_sets = _configs(root, cfg_paths, shared_host, out, daemon_overlays)

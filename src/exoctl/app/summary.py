@@ -10,6 +10,7 @@ import argparse
 import html
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -51,9 +52,11 @@ def per_stride_figures(summary: dict[str, Any], out: Path) -> list[Path]:
                 est.append(s["work_j"][i])
                 true.append(s["work_truth_j"][i] if s.get("work_truth_j") else None)
         if xs:
-            ax.bar([x - 0.2 for x in xs], est, width=0.4, label="estimated", color="#2a7ab9")
+            ax.bar([x - 0.18 for x in xs], est, width=0.36, label="estimated", color="#2a7ab9")
             if any(t is not None for t in true):
-                ax.bar([x + 0.2 for x in xs], [t or 0.0 for t in true], width=0.4, label="true", color="#999")
+                ax.bar([x + 0.18 for x in xs], [t or 0.0 for t in true], width=0.36, label="true", color="#999")
+            ax.set_xticks(xs)
+            ax.set_xlim(0.3, max(xs) + 0.7)
             ax.legend(fontsize=8)
         else:
             ax.text(0.5, 0.5, "no whole stride", ha="center", va="center", transform=ax.transAxes)
@@ -77,6 +80,9 @@ def per_stride_figures(summary: dict[str, Any], out: Path) -> list[Path]:
         if pts:
             ax.plot([p[0] for p in pts], [p[1] * DEG for p in pts], "o-", label="patient")
             ax.plot([p[0] for p in pts], [p[2] * DEG for p in pts], "s--", color="#999", label="gait")
+            ax.set_xticks([p[0] for p in pts])
+            ax.set_xlim(0.5, len(pts) + 0.5)
+            ax.set_ylim(bottom=0.0)  # a range from zero: a few degrees must not look like a collapse
             ax.legend(fontsize=8)
         else:
             ax.text(0.5, 0.5, "no whole stride", ha="center", va="center", transform=ax.transAxes)
@@ -190,7 +196,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="exoctl-summary", description="a session's summary page from its summary.json")
     ap.add_argument("summary", help="summary.json (the session index's row)")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--nice", type=int, default=0, help="lower this process's priority first")
     a = ap.parse_args(argv)
+    if a.nice:
+        os.nice(a.nice)
+    os.umask(0o077)  # the patient's page: the owner's alone
     try:
         summary = json.loads(Path(a.summary).read_text())
         print(write_summary(summary, Path(a.out)))

@@ -9,14 +9,19 @@ when it is recovered: the same meter (core/strides.py) over the same rows.
 
 from __future__ import annotations
 
+import json
+import os
 import secrets
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from exoctl.core.strides import SessionMeter
-from exoctl.record.records import foxglove_time
+from exoctl.record.index import SessionIndex
+from exoctl.record.mcaplog import read_messages
+from exoctl.record.records import TOPIC_SESSION, foxglove_time
 from exoctl.record.score import TRACKING_MODES, Session, Truth, truth_at, truth_velocity_at, truth_window
 
 SUMMARY_VERSION = 1
@@ -169,3 +174,27 @@ def _summarised(
     summary = summary_of(meter, begin, last_ns, record, recovered=cut and begin["id"] not in ends)
     summary["complete"] = not cut
     return summary
+
+
+def store_summary(index: SessionIndex, pages: Path, summary: dict[str, Any]) -> Path:
+    """A session filed: its summary.json (owner-only) in pages/<id>/ and its row in the index;
+    the JSON's path (the page is drawn from it)."""
+    folder = pages / summary["id"]
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    summary["page"] = str(folder / "summary.html")
+    data = folder / "summary.json"
+    fd = os.open(data, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    with os.fdopen(fd, "w") as f:
+        json.dump(summary, f, indent=1, allow_nan=False)
+    index.add(summary)
+    return data
+
+
+def open_sessions(path: Path) -> set[str]:
+    """The ids of the sessions a record begins and never ends (its daemon was killed)."""
+    begun: set[str] = set()
+    ended: set[str] = set()
+    for _, _, m in read_messages(path, {TOPIC_SESSION}):
+        if isinstance(m, dict) and isinstance(m.get("id"), str):
+            (begun if m.get("event") == "begin" else ended).add(m["id"])
+    return begun - ended

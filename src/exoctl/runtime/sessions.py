@@ -11,14 +11,13 @@ on the disk) and onto one page for the clinician, drawn by a child process
 with the rows).
 
 On start, records in the recording folder whose session never ended (a killed daemon)
-are summarised from their rows and indexed, on the worker thread.
+are summarised from their rows and indexed by a child process (`exoctl.app.recover`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import queue
 import subprocess
 import sys
@@ -31,9 +30,9 @@ from typing import Any
 from exoctl.core.modes import TORQUE_MODES
 from exoctl.core.strides import SessionMeter
 from exoctl.record.index import INDEX_FILE, SessionIndexError, SqliteIndex
-from exoctl.record.mcaplog import McapLogger, read_messages
+from exoctl.record.mcaplog import McapLogger
 from exoctl.record.records import MODES, TOPIC_SESSION, TOPIC_STRIDE, RowLayout, foxglove_time
-from exoctl.record.sessions import begin_record, end_record, new_session_id, sessions_of, summary_of
+from exoctl.record.sessions import begin_record, end_record, new_session_id, store_summary, summary_of
 from exoctl.record.strict_json import dumps
 
 log = logging.getLogger("exoctld")
@@ -219,11 +218,16 @@ class SessionKeeper:
             else {k: self.last[k] for k in ("id", "patient", "walk_time_s", "steps", "participation_j")},
         }
 
-    # -- the worker thread: the index, the pages, recovery -----------------------------------------
+    # -- the worker thread: the index and the pages; recovery in a child process -----------------------
     def recover(self, folder: Path, current: Path | None) -> None:
-        """Index the sessions of records in `folder` that never ended (on the worker thread)."""
-        if self._thread is not None:
-            self._work.put(("recover", (folder, current)))
+        """Index the sessions of records in `folder` that never ended: a child process reads them
+        (a long record is minutes of decoding, which must not share this process's CPU time)."""
+        if self.folder is None:
+            return
+        cmd = [sys.executable, "-m", "exoctl.app.recover", str(folder), "--index", str(self.folder / INDEX_FILE)]
+        cmd += ["--pages", str(self.folder / "sessions"), "--period", repr(self.period_s), "--robot", self.robot]
+        cmd += ["--exclude", str(current)] if current is not None else []
+        self._work.put(("spawn", cmd))
 
     def _run(self) -> None:
         assert self.folder is not None
@@ -237,62 +241,22 @@ class SessionKeeper:
             if job is None:
                 break
             kind, arg = job
-            if index is None:
-                continue
             try:
-                if kind == "index":
-                    self._index(index, arg)
-                else:
-                    self._recover(index, *arg)
+                if kind == "spawn":
+                    self._spawn(arg)
+                elif index is not None:
+                    page = store_summary(index, self.folder / "sessions", arg)
+                    log.info("session %s indexed in %s", arg["id"], index.path)
+                    self._spawn([sys.executable, "-m", "exoctl.app.summary", str(page), "--out", str(page.parent)])
             except Exception as exc:  # an index that fails must not end the interface
                 log.error("session index: %s: %s", type(exc).__name__, exc)
         if index is not None:
             index.close()
 
-    def _index(self, index: SqliteIndex, summary: dict[str, Any]) -> None:
-        assert self.folder is not None
-        page_dir = self.folder / "sessions" / summary["id"]
-        page_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
-        summary["page"] = str(page_dir / "summary.html")
-        data = page_dir / "summary.json"
-        fd = os.open(data, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
-        with os.fdopen(fd, "w") as f:
-            json.dump(summary, f, indent=1, allow_nan=False)
-        if index.add(summary):
-            log.info("session %s indexed in %s", summary["id"], index.path)
-        self._children = [c for c in self._children if c.poll() is None]  # this thread's alone
-        child = subprocess.Popen(
-            [sys.executable, "-m", "exoctl.app.summary", str(data), "--out", str(page_dir)],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            preexec_fn=lambda: os.nice(10),
+    def _spawn(self, cmd: list[str]) -> None:
+        """A child at nice 10 (its own CPU time, never the pump's), reaped on this thread."""
+        self._children = [c for c in self._children if c.poll() is None]
+        quiet = subprocess.DEVNULL
+        self._children.append(
+            subprocess.Popen([*cmd, "--nice", "10"], stdin=quiet, stdout=quiet, stderr=None, close_fds=True)
         )
-        self._children.append(child)
-
-    def _recover(self, index: SqliteIndex, folder: Path, current: Path | None) -> None:
-        from exoctl.record.score import load_session
-
-        for path in sorted(folder.glob("exoctld*.mcap")):
-            if current is not None and path.resolve() == current.resolve():
-                continue
-            try:
-                ids = [
-                    (m.get("event"), m.get("id"))
-                    for topic, _, m in read_messages(path, {TOPIC_SESSION})
-                    if isinstance(m, dict)
-                ]
-            except Exception:
-                continue
-            open_ids = {str(i) for e, i in ids if e == "begin"} - {str(i) for e, i in ids if e == "end"}
-            if not open_ids or all(index.has(i) for i in open_ids):
-                continue
-            try:
-                found = sessions_of(load_session([path]), None, self.period_s, str(path), self.robot)
-            except ValueError:
-                continue
-            for summary in found:
-                if summary["id"] in open_ids and not index.has(summary["id"]):
-                    summary["recovered"] = True
-                    self._index(index, summary)
-                    log.warning("session %s: its daemon ended without closing it; indexed from %s", summary["id"], path)
