@@ -174,3 +174,12 @@ def test_the_gait_generator_reports_its_cycles() -> None:
     assert g.cycles() == pytest.approx(1.5, abs=1e-6)
     g.stop(CYCLE_S)
     assert math.isnan(g.cycles())
+
+
+def test_a_leg_held_after_a_fault_begins_no_session() -> None:
+    """After a fault the gait may keep its phase while the controller drives nothing: no
+    session begins there (measured in CI: one a cycle, each its own page, until memory ran out)."""
+    m = SessionMeter(("hip", "knee"), DT)
+    t = np.arange(0.0, 3.0, DT)
+    feed(m, t, list(t / CYCLE_S), driving=False)
+    assert not m.started and m.rows == 0

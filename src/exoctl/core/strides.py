@@ -146,8 +146,8 @@ class SessionMeter:
             return []
         on_gait = [c == c for c in cycles]  # NaN: not walking
         if not self.started:
-            if not any(on_gait):
-                return []
+            if not driving or not any(on_gait):
+                return []  # a leg held after a fault keeps its gait's phase: no session begins there
             self.started = True
             self.start_t_s = t_s
         elif not driving:

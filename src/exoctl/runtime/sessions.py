@@ -39,6 +39,8 @@ log = logging.getLogger("exoctld")
 
 NAME_WITHIN_S = 2.0  # a confirmed start names the walk that began this long before its answer came
 LAST_STRIDES = 12  # the status's biofeedback: this many recent strides
+PAGE_WAIT_S = 120.0  # a summary page's drawing, at most
+MAX_PAGES_BEHIND = 5  # sessions waiting to be indexed beyond which pages are not drawn (the index still is)
 DRIVING = frozenset(m.value for m in TORQUE_MODES)  # a session goes on while the controller drives
 ROW_FIELDS: tuple[str, ...] = (
     "t_s",
@@ -90,6 +92,7 @@ class SessionKeeper:
         self._driving_codes = frozenset(i for i, m in enumerate(MODES) if m in DRIVING)
         self._work: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
         self._children: list[subprocess.Popen[bytes]] = []
+        self._closing = False
         self._thread: threading.Thread | None = None
         if folder is not None:
             self._thread = threading.Thread(target=self._run, name="session-index", daemon=True)
@@ -194,6 +197,7 @@ class SessionKeeper:
 
     def close(self) -> None:
         """The daemon ends: a session under way ends here; the index gets what is queued."""
+        self._closing = True  # the last page is drawn after this process is gone, not waited for
         if self._meter.started and not self._meter.ended:
             self._end_session(time.time_ns())
         if self._thread is not None:
@@ -247,16 +251,26 @@ class SessionKeeper:
                 elif index is not None:
                     page = store_summary(index, self.folder / "sessions", arg)
                     log.info("session %s indexed in %s", arg["id"], index.path)
-                    self._spawn([sys.executable, "-m", "exoctl.app.summary", str(page), "--out", str(page.parent)])
+                    if self._work.qsize() < MAX_PAGES_BEHIND:  # sessions in a burst: their rows first
+                        draw = [sys.executable, "-m", "exoctl.app.summary", str(page), "--out", str(page.parent)]
+                        self._spawn(draw, wait_s=0.0 if self._closing else PAGE_WAIT_S)
             except Exception as exc:  # an index that fails must not end the interface
                 log.error("session index: %s: %s", type(exc).__name__, exc)
         if index is not None:
             index.close()
 
-    def _spawn(self, cmd: list[str]) -> None:
-        """A child at nice 10 (its own CPU time, never the pump's), reaped on this thread."""
+    def _spawn(self, cmd: list[str], wait_s: float = 0.0) -> None:
+        """A child at nice 10 (its own CPU time, never the pump's), reaped on this thread; with
+        wait_s, waited for (pages are drawn one at a time, however many sessions end)."""
         self._children = [c for c in self._children if c.poll() is None]
         quiet = subprocess.DEVNULL
-        self._children.append(
-            subprocess.Popen([*cmd, "--nice", "10"], stdin=quiet, stdout=quiet, stderr=None, close_fds=True)
-        )
+        child = subprocess.Popen([*cmd, "--nice", "10"], stdin=quiet, stdout=quiet, stderr=None, close_fds=True)
+        if wait_s <= 0:
+            self._children.append(child)
+            return
+        try:
+            child.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+            log.error("session page: %s took over %.0f s and was stopped", cmd[-3], wait_s)
