@@ -192,6 +192,8 @@ def cmd_operator(args: argparse.Namespace) -> int:
             )
         if args.command == "monitor":
             return op.monitor(client, args.duration, args.rate, args.json)
+        if args.command == "fleet":
+            return op.fleet(client, args.json)
         if args.command == "record":
             return op.record(
                 client, Path(args.out), [args.keys] if args.keys else client.feeds(), args.duration, args.json
@@ -427,13 +429,29 @@ def cmd_certs(args: argparse.Namespace) -> int:
     folder = Path(args.dir)
     if args.certs_command == "init":
         written = certs.init(folder, robot=args.robot, hosts=tuple(args.host or ()), days=args.days)
-        print(f"CA and robot certificate in {folder}/: " + ", ".join(p.name for p in written))
-        print(
-            f"next: exoctl certs issue {folder} NAME --role viewer|operator; "
-            f'[remote] enabled = true, certs_dir = "{folder}" in the daemon\'s config'
-        )
+        what = "CA and robot certificate" if args.robot else "the clinic's CA"
+        print(f"{what} in {folder}/: " + ", ".join(p.name for p in written))
+        if args.robot:
+            print(
+                f"next: exoctl certs issue {folder} NAME --role viewer|operator; "
+                f'[remote] enabled = true, certs_dir = "{folder}" in the daemon\'s config'
+            )
+        else:
+            print(
+                f"next: exoctl certs issue {folder} router --role router --host HOST; "
+                f"exoctl certs issue {folder} ROBOT --role robot; a person: --role operator --robots ROBOT,..."
+            )
     elif args.certs_command == "issue":
-        written = certs.issue(folder, args.name, args.role, days=args.days)
+        robots = tuple(r for r in (args.robots or "").split(",") if r)
+        written = certs.issue(
+            folder,
+            args.name,
+            args.role,
+            days=args.days,
+            robots=robots,
+            elsewhere=args.elsewhere or "",
+            hosts=tuple(args.host or ()),
+        )
         print(
             f"{args.name} ({args.role}): "
             + ", ".join(str(p) for p in written)
@@ -445,7 +463,10 @@ def cmd_certs(args: argparse.Namespace) -> int:
     else:
         clients = certs.read_roles(folder)
         for c in clients:
-            print(f"{c.name:20s} {c.role:9s} until {c.not_after}  serial {c.serial}")
+            where = (
+                f" on {','.join(c.robots)}" + (f", {c.elsewhere} elsewhere" if c.elsewhere else "") if c.robots else ""
+            )
+            print(f"{c.name:20s} {c.role:9s} until {c.not_after}  serial {c.serial}{where}")
         if not clients:
             print(f"no clients in {folder / 'roles.toml'}")
     return EXIT_OK
@@ -464,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _offline_commands(sub)
     _operator_commands(sub)
+    _fleet_commands(sub)
     _admin_commands(sub)
     return parser
 
@@ -618,6 +640,24 @@ def _operator_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_foxglove)
 
 
+def _fleet_commands(sub: Any) -> None:
+    """router, fleet: a clinic's robots at one Zenoh router."""
+    p = sub.add_parser("router", help="the clinic's Zenoh router: mTLS only, the clinic's ACL ([docs/fleet.md])")
+    p.add_argument("--listen", action="append", required=True, metavar="tls/HOST:PORT")
+    p.add_argument(
+        "--certs", required=True, metavar="DIR", help="the clinic's certs: ca.pem, router.pem/.key, roles.toml"
+    )
+    p.add_argument("--zenohd", action="store_true", help="run the Rust zenohd on the same config instead")
+    p.set_defaults(func=cmd_router)
+    _operator_options(sub.add_parser("fleet", help="every robot the clinic's router knows: mode, fault, walked, °C"))
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from exoctl.app.router import serve
+
+    return serve(Path(args.certs), list(args.listen), zenohd=args.zenohd)
+
+
 def _admin_commands(sub: Any) -> None:
     """dbc, certs, config: files for the lab."""
     p = sub.add_parser("urdf", help="the robot's URDF from its link parameters (Foxglove's 3D panel, ROS tools)")
@@ -634,14 +674,17 @@ def _admin_commands(sub: Any) -> None:
     csub = p.add_subparsers(dest="certs_command", required=True, metavar="ACTION")
     q = csub.add_parser("init", help="a new CA and the robot's certificate in DIR")
     q.add_argument("dir", metavar="DIR")
-    q.add_argument("--robot", default="leg1", help="the robot's name (default leg1)")
+    q.add_argument("--robot", help="also the robot NAME's certificate (remote operation straight to it); alone: a CA")
     q.add_argument("--host", action="append", help="a name or address clients reach the robot by (repeat)")
     q.add_argument("--days", type=int, default=3650)
     q.set_defaults(func=cmd_certs)
     q = csub.add_parser("issue", help="a client certificate and key for NAME, with its role")
     q.add_argument("dir", metavar="DIR")
     q.add_argument("name", metavar="NAME")
-    q.add_argument("--role", required=True, choices=("viewer", "operator"))
+    q.add_argument("--role", required=True, choices=("viewer", "operator", "robot", "router"))
+    q.add_argument("--robots", metavar="A,B", help="a person's role holds on these robots only")
+    q.add_argument("--elsewhere", choices=("viewer",), help="with --robots: viewer on every other robot")
+    q.add_argument("--host", action="append", help="--role router: a name or address it is reached by (repeat)")
     q.add_argument("--days", type=int, default=365)
     q.set_defaults(func=cmd_certs)
     q = csub.add_parser("revoke", help="revoke NAME's certificate by serial (refused from the daemon's next SIGHUP)")

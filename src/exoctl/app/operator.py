@@ -183,6 +183,58 @@ def command(
     return EXIT_OK
 
 
+# -- fleet ----------------------------------------------------------------------------------
+def fleet(client: Client, as_json: bool) -> int:
+    """Every robot the clinic's router has seen: alive or gone since when, and each live one's
+    mode, fault, time walked, temperature and last status, as it answers this certificate."""
+    from exoctl.remote.fleet import REGISTRY
+
+    if client.identity is None:
+        raise ExoError("exoctl fleet asks the clinic's router: --connect tls/HOST:PORT --cert DIR/NAME", EXIT_USAGE)
+    reg = client.query(REGISTRY)
+    if reg is None or not isinstance(reg.get("robots"), list):
+        raise _unreachable(client)
+    now = time.time()
+    rows = []
+    for r in reg["robots"]:
+        name = str(r.get("name", ""))
+        row: dict[str, Any] = {"robot": name, "alive": bool(r.get("alive"))}
+        if not row["alive"]:
+            row["gone_s"] = round(now - float(r.get("gone_since", now)), 1)
+        else:
+            st = client.query(f"exo/{name}/as/{client.identity}/status")
+            if st is not None and "mode" in st:
+                session = st.get("session") or {}
+                temps = [m.get("temperature_c") for m in (st.get("motors") or {}).values()]
+                row |= {
+                    "mode": st.get("mode"),
+                    "fault": (st.get("fault") or {}).get("cause"),
+                    "walked_s": session.get("walk_time_s"),
+                    "temperature_c": max((t for t in temps if isinstance(t, (int, float))), default=None),
+                    "seen_s_ago": round(max(0.0, now - st.get("stamp_ns", 0) / 1e9), 1),
+                }
+            else:
+                row["error"] = (st or {}).get("error", "no answer to this certificate")
+        rows.append(row)
+    if as_json:
+        print(json.dumps({"robots": rows}, indent=2))
+        return EXIT_OK
+    if not rows:
+        print("no robot has joined the router")
+    for row in rows:
+        if not row["alive"]:
+            print(f"{row['robot']:12s} GONE {row['gone_s']:.0f} s ago (its liveliness token was dropped)")
+        elif "error" in row:
+            print(f"{row['robot']:12s} alive  {row['error']}")
+        else:
+            walked = "—" if row["walked_s"] is None else f"{row['walked_s']:.0f} s walked"
+            temp = "—" if row["temperature_c"] is None else f"{row['temperature_c']} °C"
+            fault = f"  fault: {row['fault']}" if row["fault"] else ""
+            seen = f"seen {row['seen_s_ago']} s ago"
+            print(f"{row['robot']:12s} alive  {row['mode']:9s} {walked:>12s}  {temp:>6s}  {seen}{fault}")
+    return EXIT_OK
+
+
 # -- monitor --------------------------------------------------------------------------------
 def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: bool) -> int:
     """A live view of joints, torques, estimate vs truth and loop timing."""

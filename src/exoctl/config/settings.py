@@ -237,6 +237,20 @@ class RemoteConfig:
 
 
 @dataclass(frozen=True)
+class FleetConfig:
+    """A clinic's fleet: the interface joins the clinic's Zenoh router over mutual TLS (off: "")."""
+
+    router: str = spec("", doc="the clinic router's tls/HOST:PORT (empty: no fleet)")
+    certs_dir: str = spec(
+        "certs", doc="the clinic's certificates: ca.pem, <robot name>.pem/.key, roles.toml (relative: to this file)"
+    )
+
+    def __post_init__(self) -> None:
+        if self.router:
+            _tls_endpoints((self.router,))
+
+
+@dataclass(frozen=True)
 class ExoConfig:
     robot: RobotConfig = spec(factory=RobotConfig)
     model: ModelConfig = spec(factory=ModelConfig)
@@ -259,6 +273,7 @@ class ExoConfig:
     interface: InterfaceConfig = spec(factory=InterfaceConfig)
     telemetry: TelemetryConfig = spec(factory=TelemetryConfig)
     remote: RemoteConfig = spec(factory=RemoteConfig)
+    fleet: FleetConfig = spec(factory=FleetConfig)
     friction: Friction = spec(factory=Friction)
     # Filled by load_config, not read from the file:
     path: str = spec("", doc="(set on load)")

@@ -140,39 +140,112 @@ def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
+ALIVE = "alive"  # exo/<robot>/alive: a robot's liveliness token at the clinic's router, while its interface is up
+
+
+def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict[str, Any]:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": keys}
+
+
+def daemon_fleet_rules(robot: str, router_cn: str) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+    """(rules, subject, policy) of the robot's own ACL for its link to the router: the
+    identity space (as/) from the router alone, the feeds out, its liveliness token."""
+    base = f"exo/{robot}"
+    rules = [
+        _rule("router-asks", "ingress", ["query"], [f"{base}/as/**"]),
+        _rule("router-answers", "egress", ["reply"], [f"{base}/as/**"]),
+        _rule("router-queryables", "egress", ["declare_queryable"], [f"{base}/**"]),
+        _rule("router-watch", "ingress", ["declare_subscriber"], [f"{base}/{f}" for f in FEEDS]),
+        _rule("router-feeds", "egress", ["put"], [f"{base}/{f}" for f in FEEDS]),
+        _rule("router-alive", "egress", ["liveliness_token"], [f"{base}/{ALIVE}"]),
+    ]
+    subject = {"id": "router", "cert_common_names": [router_cn], "link_protocols": ["tls"]}
+    policy = {"rules": [r["id"] for r in rules], "subjects": ["router"]}
+    return rules, subject, policy
+
+
 def load_roles(certs_dir: Path) -> dict[str, str]:
     """CN → role of every certificate in certs_dir/roles.toml that revoked.toml does not name."""
     return valid_identities(certs_dir)
 
 
+def daemon_roles(cfg: ExoConfig) -> dict[str, str]:
+    """CN → role on this robot: remote clients' (cfg.remote's roles.toml) and the clinic's
+    people through its router (cfg.fleet's roles.toml, per-robot roles)."""
+    roles: dict[str, str] = {}
+    if cfg.remote.enabled:
+        roles.update(load_roles(cfg.resolve(cfg.remote.certs_dir)))
+    if cfg.fleet.router:
+        roles.update(valid_identities(cfg.resolve(cfg.fleet.certs_dir), robot=cfg.robot.name))
+    return roles
+
+
 def daemon_settings(cfg: ExoConfig) -> tuple[dict[str, str], dict[str, str]]:
-    """(json5 insertions for the daemon's Zenoh config, CN → role) of cfg.remote; a
-    one-line CertError when the certificates are not there."""
-    r = cfg.remote
-    folder = cfg.resolve(r.certs_dir)
-    for f in ("ca.pem", "robot.pem", "robot.key"):
-        if not (folder / f).is_file():
-            raise CertError(f"remote: {folder / f} missing (exoctl certs init {folder})")
-    roles = load_roles(folder)
-    if (folder / "ca.key").exists():
-        log.warning(
-            "remote: %s is on the robot: whoever reads it can issue certificates; keep it on the "
-            "machine that issues them (exoctl certs)",
-            folder / "ca.key",
-        )
-    tls = {
-        "root_ca_certificate": str(folder / "ca.pem"),
-        "listen_private_key": str(folder / "robot.key"),
-        "listen_certificate": str(folder / "robot.pem"),
-        "enable_mtls": True,
-    }
-    inserts = {
+    """(json5 insertions for the daemon's Zenoh config, CN → role) of cfg.remote (clients
+    straight to the robot) and cfg.fleet (the robot joins the clinic's router); a one-line
+    CertError when the certificates are not there."""
+    r, fl = cfg.remote, cfg.fleet
+    tls: dict[str, Any] = {"enable_mtls": True}
+    remote_roles: dict[str, str] = {}
+    if r.enabled:
+        folder = cfg.resolve(r.certs_dir)
+        for f in ("ca.pem", "robot.pem", "robot.key"):
+            if not (folder / f).is_file():
+                raise CertError(f"remote: {folder / f} missing (exoctl certs init {folder})")
+        remote_roles = load_roles(folder)
+        if (folder / "ca.key").exists():
+            log.warning(
+                "remote: %s is on the robot: whoever reads it can issue certificates; keep it on the "
+                "machine that issues them (exoctl certs)",
+                folder / "ca.key",
+            )
+        tls |= {
+            "root_ca_certificate": str(folder / "ca.pem"),
+            "listen_private_key": str(folder / "robot.key"),
+            "listen_certificate": str(folder / "robot.pem"),
+        }
+    doc = acl(cfg.robot.name, remote_roles, r.local or not r.enabled)
+    inserts: dict[str, str] = {}
+    if fl.router:
+        folder = cfg.resolve(fl.certs_dir)
+        name = cfg.robot.name
+        pem, key, ca = (folder / f"{name}.pem", folder / f"{name}.key", folder / "ca.pem")
+        for need in (pem, key, ca, folder / "router.pem"):
+            if not need.is_file():
+                raise CertError(f"fleet: {need} missing (the clinic's certs: ca.pem, router.pem, {name}.pem/.key)")
+        if (
+            r.enabled
+            and tls["root_ca_certificate"] != str(ca)
+            and ca.read_bytes() != Path(tls["root_ca_certificate"]).read_bytes()
+        ):
+            raise CertError(f"fleet: {ca} is not remote's CA ({tls['root_ca_certificate']}): one CA for both")
+        tls |= {
+            "root_ca_certificate": str(ca),
+            "connect_private_key": str(key),
+            "connect_certificate": str(pem),
+            "verify_name_on_connect": True,
+        }
+        from exoctl.remote.certs import common_name
+
+        rules, subject, policy = daemon_fleet_rules(name, common_name(folder / "router.pem"))
+        doc["rules"] += rules
+        doc["subjects"].append(subject)
+        doc["policies"].append(policy)
+        # the router may be down or not yet up: the session opens at once and connects when it can
+        inserts |= {
+            "connect/endpoints": json.dumps([fl.router]),
+            "connect/timeout_ms": "0",
+            "connect/exit_on_failure": "false",
+            "connect/retry": json.dumps({"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}),
+            "transport/link/tx/lease": "2000",
+        }
+    inserts |= {
         "transport/link/tls": json.dumps(tls),
-        "access_control": json.dumps(acl(cfg.robot.name, roles, r.local)),
+        "access_control": json.dumps(doc),
         # gossip would let a remote peer learn of, and connect to, other peers: off on the secure side
         "scouting/gossip/enabled": "false",
     }
-    return inserts, roles
+    return inserts, daemon_roles(cfg)
 
 
 def client_settings(cert: Path, endpoints: list[str]) -> tuple[dict[str, str], str]:

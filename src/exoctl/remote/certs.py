@@ -1,8 +1,10 @@
 """Certificates for remote operation: a CA of the lab's own, the robot's certificate,
 and one client certificate per person or tablet, with the role it was issued for.
 
-    exoctl certs init DIR [--robot NAME] [--host HOST ...]
-    exoctl certs issue DIR NAME --role viewer|operator [--days N]
+    exoctl certs init DIR [--robot NAME] [--host HOST ...]      # alone: a clinic's CA
+    exoctl certs issue DIR NAME --role viewer|operator [--robots A,B [--elsewhere viewer]] [--days N]
+    exoctl certs issue DIR NAME --role robot                  # a robot joining the clinic's router
+    exoctl certs issue DIR router --role router [--host HOST ...]
     exoctl certs revoke DIR NAME
     exoctl certs list DIR
 
@@ -34,7 +36,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from exoctl.core.errors import UsageError
 
-ROLES = ("viewer", "operator")
+ROLES = ("viewer", "operator")  # what a person's certificate may do on a robot (access.py)
+FLEET_ROLES = ("robot", "router")  # a clinic's machines: a robot joining the router, the router itself
+ISSUABLE = ROLES + FLEET_ROLES
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,40}$")  # also a Zenoh key chunk: no '/', '*', '$', '#', '?'
 RESERVED = ("robot", "ca", "roles", "revoked", "router")  # the folder's own files
 SERIAL_DIGITS = 12  # of the serial, in the common name
@@ -53,10 +57,20 @@ class Client:
     serial: str
     not_after: str
     cn: str = ""  # the identity; entries written before per-certificate identities have the name
+    robots: tuple[str, ...] = ()  # the role holds on these robots only (none given: on every one)
+    elsewhere: str = ""  # on the others: "viewer", or "" (nothing)
 
     @property
     def identity(self) -> str:
         return self.cn or self.name
+
+    def role_on(self, robot: str) -> str | None:
+        """This certificate's role on `robot` (None: nothing there; robots and routers command none)."""
+        if self.role not in ROLES:
+            return None
+        if not self.robots or robot in self.robots:
+            return self.role
+        return self.elsewhere or None
 
 
 @dataclass(frozen=True)
@@ -129,9 +143,22 @@ def _check_name(name: str, what: str) -> None:
         raise CertError(f"{what} {name!r}: letters, digits, '_', '.', '-' only (1-63 characters)")
 
 
-def init(folder: Path, robot: str = "leg1", hosts: tuple[str, ...] = (), days: int = 3650) -> list[Path]:
-    """A new CA and the robot's certificate in folder (refuses to overwrite a CA)."""
-    _check_name(robot, "robot name")
+def _host_names(hosts: tuple[str, ...]) -> list[x509.GeneralName]:
+    """localhost, 127.0.0.1 and the hosts given: the names a server's certificate answers to."""
+    names: list[x509.GeneralName] = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    for h in hosts:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            names.append(x509.DNSName(h))
+    return names
+
+
+def init(folder: Path, robot: str | None = None, hosts: tuple[str, ...] = (), days: int = 3650) -> list[Path]:
+    """A new CA in folder (refuses to overwrite a CA), and with `robot` that robot's server
+    certificate (robot.pem: remote operation straight to it). Alone: a clinic's CA."""
+    if robot is not None:
+        _check_name(robot, "robot name")
     folder.mkdir(parents=True, exist_ok=True)
     if (folder / "ca.key").exists():
         raise CertError(f"{folder}: a CA is already there (ca.key): refusing to replace it")
@@ -139,8 +166,8 @@ def init(folder: Path, robot: str = "leg1", hosts: tuple[str, ...] = (), days: i
     ca_key = _key()
     ca = (
         x509.CertificateBuilder()
-        .subject_name(_name(f"exoctl CA ({robot})"))
-        .issuer_name(_name(f"exoctl CA ({robot})"))
+        .subject_name(_name(f"exoctl CA ({robot or 'clinic'})"))
+        .issuer_name(_name(f"exoctl CA ({robot or 'clinic'})"))
         .public_key(ca_key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - dt.timedelta(minutes=5))
@@ -164,23 +191,12 @@ def init(folder: Path, robot: str = "leg1", hosts: tuple[str, ...] = (), days: i
     )
     _write_key(folder / "ca.key", ca_key)
     _write_cert(folder / "ca.pem", ca)
-    names: list[x509.GeneralName] = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-    for h in hosts:
-        try:
-            names.append(x509.IPAddress(ipaddress.ip_address(h)))
-        except ValueError:
-            names.append(x509.DNSName(h))
-    _issue(folder, ca, ca_key, "robot", robot, names, server=True, days=days)
+    if robot is not None:
+        _issue(folder, ca, ca_key, "robot", robot, _host_names(hosts), server=True, days=days)
     _write_roles(folder, [])
     _write_revoked(folder, [])
-    return [
-        folder / "ca.pem",
-        folder / "ca.key",
-        folder / "robot.pem",
-        folder / "robot.key",
-        folder / "roles.toml",
-        folder / "revoked.toml",
-    ]
+    own = [folder / "robot.pem", folder / "robot.key"] if robot is not None else []
+    return [folder / "ca.pem", folder / "ca.key", *own, folder / "roles.toml", folder / "revoked.toml"]
 
 
 def _issue(
@@ -221,14 +237,37 @@ def _issue(
     return cert
 
 
-def issue(folder: Path, name: str, role: str, days: int = 365, not_before: dt.datetime | None = None) -> list[Path]:
-    """A client certificate and key for name, its own identity NAME.SERIAL and its role in
+def issue(
+    folder: Path,
+    name: str,
+    role: str,
+    days: int = 365,
+    not_before: dt.datetime | None = None,
+    robots: tuple[str, ...] = (),
+    elsewhere: str = "",
+    hosts: tuple[str, ...] = (),
+) -> list[Path]:
+    """A certificate and key for name, its own identity NAME.SERIAL and its role in
     roles.toml. A name that holds a certificate is refused (revoke it first); a revoked
-    name gets a new identity, and the revoked one stays revoked."""
+    name gets a new identity, and the revoked one stays revoked.
+
+    robots: a person's role holds on these robots only, `elsewhere` ("viewer" or nothing) on
+    the others. Role "robot": the robot NAME's certificate for joining a clinic's router;
+    "router": the router's own (a server's, answering to localhost, 127.0.0.1 and `hosts`)."""
     _check_name(name, "client name")
-    if role not in ROLES:
-        raise CertError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
-    if name.lower() in RESERVED:
+    if role not in ISSUABLE:
+        raise CertError(f"role must be one of {', '.join(ISSUABLE)}, got {role!r}")
+    for r in robots:
+        _check_name(r, "robot name")
+    if robots and role not in ROLES:
+        raise CertError(f"--robots: a {role} certificate is no person's; it takes no robots")
+    if elsewhere not in ("", "viewer"):
+        raise CertError(f"--elsewhere must be viewer or nothing, got {elsewhere!r}")
+    if elsewhere and not robots:
+        raise CertError("--elsewhere goes with --robots (the robots the role holds on)")
+    if hosts and role != "router":
+        raise CertError("--host names the router's addresses: only a router certificate takes it")
+    if name.lower() in RESERVED and not (role == "router" and name == "router"):
         raise CertError(f"client name {name!r} is taken by the folder's own files")
     ca, ca_key = _load(folder)
     robot_cn = common_name(folder / "robot.pem") if (folder / "robot.pem").exists() else ""
@@ -251,13 +290,15 @@ def issue(folder: Path, name: str, role: str, days: int = 365, not_before: dt.da
         ca_key,
         name,
         cn,
-        [x509.DNSName(name)],
-        server=False,
+        _host_names(hosts) if role == "router" else [x509.DNSName(name)],
+        server=role == "router",
         days=days,
         not_before=not_before,
         serial=serial,
     )
-    clients[name] = Client(name, role, format(serial, "x"), cert.not_valid_after_utc.isoformat(), cn)
+    clients[name] = Client(
+        name, role, format(serial, "x"), cert.not_valid_after_utc.isoformat(), cn, tuple(robots), elsewhere
+    )
     _write_roles(folder, clients.values())
     return [folder / f"{name}.pem", folder / f"{name}.key"]
 
@@ -290,12 +331,28 @@ def read_roles(folder: Path) -> list[Client]:
     path = folder / "roles.toml"
     out = []
     for name, entry in _read_table(path).get("clients", {}).items():
-        if not NAME_RE.match(name) or not isinstance(entry, dict) or entry.get("role") not in ROLES:
-            raise CertError(f"{path}: clients.{name}: needs role = viewer | operator")
+        if not NAME_RE.match(name) or not isinstance(entry, dict) or entry.get("role") not in ISSUABLE:
+            raise CertError(f"{path}: clients.{name}: needs role = {' | '.join(ISSUABLE)}")
         cn = str(entry.get("cn", ""))
         if cn and not (cn.startswith(name + ".") and NAME_RE.match(cn.rpartition(".")[2])):
             raise CertError(f"{path}: clients.{name}: cn {cn!r} is not NAME.SERIAL")
-        out.append(Client(name, entry["role"], str(entry.get("serial", "")), str(entry.get("not_after", "")), cn))
+        robots = entry.get("robots", [])
+        if not isinstance(robots, list) or not all(isinstance(r, str) and NAME_RE.match(r) for r in robots):
+            raise CertError(f"{path}: clients.{name}: robots must be a list of robot names")
+        elsewhere = entry.get("elsewhere", "")
+        if elsewhere not in ("", "viewer"):
+            raise CertError(f'{path}: clients.{name}: elsewhere must be "viewer" or absent')
+        out.append(
+            Client(
+                name,
+                entry["role"],
+                str(entry.get("serial", "")),
+                str(entry.get("not_after", "")),
+                cn,
+                tuple(robots),
+                elsewhere,
+            )
+        )
     return out
 
 
@@ -316,15 +373,24 @@ def read_revoked(folder: Path) -> list[Revoked]:
     return out
 
 
-def valid_identities(folder: Path) -> dict[str, str]:
-    """identity (CN) → role of every issued certificate whose serial is not revoked."""
-    revoked_serials = {r.serial for r in read_revoked(folder)}
-    revoked_cns = {r.cn for r in read_revoked(folder)}
-    return {
-        c.identity: c.role
-        for c in read_roles(folder)
-        if c.serial not in revoked_serials and c.identity not in revoked_cns
-    }
+def valid_clients(folder: Path) -> list[Client]:
+    """Every issued certificate whose serial (and identity) is not revoked."""
+    revoked = read_revoked(folder)
+    serials, cns = {r.serial for r in revoked}, {r.cn for r in revoked}
+    return [c for c in read_roles(folder) if c.serial not in serials and c.identity not in cns]
+
+
+def valid_identities(folder: Path, robot: str | None = None) -> dict[str, str]:
+    """identity (CN) → role of every valid certificate; with `robot`, a person's role on that
+    robot (per-robot roles: --robots), and only those who have one there."""
+    if robot is None:
+        return {c.identity: c.role for c in valid_clients(folder)}
+    out = {}
+    for c in valid_clients(folder):
+        role = c.role_on(robot)
+        if role is not None:
+            out[c.identity] = role
+    return out
 
 
 def _q(text: str) -> str:
@@ -345,6 +411,8 @@ def _write_roles(folder: Path, clients) -> None:
             f"serial = {_q(c.serial)}",
             f"cn = {_q(c.identity)}",
             f"not_after = {_q(c.not_after)}",
+            *([f"robots = [{', '.join(_q(r) for r in c.robots)}]"] if c.robots else []),
+            *([f"elsewhere = {_q(c.elsewhere)}"] if c.elsewhere else []),
             "",
         ]
     _replace_text(folder / "roles.toml", "\n".join(lines))

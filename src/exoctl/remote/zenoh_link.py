@@ -62,6 +62,7 @@ def keys(robot: str) -> dict[str, str]:
         "robot_description": f"{base}/robot_description",
         "events": f"{base}/events",
         "strides": f"{base}/strides",
+        "alive": f"{base}/alive",
         "params": f"{base}/params",
         "params_changed": f"{base}/params/changed",
         "cmd": f"{base}/cmd",
@@ -191,6 +192,10 @@ class Client:
 
             inserts, self.identity = client_settings(cert, connect)
             cfg = make_config(listen=[], connect=connect)
+            # a client, not a peer: every query goes to the session it connects to (a robot, or the
+            # clinic's router), which routes it; a peer would ask only where it had seen a
+            # queryable declared, and the router's ACL shows a person no robot's declarations
+            cfg.insert_json5("mode", '"client"')
             # a refused handshake (another CA, an expired certificate) fails here, not forever
             inserts.update({"connect/timeout_ms": str(int(timeout_s * 1000) + 2000), "connect/exit_on_failure": "true"})
             for path, value in inserts.items():

@@ -434,7 +434,7 @@ class Interface:
             self.zenoh.publish("params", payload)
 
     def reload_roles(self) -> None:
-        if self.zenoh is not None and self.cfg.remote.enabled:
+        if self.zenoh is not None and (self.cfg.remote.enabled or self.cfg.fleet.router):
             self.event(*self.zenoh.reload_roles())
 
 

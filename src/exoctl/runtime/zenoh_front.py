@@ -71,13 +71,16 @@ class DaemonZenoh:
         listen = listen_endpoints(zcfg_path)
         self.roles: dict[str, str] = {}
         zcfg = make_config(zcfg_path)
-        if cfg.remote.enabled:
+        if cfg.remote.enabled or cfg.fleet.router:
             inserts, self.roles = daemon_settings(cfg)
-            listen = (listen if cfg.remote.local else []) + list(cfg.remote.listen)
+            if cfg.remote.enabled:
+                listen = (listen if cfg.remote.local else []) + list(cfg.remote.listen)
             inserts["listen/endpoints"] = json.dumps(listen)
             for path, value in inserts.items():
                 zcfg.insert_json5(path, value)
         self.session = open_session(zcfg)
+        # at the clinic's router, this robot is there while this token is (exoctl fleet)
+        self.alive = self.session.liveliness().declare_token(self.k["alive"]) if cfg.fleet.router else None
         js = zenoh.Encoding.APPLICATION_JSON
         self.pub = {
             name: self.session.declare_publisher(
@@ -95,7 +98,7 @@ class DaemonZenoh:
         ]
         for c in COMMANDS:
             self.queryables.append(self.session.declare_queryable(f"{self.k['cmd']}/{c}", self._cmd_handler(c)))
-        if cfg.remote.enabled:  # each certificate speaks under its own name (the ACL sees to it)
+        if cfg.remote.enabled or cfg.fleet.router:  # each certificate speaks under its own name (the ACLs see to it)
             base = f"exo/{self.robot}/as/*"
             self.queryables += [
                 self.session.declare_queryable(f"{base}/params", on_params),
@@ -115,10 +118,10 @@ class DaemonZenoh:
         """Re-read roles.toml and revoked.toml (SIGHUP): a revoked certificate is refused every
         request from now on. On a file that does not read, every certificate is refused.
         Returns the event to log (level, message)."""
-        from exoctl.remote.access import load_roles
+        from exoctl.remote.access import daemon_roles
 
         try:
-            fresh = load_roles(self.cfg.resolve(self.cfg.remote.certs_dir))
+            fresh = daemon_roles(self.cfg)
         except Exception as exc:
             self.roles = {}
             return "error", f"remote: {exc}; every certificate is refused until it reads"
@@ -319,6 +322,11 @@ class DaemonZenoh:
             self._busy(query, busy)
 
     def close(self) -> None:
+        if self.alive is not None:
+            try:
+                self.alive.undeclare()
+            except Exception:
+                pass
         for q in self.queryables:
             try:
                 q.undeclare()

@@ -1,0 +1,302 @@
+"""A clinic's fleet end to end: `exoctl router` (mTLS, the clinic's ACL) and two robots, each
+a daemon and its emulator on a host-local bus of its own, joined to it; people's commands
+through the router, as their certificates allow, per robot.
+
+Two daemons and two emulators share this host's two CPUs: they run at 250 Hz with
+Winter's leg (the emulator's plant at 1 ms), as the one-CPU rig does (support/rig.py).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from conftest import CONFIG, exe
+from support.bus import BusUnderTest
+from support.procs import Proc
+from support.rig import Rig, wait_mode
+
+from exoctl.remote import certs
+from exoctl.remote.access import client_settings
+from exoctl.remote.fleet import router_acl
+from exoctl.remote.zenoh_link import free_loopback_port, make_config
+
+FLEET_RATE = '[model]\nparams = "winter"\n[loop]\nperiod_us = 4000\n'
+SIM_RATE = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n'
+
+
+def clinic(folder: Path) -> None:
+    certs.init(folder)  # the clinic's CA alone
+    certs.issue(folder, "router", "router")
+    for robot in ("leg1", "leg2"):
+        certs.issue(folder, robot, "robot")
+    certs.issue(folder, "anna", "operator", robots=("leg1",), elsewhere="viewer")
+    certs.issue(folder, "bob", "operator")  # every robot
+
+
+def test_a_clinic_ca_alone_and_roles_per_robot(tmp_path) -> None:
+    written = certs.init(tmp_path / "c")
+    assert {p.name for p in written} == {"ca.pem", "ca.key", "roles.toml", "revoked.toml"}
+    clinic(tmp_path / "d")
+    d = tmp_path / "d"
+    by = {c.name: c for c in certs.read_roles(d)}
+    assert by["anna"].robots == ("leg1",) and by["anna"].elsewhere == "viewer"
+    assert (by["anna"].role_on("leg1"), by["anna"].role_on("leg2")) == ("operator", "viewer")
+    assert by["bob"].role_on("leg9") == "operator" and by["leg1"].role_on("leg1") is None
+    on_leg2 = certs.valid_identities(d, robot="leg2")
+    assert on_leg2 == {by["anna"].identity: "viewer", by["bob"].identity: "operator"}  # no robot, no router
+    certs.issue(d, "carl", "viewer", robots=("leg2",))
+    assert by["anna"].identity in certs.valid_identities(d, robot="leg1")
+    assert certs.read_roles(d)[[c.name for c in certs.read_roles(d)].index("carl")].role_on("leg1") is None
+    # the router's certificate answers to its hosts; the others are clients'
+    from cryptography import x509
+
+    pem = x509.load_pem_x509_certificate((d / "router.pem").read_bytes())
+    sans = pem.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "localhost" in sans.get_values_for_type(x509.DNSName)
+
+
+@pytest.mark.parametrize(
+    "kw, said",
+    [
+        ({"role": "robot", "robots": ("leg1",)}, "takes no robots"),
+        ({"role": "operator", "elsewhere": "viewer"}, "goes with --robots"),
+        ({"role": "operator", "robots": ("leg1",), "elsewhere": "operator"}, "viewer or nothing"),
+        ({"role": "viewer", "hosts": ("10.0.0.9",)}, "only a router"),
+        ({"role": "operator", "robots": ("leg/1",)}, "robot name"),
+        ({"role": "admin"}, "role must be one of"),
+    ],
+)
+def test_a_bad_issue_is_one_line_and_writes_nothing(tmp_path, kw, said) -> None:
+    certs.init(tmp_path)
+    before = (tmp_path / "roles.toml").read_text()
+    with pytest.raises(certs.CertError, match=said) as e:
+        certs.issue(tmp_path, "zed", **kw)
+    assert "\n" not in str(e.value)
+    assert (tmp_path / "roles.toml").read_text() == before and not (tmp_path / "zed.pem").exists()
+
+
+def test_the_router_acl_holds_each_certificate_to_its_role_per_robot(tmp_path) -> None:
+    clinic(tmp_path)
+    acl = router_acl(certs.valid_clients(tmp_path))
+    rules = {r["id"]: r for r in acl["rules"]}
+    ident = {c.name: c.identity for c in certs.read_roles(tmp_path)}
+    assert acl["default_permission"] == "deny"
+    # a robot publishes and answers under its own keys only
+    out = rules[f"cn-{ident['leg2']}-out"]
+    assert out["flows"] == ["ingress"] and out["key_exprs"] == ["exo/leg2/**"]
+    assert not any(
+        "exo/leg1" in k for r in acl["rules"] if r["id"].startswith(f"cn-{ident['leg2']}") for k in r["key_exprs"]
+    )
+    # anna: all of her identity space on leg1, the viewer's keys on leg2, and never another's space
+    assert rules[f"cn-{ident['anna']}-leg1-ask"]["key_exprs"] == [f"exo/leg1/as/{ident['anna']}/**"]
+    asks2 = rules[f"cn-{ident['anna']}-leg2-ask"]["key_exprs"]
+    assert f"exo/leg2/as/{ident['anna']}/cmd/estop" in asks2 and not any("cmd/start" in k or "**" in k for k in asks2)
+    for r in acl["rules"]:
+        if r["id"].startswith(f"cn-{ident['anna']}") and "query" in r["messages"]:
+            assert all(k == "exo/fleet/robots" or f"/as/{ident['anna']}/" in k for k in r["key_exprs"]), r
+    # a revoked certificate is out of the ACL at the router's next reload
+    certs.revoke(tmp_path, "anna")
+    assert not any(ident["anna"] in json.dumps(s) for s in router_acl(certs.valid_clients(tmp_path))["subjects"])
+
+
+class Fleet:
+    """The router and two robots on this host (each its own bus, Zenoh port, files)."""
+
+    def __init__(self, rig: Rig, tmp: Path) -> None:
+        self.certs = tmp / "certs"
+        clinic(self.certs)
+        self.port = free_loopback_port()
+        self.router_ep = f"tls/127.0.0.1:{self.port}"
+        self.router: Proc | None = None
+        (tmp / "leg2").mkdir(exist_ok=True)
+        self.rigs = {"leg1": rig, "leg2": Rig(BusUnderTest.make("udp"), tmp / "leg2")}
+        self.daemons: dict[str, Proc] = {}
+        for name, r in self.rigs.items():
+            joins = f'[fleet]\nrouter = "{self.router_ep}"\ncerts_dir = "{self.certs}"\n'
+            r.fleet_overlay = r.overlay("fleet.toml", f'{FLEET_RATE}[robot]\nname = "{name}"\n{joins}')
+            r.sim_rate = r.overlay("sim-rate.toml", SIM_RATE)
+
+    def start_router(self) -> None:
+        self.router = Proc(
+            [exe("exoctl"), "router", "--listen", self.router_ep, "--certs", str(self.certs)],
+            self.rigs["leg1"].bus.child_env(),
+        )
+        self.router.wait_for("listening on", 20.0)
+
+    def start_robots(self) -> None:
+        for r in self.rigs.values():
+            r.start_motorsim("patient.scenario=none", configs=(r.sim_rate,))
+        for name, r in self.rigs.items():
+            self.daemons[name] = r.start_daemon(overlays=(r.fleet_overlay,))
+
+    def local(self, name: str):
+        """A local client of robot `name` (on the robot itself, loopback)."""
+        from exoctl.remote.zenoh_link import Client
+
+        r = self.rigs[name]
+        c = Client(name, [r.endpoint], timeout_s=3.0, identity_dir=r.identity_dir)
+        r.clients.append(c)
+        return c
+
+    def cli(self, who: str, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+        """exoctl COMMAND through the router with `who`'s certificate."""
+        cmd = [exe("exoctl"), "--config", str(CONFIG), args[0], "--connect", self.router_ep]
+        cmd += ["--cert", str(self.certs / who), "--timeout", "5", *args[1:]]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+
+    def fleet(self, who: str = "bob") -> dict[str, dict]:
+        r = self.cli(who, "fleet", "--json")
+        assert r.returncode == 0, r.stderr
+        return {x["robot"]: x for x in json.loads(r.stdout)["robots"]}
+
+    def wait_fleet(self, want: dict[str, str], timeout_s: float) -> dict[str, dict]:
+        """Until every robot named shows that mode (or "gone"); what it showed."""
+        deadline = time.monotonic() + timeout_s
+        seen: dict[str, dict] = {}
+        while time.monotonic() < deadline:
+            seen = self.fleet()
+            if all(
+                (m == "gone" and name in seen and not seen[name]["alive"])
+                or (name in seen and seen[name].get("mode") == m)
+                for name, m in want.items()
+            ):
+                return seen
+            time.sleep(0.3)
+        raise AssertionError(f"the fleet did not show {want} within {timeout_s} s: {seen}")
+
+    def close(self) -> None:
+        if self.router is not None:
+            self.router.kill()
+        self.rigs["leg2"].close()
+
+
+@pytest.fixture
+def fleet(rig, tmp_path):
+    f = Fleet(rig, tmp_path)
+    yield f
+    f.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
+def test_two_robots_through_one_router(fleet) -> None:
+    fleet.start_router()
+    fleet.start_robots()
+    leg1, leg2 = fleet.local("leg1"), fleet.local("leg2")
+    wait_mode(leg1, "idle")
+    wait_mode(leg2, "idle")
+    seen = fleet.wait_fleet({"leg1": "idle", "leg2": "idle"}, 15.0)
+    assert all(seen[n]["alive"] and seen[n]["temperature_c"] is not None for n in ("leg1", "leg2"))
+
+    # a start on leg2 through the router walks leg2 only
+    r = fleet.cli("bob", "start", "--robot", "leg2")
+    assert r.returncode == 0, r.stderr
+    wait_mode(leg2, "active")
+    assert leg1.status()["mode"] == "idle"
+    # anna operates leg1, and is a viewer on leg2: she cannot start or stop it
+    r = fleet.cli("anna", "start", "--robot", "leg1")
+    assert r.returncode == 0, r.stderr
+    wait_mode(leg1, "active")
+    r = fleet.cli("anna", "stop", "--robot", "leg2")
+    assert r.returncode != 0 and leg2.status()["mode"] == "active"
+
+    # a robot's certificate publishes under its own keys only: leg2's, speaking as leg1, reaches nobody
+    got: list[str] = []
+    lock = threading.Lock()
+    watcher = fleet_session(fleet, "bob")
+    impostor = fleet_session(fleet, "leg2")
+    try:
+        # a person subscribes to each robot's feeds by their keys (the ACL takes no wildcard there)
+        subs = [
+            watcher.declare_subscriber(f"exo/{n}/{k}", lambda s: _keep(got, lock, s))
+            for n in ("leg1", "leg2")
+            for k in ("events", "status")
+        ]
+        time.sleep(1.0)
+        for _ in range(5):
+            impostor.put("exo/leg1/events", b'{"message": "impostor"}')
+            impostor.put("exo/leg1/status", b'{"mode": "idle"}')
+            impostor.put("exo/leg2/events", b'{"message": "own key"}')
+            time.sleep(0.1)
+        time.sleep(1.0)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        impostor.close()
+        watcher.close()
+    with lock:
+        assert any("own key" in g for g in got)  # the path works: its own key went through
+        assert not any("impostor" in g for g in got)
+        assert not any(g == '{"mode": "idle"}' for g in got)  # nor a status of its making for leg1
+
+    # the router killed while both walk: no fault, both walk on; back in the fleet after a restart
+    assert fleet.router is not None
+    fleet.router.signal(signal.SIGKILL)
+    fleet.router.wait_exit(10)
+    time.sleep(3.0)
+    for c in (leg1, leg2):
+        st = c.status()
+        assert st["mode"] == "active" and not st["faults"], st["faults"]
+    t_restart = time.monotonic()
+    fleet.start_router()
+    fleet.wait_fleet({"leg1": "active", "leg2": "active"}, 10.0)
+    assert time.monotonic() - t_restart < 10.0
+
+    # an e-stop on leg1 (anna) stops leg1 only
+    r = fleet.cli("anna", "estop", "--robot", "leg1")
+    assert r.returncode == 0, r.stderr
+    wait_mode(leg1, "estop")
+    assert leg2.status()["mode"] == "active"
+
+    # a robot that leaves is gone from the fleet within 2 s
+    fleet.daemons["leg2"].signal(signal.SIGTERM)
+    t_stop = time.monotonic()
+    assert fleet.daemons["leg2"].wait_exit(40) == 0
+    fleet.wait_fleet({"leg2": "gone"}, 2.0 + (time.monotonic() - t_stop))
+
+
+def _keep(got: list[str], lock: threading.Lock, sample) -> None:
+    with lock:
+        got.append(sample.payload.to_string())
+
+
+def fleet_session(fleet: Fleet, who: str) -> zenoh.Session:
+    """A raw Zenoh client session at the router with `who`'s certificate."""
+    inserts, _ = client_settings(fleet.certs / who, [fleet.router_ep])
+    cfg = make_config(listen=[], connect=[fleet.router_ep])
+    cfg.insert_json5("mode", '"client"')
+    for path, value in inserts.items():
+        cfg.insert_json5(path, value)
+    return zenoh.open(cfg)
+
+
+def test_a_fleet_router_that_is_not_tls_is_a_config_error_in_one_line(tmp_path) -> None:
+    from exoctl.config.settings import load_config
+    from exoctl.core.spec import ConfigError
+
+    bad = tmp_path / "fleet.toml"
+    bad.write_text('[fleet]\nrouter = "tcp/10.0.0.2:7450"\n')
+    with pytest.raises(ConfigError) as e:
+        load_config([CONFIG, bad])
+    assert "tls/HOST:PORT" in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
+def test_a_robot_without_its_fleet_certificate_does_not_start(rig, tmp_path) -> None:
+    """Joining a router without the robot's certificate is refused in one line: never a
+    robot on the clinic's network that the router cannot tell from another."""
+    certs.init(tmp_path / "clinic")
+    overlay = rig.overlay("fleet.toml", f'[fleet]\nrouter = "tls/127.0.0.1:9"\ncerts_dir = "{tmp_path / "clinic"}"\n')
+    rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon(overlays=(overlay,), wait_ready=False)
+    assert d.wait_exit(60) != 0
+    said = [line for line in d.stderr.splitlines() if "fleet:" in line]
+    assert said and "leg1.pem missing" in said[0], d.stderr[-2000:]
