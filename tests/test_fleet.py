@@ -9,6 +9,8 @@ Winter's leg (the emulator's plant at 1 ms), as the one-CPU rig does (support/ri
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import signal
 import subprocess
 import threading
@@ -22,6 +24,7 @@ from support.bus import BusUnderTest
 from support.procs import Proc
 from support.rig import Rig, wait_mode
 
+from exoctl.record.mcaplog import is_complete, read_messages
 from exoctl.remote import certs
 from exoctl.remote.access import client_settings
 from exoctl.remote.fleet import router_acl
@@ -194,6 +197,16 @@ def test_two_robots_through_one_router(fleet) -> None:
     wait_mode(leg2, "idle")
     seen = fleet.wait_fleet({"leg1": "idle", "leg2": "idle"}, 15.0)
     assert all(seen[n]["alive"] and seen[n]["temperature_c"] is not None for n in ("leg1", "leg2"))
+    # the clinic's record, on the server: one file per robot and session, as robots come and go
+    records = fleet.certs.parent / "clinic-record"
+    recorder = subprocess.Popen(
+        [exe("exoctl"), "--config", str(CONFIG), "record", "--keys", "exo/**", "--out", str(records)]
+        + ["--connect", fleet.router_ep, "--cert", str(fleet.certs / "bob"), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    fleet.rigs["leg1"].extra_procs.append(recorder)
 
     # a start on leg2 through the router walks leg2 only
     r = fleet.cli("bob", "start", "--robot", "leg2")
@@ -261,6 +274,23 @@ def test_two_robots_through_one_router(fleet) -> None:
     assert fleet.daemons["leg2"].wait_exit(40) == 0
     fleet.wait_fleet({"leg2": "gone"}, 2.0 + (time.monotonic() - t_stop))
 
+    # leg2's file was finished when it left, while the recorder runs on for leg1
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not any(is_complete(p) for p in (records / "leg2").glob("*.mcap")):
+        time.sleep(0.2)
+    leg2_files = sorted((records / "leg2").glob("*.mcap"))
+    assert leg2_files and is_complete(leg2_files[-1]) and recorder.poll() is None
+    recorder.send_signal(signal.SIGINT)
+    out, err = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, err
+    done = json.loads(out)["files"]
+    assert {f["robot"] for f in done} == {"leg1", "leg2"}
+    for robot in ("leg1", "leg2"):
+        files = sorted((records / robot).glob("*.mcap"))
+        assert files and all(is_complete(p) for p in files)
+        topics = {t for p in files for t, _, _ in read_messages(p)}
+        assert f"exo/{robot}/status" in topics and all(t.startswith(f"exo/{robot}/") for t in topics), topics
+
 
 def _keep(got: list[str], lock: threading.Lock, sample) -> None:
     with lock:
@@ -300,3 +330,71 @@ def test_a_robot_without_its_fleet_certificate_does_not_start(rig, tmp_path) -> 
     assert d.wait_exit(60) != 0
     said = [line for line in d.stderr.splitlines() if "fleet:" in line]
     assert said and "leg1.pem missing" in said[0], d.stderr[-2000:]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
+def test_the_console_at_the_router_opens_on_the_fleet_with_an_e_stop_per_robot(fleet, page, tmp_path) -> None:
+    import re
+    import urllib.parse
+
+    fleet.start_router()
+    fleet.start_robots()
+    leg1, leg2 = fleet.local("leg1"), fleet.local("leg2")
+    wait_mode(leg1, "idle")
+    wait_mode(leg2, "idle")
+    fleet.wait_fleet({"leg1": "idle", "leg2": "idle"}, 15.0)
+    console = subprocess.Popen(
+        [exe("exoctl"), "--config", str(CONFIG), "console", "--connect", fleet.router_ep]
+        + ["--cert", str(fleet.certs / "bob"), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    fleet.rigs["leg1"].extra_procs.append(console)
+    line = console.stdout.readline()
+    m = re.search(r"http://127\.0\.0\.1:(\d+)/\?token=[A-Za-z0-9_-]+", line)
+    assert m, (line, console.stderr.read() if console.poll() is not None else "")
+    page.goto(m.group(0))
+    page.wait_for_selector('#fleet .tile[data-robot="leg2"][data-mode="idle"]', timeout=15000)
+    page.wait_for_selector('#fleet .tile[data-robot="leg1"][data-mode="idle"]', timeout=5000)
+    assert fleet.cli("bob", "start", "--robot", "leg2").returncode == 0
+    page.wait_for_selector('#fleet .tile[data-robot="leg2"][data-mode="active"]', timeout=15000)
+    shot = tmp_path / "console-fleet.png"
+    page.screenshot(path=str(shot), full_page=True)
+    if os.environ.get("EXOCTL_SCREENSHOT_DIR"):
+        shutil.copy(shot, Path(os.environ["EXOCTL_SCREENSHOT_DIR"]) / "console-fleet.png")
+    # a page asks only for the fleet's robots: an unknown or hostile name is refused, nothing sent
+    import urllib.error
+    import urllib.request
+
+    base = m.group(0).split("/?")[0]
+    token = m.group(0).split("token=")[1]
+    for evil in ("leg9", "../leg1", "x" * 5000, "leg1%00", "*"):
+        req = urllib.request.Request(
+            f"{base}/ws?token={token}&robot={urllib.parse.quote(evil)}",
+            headers={
+                "Origin": base,
+                "Connection": "Upgrade",
+                "Upgrade": "websocket",
+                "Sec-WebSocket-Version": "13",
+                "Sec-WebSocket-Key": "dGhlIHNhbXBsZSBub25jZQ==",
+            },
+        )
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(req, timeout=5)
+        assert e.value.code == 404, evil
+    for evil in ("leg9", "../leg2", 7, None):
+        r = page.evaluate("(robot) => send({type: 'cmd', cmd: 'estop', robot})", evil)
+        assert r["ok"] is False and ("no such robot" in r["error"] or "could not" in r["error"]), (evil, r)
+    assert leg2.status()["mode"] == "active" and leg1.status()["mode"] == "idle"
+    # the tile's e-stop stops that robot, and only it
+    page.click('#fleet .tile[data-robot="leg2"] .tile-estop')
+    wait_mode(leg2, "estop", 5.0)
+    page.wait_for_selector('#fleet .tile[data-robot="leg2"][data-mode="estop"]', timeout=5000)
+    assert leg1.status()["mode"] == "idle"
+    # a tile opens that robot's page, as a one-robot console shows it
+    page.click('#fleet .tile[data-robot="leg2"] a')
+    page.wait_for_selector('#mode[data-mode="estop"]', timeout=10000)
+    assert "leg2" in page.inner_text("#robot")
+    page.wait_for_selector('#fleet .tile.shown[data-robot="leg2"]', timeout=5000)

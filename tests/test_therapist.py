@@ -60,7 +60,9 @@ def wait_rows(rig, n: int, timeout_s: float = 30.0) -> list[dict]:
 @pytest.mark.parametrize("bus", ["udp"], indirect=True)
 def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, tmp_path) -> None:
     fast = rig.overlay("fast-gait.toml", FAST_GAIT)
-    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 0.0}')
+    # a patient who pulls towards a gait of their own (spring): released between the sessions, the
+    # leg follows them within its range (eq. 33's pure torque pushed it past the knee's limit: CI)
+    rig.start_motorsim("patient.scenario=spring", 'patient.options={"start_s": 0.0}')
     d = rig.start_daemon(overlays=(fast,))
     strides: list[bytes] = []
     lock = threading.Lock()

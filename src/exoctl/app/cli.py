@@ -194,6 +194,12 @@ def cmd_operator(args: argparse.Namespace) -> int:
             return op.monitor(client, args.duration, args.rate, args.json)
         if args.command == "fleet":
             return op.fleet(client, args.json)
+        if args.command == "record" and not args.out.endswith(".mcap"):  # a folder: one file per robot and session
+            from exoctl.app.clinic_record import record_clinic
+
+            t = _load(args).telemetry
+            keys = args.keys or "exo/**"
+            return record_clinic(client, Path(args.out), keys, args.duration, args.json, (t.rotate_mib, t.rotate_s))
         if args.command == "record":
             return op.record(
                 client, Path(args.out), [args.keys] if args.keys else client.feeds(), args.duration, args.json
@@ -620,7 +626,9 @@ def _operator_commands(sub: Any) -> None:
     p.add_argument("--duration", type=float, help="leave after this many seconds")
     p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
     p = _operator_options(sub.add_parser("record", help="record exo/** from Zenoh into an MCAP file"))
-    p.add_argument("--out", required=True, help="MCAP file to write")
+    p.add_argument(
+        "--out", required=True, help="MCAP file to write; a folder (no .mcap): one file per robot and session"
+    )
     p.add_argument("--keys", help="Zenoh key expression (default exo/<robot>/**)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     p = _operator_options(

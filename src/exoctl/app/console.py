@@ -28,6 +28,7 @@ import hmac
 import json
 import logging
 import math
+import re
 import secrets
 import threading
 import time
@@ -52,6 +53,8 @@ WALKING = ("active", "passive")
 MAX_MESSAGE_BYTES = 16384  # a page's request is a few hundred bytes: larger ones are refused, answered
 MAX_FRAME_BYTES = 262144  # larger still: the socket is closed (aiohttp)
 MAX_IN_FLIGHT = 4  # requests of one socket waiting for the daemon (Stop and E-stop apart), then "busy"
+MAX_TILES = 64  # robots on the fleet overview
+ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,40}")
 SECURITY_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'",
     "X-Frame-Options": "DENY",
@@ -143,41 +146,116 @@ class Console:
     """The web server, its Zenoh client and the open pages."""
 
     def __init__(
-        self, client: Client, who: str, push_hz: float = 30.0, every: int = 16, token: str | None = None
+        self,
+        client: Client,
+        who: str,
+        push_hz: float = 30.0,
+        every: int = 16,
+        token: str | None = None,
+        fleet: bool = False,
     ) -> None:
+        """fleet: the client is at a clinic's router: the page opens on a tile per robot."""
         self.client = client
         self.who = who
         self.push_hz = push_hz
         self.token = token or secrets.token_urlsafe(24)
         self.port = 0  # the bound port, once serving: the only Host and Origin it answers
-        self.feed = Feed(every)
-        self.pages: set[web.WebSocketResponse] = set()
+        self.every = every
+        self.fleet = fleet
+        self.feeds: dict[str, Feed] = {}  # per robot: the console's own, and in a fleet every one alive
+        self.tiles: list[dict[str, Any]] = []  # the fleet overview: a tile per robot the router knows
+        self._tiles_json = ""
+        self.pages: dict[web.WebSocketResponse, str] = {}  # each open page and the robot it shows
         self.pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="console-req")
         self.estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-estop")
         self.stop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-stop")
         self.refused = 0  # HTTP requests and sockets turned away (Host, token, Origin)
-        k = client.k
-        self.subs = [
-            client.subscribe(k["telemetry"], self.feed.on_telemetry),
-            client.subscribe(k["status"], self.feed.on_status, signed=True),  # the mode shown is the daemon's
-            client.subscribe(k["events"], self.feed.on_event, signed=True),
-        ]
-        if client.identity is None:  # a remote certificate may subscribe to the three feeds only
-            self.subs.append(client.subscribe(k["truth"], self.feed.on_truth))
+        self.subs: dict[str, list[Any]] = {}
+        self._watch_lock = threading.Lock()
+        self._watch(client.robot)
         self._stop = threading.Event()
         self._poller = threading.Thread(target=self._poll_status, name="console-status", daemon=True)
         self._poller.start()
+        if fleet:
+            threading.Thread(target=self._poll_fleet, name="console-fleet", daemon=True).start()
         self.pushes = 0
+
+    @property
+    def feed(self) -> Feed:
+        """The console's own robot's feed."""
+        return self.feeds[self.client.robot]
+
+    def key(self, robot: str, what: str) -> str:
+        """A robot's query key (status, params, cmd): a certificate asks in its identity space."""
+        if robot == self.client.robot:
+            head, _, tail = what.partition("/")  # cmd/start: the client's cmd key, then /start
+            return self.client.k[head] + (f"/{tail}" if tail else "")
+        if self.client.identity is not None:
+            return f"exo/{robot}/as/{self.client.identity}/{what}"
+        return f"exo/{robot}/{what}"
+
+    def _watch(self, robot: str) -> Feed:
+        """The robot's feed, subscribed on first use (its telemetry, status and events)."""
+        with self._watch_lock:
+            f = self.feeds.get(robot)
+            if f is not None:
+                return f
+            f = Feed(self.every)
+            c, base = self.client, f"exo/{robot}"
+            subs = [
+                c.subscribe(f"{base}/telemetry", f.on_telemetry),
+                c.subscribe(f"{base}/status", f.on_status, signed=True),  # the mode shown is the daemon's
+                c.subscribe(f"{base}/events", f.on_event, signed=True),
+            ]
+            if c.identity is None:  # a remote certificate may subscribe to the feeds only
+                subs.append(c.subscribe(f"{base}/sim/truth", f.on_truth))
+            self.subs[robot] = subs
+            self.feeds[robot] = f
+            return f
+
+    def _poll_fleet(self) -> None:
+        """The router's register, once a second: a tile per robot, and every live robot watched."""
+        from exoctl.remote.fleet import REGISTRY
+
+        while not self._stop.wait(1.0):
+            reg = self.client.query(REGISTRY, timeout_s=1.0)
+            if reg is None or not isinstance(reg.get("robots"), list):
+                continue
+            tiles = []
+            for r in reg["robots"]:
+                name = r.get("name")
+                if not isinstance(name, str) or not ROBOT_NAME.fullmatch(name):
+                    continue
+                if r.get("alive"):
+                    self._watch(name)
+                tiles.append({"robot": name, "alive": bool(r.get("alive"))})
+            self.tiles = tiles[:MAX_TILES]
+
+    def fleet_view(self) -> list[dict[str, Any]]:
+        """The tiles with each robot's mode and fault as its own signed status says."""
+        out = []
+        for t in self.tiles:
+            f = self.feeds.get(t["robot"])
+            st = f.status if f is not None and f.reachable else None
+            out.append(
+                t
+                | {
+                    "mode": st.get("mode") if st else None,
+                    "fault": (st.get("fault") or {}).get("cause") if st else None,
+                }
+            )
+        return out
 
     def _poll_status(self) -> None:
         """Ask for the status when none is published (a daemon just back, or one whose
         publisher we missed): the page learns at once that it is live again."""
         while not self._stop.wait(0.5):
-            if time.monotonic() - self.feed.status_mono > 0.6:
-                st = self.client.query(self.client.k["status"], timeout_s=0.5)
-                if st and "mode" in st:
-                    self.feed.status = st
-                    self.feed.status_mono = time.monotonic()
+            for robot, f in list(self.feeds.items()):
+                if time.monotonic() - f.status_mono > 0.6:
+                    st = self.client.query(self.key(robot, "status"), timeout_s=0.5)
+                    if st and "mode" in st:
+                        f.status = st
+                        f.status_mono = time.monotonic()
 
     # -- HTTP -------------------------------------------------------------------------------
     def app(self) -> web.Application:
@@ -230,12 +308,14 @@ class Console:
         for ws in list(self.pages):
             await ws.close()
 
-    def hello(self) -> dict[str, Any]:
-        f = self.feed
+    def hello(self, robot: str | None = None) -> dict[str, Any]:
+        robot = robot or self.client.robot
+        f = self._watch(robot)
         t_end = f.points[-1][0] if f.points else 0.0
         return {
             "type": "hello",
-            "robot": self.client.robot,
+            "robot": robot,
+            "fleet": self.fleet_view() if self.fleet else None,
             "who": self.who,
             "history_s": HISTORY_S,
             "joints": f.joints,
@@ -249,43 +329,52 @@ class Console:
 
     async def _push_loop(self) -> None:
         period = 1.0 / self.push_hz
-        last_status: dict[str, Any] | None = None
-        was_reachable: bool | None = None
+        last_status: dict[str, dict[str, Any] | None] = {}
+        was_reachable: dict[str, bool] = {}
         while True:
             await asyncio.sleep(period)
-            f = self.feed
-            msg: dict[str, Any] = {"type": "update", "reachable": f.reachable, "walked_s": round(f.walked_s, 1)}
-            pts = [f.fresh.popleft() for _ in range(len(f.fresh))]
-            if pts:
-                msg["points"] = pts
-            tr = [f.truth[i] for i in range(max(0, len(f.truth) - 8), len(f.truth))] if f.truth else []
-            if tr:
-                msg["truth"] = tr
-            if f.status is not last_status:
-                msg["status"] = last_status = f.status
-            ev = [f.new_events.popleft() for _ in range(len(f.new_events))]
-            if ev:
-                msg["events"] = ev
-            news = any(k in msg for k in ("points", "truth", "status", "events"))
-            if not news and was_reachable == f.reachable:
-                continue  # nothing new to say
-            was_reachable = f.reachable
-            data = json.dumps(msg)
-            for ws in list(self.pages):
-                if ws.closed:
-                    self.pages.discard(ws)
-                    continue
-                try:
-                    await ws.send_str(data)
-                except (ConnectionError, RuntimeError):
-                    self.pages.discard(ws)
-            self.pushes += 1
+            tiles = json.dumps(self.fleet_view()) if self.fleet else ""
+            tiles_changed = tiles != self._tiles_json
+            self._tiles_json = tiles
+            for robot, f in list(self.feeds.items()):
+                pages = [ws for ws, r in list(self.pages.items()) if r == robot]
+                msg: dict[str, Any] = {"type": "update", "reachable": f.reachable, "walked_s": round(f.walked_s, 1)}
+                pts = [f.fresh.popleft() for _ in range(len(f.fresh))]
+                if pts:
+                    msg["points"] = pts
+                tr = [f.truth[i] for i in range(max(0, len(f.truth) - 8), len(f.truth))] if f.truth else []
+                if tr:
+                    msg["truth"] = tr
+                if f.status is not last_status.get(robot):
+                    msg["status"] = last_status[robot] = f.status
+                ev = [f.new_events.popleft() for _ in range(len(f.new_events))]
+                if ev:
+                    msg["events"] = ev
+                if tiles_changed:
+                    msg["fleet"] = json.loads(tiles)
+                news = any(k in msg for k in ("points", "truth", "status", "events", "fleet"))
+                if not pages or (not news and was_reachable.get(robot) == f.reachable):
+                    continue  # nobody to tell, or nothing new to say
+                was_reachable[robot] = f.reachable
+                data = json.dumps(msg)
+                for ws in pages:
+                    if ws.closed:
+                        self.pages.pop(ws, None)
+                        continue
+                    try:
+                        await ws.send_str(data)
+                    except (ConnectionError, RuntimeError):
+                        self.pages.pop(ws, None)
+                self.pushes += 1
 
-    async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+    async def websocket(self, request: web.Request) -> web.StreamResponse:
+        robot = request.query.get("robot") or self.client.robot
+        if robot != self.client.robot and not (self.fleet and robot in {t["robot"] for t in self.tiles}):
+            return self._refuse(404, "no such robot here (the console shows its own, or the fleet's)")
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_FRAME_BYTES)
         await ws.prepare(request)
-        await ws.send_str(json.dumps(self.hello()))
-        self.pages.add(ws)
+        await ws.send_str(json.dumps(self.hello(robot)))
+        self.pages[ws] = robot
         in_flight = [0]  # this socket's requests waiting for the daemon (Stop and E-stop apart)
         try:
             async for msg in ws:
@@ -302,9 +391,9 @@ class Console:
                     continue
                 if not urgent:
                     in_flight[0] += 1
-                asyncio.create_task(self._answer(ws, req, in_flight if not urgent else None))
+                asyncio.create_task(self._answer(ws, req, robot, in_flight if not urgent else None))
         finally:
-            self.pages.discard(ws)
+            self.pages.pop(ws, None)
         return ws
 
     @staticmethod
@@ -321,14 +410,24 @@ class Console:
         rid = rid if isinstance(rid, int) and not isinstance(rid, bool) else None
         return {"type": "reply", "id": rid, **{k: r.get(k) for k in ("ok", "error", "mode", "changed")}}
 
-    def _request(self, req: dict[str, Any]) -> tuple[concurrent.futures.Executor, Callable[[], Any]] | str:
-        """The pool and the call for a page's request, or why it is refused."""
+    def _ask(self, robot: str, what: str, body: dict[str, Any]) -> dict[str, Any] | None:
+        return self.client.query(self.key(robot, what), json.dumps(body).encode())
+
+    def _request(
+        self, req: dict[str, Any], robot: str | None = None
+    ) -> tuple[concurrent.futures.Executor, Callable[[], Any]] | str:
+        """The pool and the call for a page's request (to the robot it shows; an e-stop on a
+        fleet's tile, to that tile's robot), or why it is refused."""
+        robot = robot or self.client.robot
         kind, cmd = req.get("type"), req.get("cmd")
         body: dict[str, Any] = {"by": self.who}
         if kind == "cmd" and cmd == "estop":
-            return self.estop_pool, lambda: self.client.command("estop", body)
+            target = req.get("robot", robot)
+            if target != robot and not (self.fleet and target in {t["robot"] for t in self.tiles}):
+                return "e-stop: no such robot in the fleet"
+            return self.estop_pool, lambda: self._ask(str(target), "cmd/estop", body)
         if kind == "cmd" and cmd == "stop":
-            return self.stop_pool, lambda: self.client.command("stop", body)
+            return self.stop_pool, lambda: self._ask(robot, "cmd/stop", body)
         if kind == "cmd" and cmd in ("start", "reset"):
             if cmd == "start" and req.get("mode") in WALKING:
                 body["mode"] = req["mode"]
@@ -337,18 +436,20 @@ class Console:
                     body["patient"] = patient_id(req["patient"])
                 except BadInput as exc:
                     return str(exc)
-            return self.pool, lambda: self.client.command(str(cmd), body)
+            return self.pool, lambda: self._ask(robot, f"cmd/{cmd}", body)
         if kind == "set" and isinstance(req.get("changes"), dict) and req["changes"]:
             changes = req["changes"]
             other = [str(k)[:40] for k in changes if k not in LIVE_KEYS]
             if other:
                 return f"{other[0]}: not a parameter of the console (it sets {', '.join(LIVE_KEYS)})"
-            return self.pool, lambda: self.client.set(changes, self.who)
+            return self.pool, lambda: self._ask(robot, "params", {"set": changes, "by": self.who})
         return "unknown request"
 
-    async def _answer(self, ws: web.WebSocketResponse, req: dict[str, Any], in_flight: list[int] | None) -> None:
+    async def _answer(
+        self, ws: web.WebSocketResponse, req: dict[str, Any], robot: str, in_flight: list[int] | None
+    ) -> None:
         try:
-            what = self._request(req)
+            what = self._request(req, robot)
             if isinstance(what, str):
                 r: dict[str, Any] | None = {"ok": False, "error": what}
             else:
@@ -366,9 +467,9 @@ class Console:
 
     def close(self) -> None:
         self._stop.set()
-        for s in self.subs:
+        for sub in (x for subs in self.subs.values() for x in subs):
             try:
-                s.undeclare()
+                sub.undeclare()
             except Exception:
                 pass
         for pool in (self.pool, self.estop_pool, self.stop_pool):
@@ -385,8 +486,16 @@ def serve(
             "with --connect tls/HOST:PORT --cert DIR/NAME",
             EXIT_USAGE,
         )
+    from exoctl.remote.fleet import REGISTRY
+
+    at_router = client.identity is not None and isinstance(client.query(REGISTRY, timeout_s=2.0), dict)
     console = Console(
-        client, client.identity and f"{client.identity} (certificate)" or who("console"), push_hz, every, token
+        client,
+        client.identity and f"{client.identity} (certificate)" or who("console"),
+        push_hz,
+        every,
+        token,
+        fleet=at_router,
     )
 
     async def main() -> None:

@@ -11,6 +11,16 @@ import numpy as np
 JOINT_NAMES = ("hip", "knee")
 
 
+def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
+    """Lay the figure out, write it as PNG and free it; its path."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def _pyplot():
     import matplotlib
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from exoctl.app.plots import _pyplot
+from exoctl.app.plots import _pyplot, save_figure
 
 DEG = 180.0 / math.pi
 
@@ -64,11 +64,7 @@ def per_stride_figures(summary: dict[str, Any], out: Path) -> list[Path]:
         ax.set_title(f"{joint}: patient's work per stride")
         ax.set_xlabel("stride")
         ax.set_ylabel("J  (> 0 drove, < 0 resisted)")
-    fig.tight_layout()
-    p = out / "participation.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    figs.append(p)
+    figs.append(save_figure(fig, out / "participation.png"))
     fig, axes = plt.subplots(1, max(len(joints), 1), figsize=(4.2 * max(len(joints), 1), 3.2), squeeze=False)
     for j, joint in enumerate(joints):
         ax = axes[0][j]
@@ -89,11 +85,7 @@ def per_stride_figures(summary: dict[str, Any], out: Path) -> list[Path]:
         ax.set_title(f"{joint}: range of motion")
         ax.set_xlabel("stride")
         ax.set_ylabel("°")
-    fig.tight_layout()
-    p = out / "rom.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    figs.append(p)
+    figs.append(save_figure(fig, out / "rom.png"))
     return figs
 
 

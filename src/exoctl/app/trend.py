@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from exoctl.app.plots import _pyplot
+from exoctl.app.plots import _pyplot, save_figure
 from exoctl.app.summary import DEG, fmt, when
 
 # (title, unit, value of a session; per joint or not)
@@ -65,11 +65,7 @@ def trend_figures(sessions: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=7)
         ax.set_ylabel(unit)
         ax.set_title(unit.split(",")[0].capitalize() + " per session")
-        fig.tight_layout()
-        p = out / f"trend-{name}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        figs.append(p)
+        figs.append(save_figure(fig, out / f"trend-{name}.png"))
     return figs
 
 

@@ -6,6 +6,7 @@ const $ = (id) => document.getElementById(id);
 const KEYS = ["admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude"];
 const COLORS = { qd: "#8a8f9c", qr: "#1f6fb2", q: "#c8102e", hip: "#1f6fb2", knee: "#c77700" };
 let historyS = 10;
+let shownRobot = "";
 let ws = null;
 let reqId = 0;
 let lastMode = null;
@@ -350,9 +351,54 @@ $("param-form").addEventListener("submit", async (ev) => {
 // -- the connection ---------------------------------------------------------------------------
 // The server opens its socket only with this launch's token (it printed the URL that carries it).
 const TOKEN = new URLSearchParams(location.search).get("token") || "";
+const ROBOT = new URLSearchParams(location.search).get("robot") || "";
+
+// -- the fleet: a tile per robot the clinic's router knows (a console pointed at the router) ----------
+function showFleet(tiles, shown) {
+  const nav = $("fleet");
+  if (!tiles) { nav.hidden = true; return; }
+  nav.hidden = false;
+  nav.textContent = "";
+  for (const t of tiles) {
+    const tile = document.createElement("div");
+    const mode = t.alive ? (t.mode || "unreachable") : "gone";
+    tile.className = "tile" + (t.robot === shown ? " shown" : "");
+    tile.dataset.robot = t.robot;
+    tile.dataset.mode = mode;
+    const link = document.createElement("a");
+    link.href = `?token=${encodeURIComponent(TOKEN)}&robot=${encodeURIComponent(t.robot)}`;
+    link.textContent = t.robot;
+    const m = document.createElement("span");
+    m.className = "mode " + (t.alive ? mode : "unreachable");
+    m.textContent = mode;
+    tile.append(link, m);
+    if (t.fault) {
+      const f = document.createElement("span");
+      f.className = "tile-fault";
+      f.textContent = t.fault;
+      tile.append(f);
+    }
+    if (t.alive) {
+      const b = document.createElement("button");
+      b.className = "tile-estop";
+      b.textContent = "E-STOP";
+      b.title = `E-stop ${t.robot}: torque off at once`;
+      b.addEventListener("pointerdown", (ev) => {
+        ev.preventDefault();
+        send({ type: "cmd", cmd: "estop", robot: t.robot }).then((r) => say(r, `E-stop ${t.robot}`));
+      });
+      b.addEventListener("click", (ev) => {
+        if (ev.detail === 0) send({ type: "cmd", cmd: "estop", robot: t.robot }).then((r) => say(r, `E-stop ${t.robot}`));
+      });
+      tile.append(b);
+    }
+    nav.append(tile);
+  }
+}
 
 function connect() {
-  ws = new WebSocket(`ws://${location.host}/ws?token=${encodeURIComponent(TOKEN)}`);
+  const robot = ROBOT ? `&robot=${encodeURIComponent(ROBOT)}` : "";
+  ws = new WebSocket(`ws://${location.host}/ws?token=${encodeURIComponent(TOKEN)}${robot}`);
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
     if (m.type === "hello") {
@@ -362,7 +408,10 @@ function connect() {
       addTruth(m.truth); addPoints(m.points); addEvents(m.events);
       showLink(m.reachable); showStatus(m.status);
       $("walked").textContent = `${fmt(m.walked_s, 0)} s`;
+      shownRobot = m.robot;
+      showFleet(m.fleet, m.robot);
     } else if (m.type === "update") {
+      if (m.fleet) showFleet(m.fleet, shownRobot);
       addTruth(m.truth); addPoints(m.points);
       if (m.status) showStatus(m.status);
       addEvents(m.events);
