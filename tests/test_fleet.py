@@ -208,12 +208,17 @@ def test_two_robots_through_one_router(fleet) -> None:
     )
     fleet.rigs["leg1"].extra_procs.append(recorder)
 
+    # anna operates leg1 and is a viewer on leg2: she cannot start it
+    r = fleet.cli("anna", "start", "--robot", "leg2")
+    assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    time.sleep(1.0)
+    assert leg2.status()["mode"] == "idle"
     # a start on leg2 through the router walks leg2 only
     r = fleet.cli("bob", "start", "--robot", "leg2")
     assert r.returncode == 0, r.stderr
     wait_mode(leg2, "active")
     assert leg1.status()["mode"] == "idle"
-    # anna operates leg1, and is a viewer on leg2: she cannot start or stop it
+    # and she can start leg1, but not stop leg2
     r = fleet.cli("anna", "start", "--robot", "leg1")
     assert r.returncode == 0, r.stderr
     wait_mode(leg1, "active")
@@ -273,6 +278,11 @@ def test_two_robots_through_one_router(fleet) -> None:
     t_stop = time.monotonic()
     assert fleet.daemons["leg2"].wait_exit(40) == 0
     fleet.wait_fleet({"leg2": "gone"}, 2.0 + (time.monotonic() - t_stop))
+    # the audit names the person through the hop: the certificate's identity, never what a client typed
+    bob = {c.name: c.identity for c in certs.read_roles(fleet.certs)}["bob"]
+    said = [m["message"] for _, _, m in read_messages(fleet.rigs["leg2"].mcap, {"/exo/events"})]
+    assert any(f"start requested by [cert] {bob} (operator)" in x for x in said), said[-10:]
+    assert not any("anna" in x for x in said)  # her refused start never reached leg2
 
     # leg2's file was finished when it left, while the recorder runs on for leg1
     deadline = time.monotonic() + 5.0
