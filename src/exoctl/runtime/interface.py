@@ -165,7 +165,8 @@ class Interface:
             patient=args.patient,
         )
         self._closing.callback(self.sessions.close)  # before the record closes: its end goes in
-        if self.mcap is not None and self.mcap.path is not None:
+        # a fresh start only: a restarted interface's predecessor wrote the session still under way
+        if self.mcap is not None and self.mcap.path is not None and self.generation == 1:
             self.sessions.recover(self.mcap.path.parent, self.mcap.path)
         self.pump = RowPump(
             cfg.telemetry,

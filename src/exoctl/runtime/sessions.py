@@ -228,6 +228,9 @@ class SessionKeeper:
         (a long record is minutes of decoding, which must not share this process's CPU time)."""
         if self.folder is None:
             return
+        others = [p for p in folder.glob("exoctld*.mcap") if current is None or p.resolve() != current.resolve()]
+        if not others:
+            return  # nothing to read: no child (a Python start is dear on a small, busy CPU)
         cmd = [sys.executable, "-m", "exoctl.app.recover", str(folder), "--index", str(self.folder / INDEX_FILE)]
         cmd += ["--pages", str(self.folder / "sessions"), "--period", repr(self.period_s), "--robot", self.robot]
         cmd += ["--exclude", str(current)] if current is not None else []
