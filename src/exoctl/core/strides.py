@@ -238,7 +238,7 @@ class SessionMeter:
         n = max(s.rows, 1)
         return Stride(
             leg=leg,
-            index=sum(1 for x in self.strides if x.leg == leg) + 1,
+            index=self._next_index(leg),
             start_t_s=s.t0_s,
             duration_s=t_end_s - s.t0_s,
             joints=[self.joints[j] for j in idx],
@@ -253,6 +253,10 @@ class SessionMeter:
             valid_fraction=s.valid_rows / n,
         )
 
+    def _next_index(self, leg: str) -> int:
+        """The number the leg's next completed stride takes (1, 2, ...)."""
+        return sum(1 for x in self.strides if x.leg == leg) + 1
+
     def current(self) -> list[dict[str, Any]]:
         """Per leg, the stride under way: how far into it (0–1) and the patient's work so far, J."""
         out: list[dict[str, Any]] = []
@@ -263,7 +267,7 @@ class SessionMeter:
             out.append(
                 {
                     "leg": leg,
-                    "stride": sum(1 for x in self.strides if x.leg == leg) + 1,
+                    "stride": self._next_index(leg),
                     "counts": s.from_start,
                     "work_j": [a.work for a in s.sums],
                 }
