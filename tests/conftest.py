@@ -44,13 +44,16 @@ def pytest_runtest_makereport(item, call):
     skip or a pass, and the session's summary counts it."""
     outcome = yield
     report = outcome.get_result()
-    rig = getattr(item, "funcargs", {}).get("rig")
+    from support.rig import Rig
+
+    rig = next((v for v in getattr(item, "funcargs", {}).values() if isinstance(v, Rig)), None)
     if report.when != "call" or not report.failed or rig is None or call.excinfo is None:
         return
     overloaded, figures = rig.host_check()
     if not overloaded:
         report.sections.append(("host check", figures))
         report.sections.append(("the daemon's last events", rig.recorded_events()))
+        report.sections.append(("the processes' last words", rig.last_words()))
         return
     failure = (str(call.excinfo.value).strip().splitlines() or [call.excinfo.typename])[0][:240]
     report.outcome = "skipped"

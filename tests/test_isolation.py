@@ -131,7 +131,9 @@ def test_a_killed_interface_is_restarted_while_the_walk_goes_on(rig) -> None:
 
 
 def test_a_stuck_interface_is_killed_and_replaced(rig) -> None:
-    stuck = rig.overlay("stuck.toml", "[interface]\nstuck_after_s = 1.5\n")
+    # an outage (its silence, the replacement's start) ends the walk after max_outage_s: on one
+    # CPU a replacement's start alone may take that, and this test is of the replacement
+    stuck = rig.overlay("stuck.toml", "[interface]\nstuck_after_s = 1.5\nmax_outage_s = 120.0\n")
     d, c = walking(rig, overlays=(stuck,))
     pid = c.status()["interface"]["pid"]
     os.kill(pid, signal.SIGSTOP)

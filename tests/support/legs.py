@@ -9,7 +9,7 @@ from conftest import CONFIG, ROOT
 
 from support.bus import BusUnderTest, free_udp_port
 from support.procs import Proc
-from support.rig import Rig
+from support.rig import SINGLE_CPU_PERIOD_US, Rig
 
 LEGS = ("left", "right")
 
@@ -32,6 +32,12 @@ class BilateralRig(Rig):
                 '[[legs.motors]]\njoint = "hip"\nid = 1\n[[legs.motors]]\njoint = "knee"\nid = 2\n'
             )
             self.leg_overlays[name] = self.overlay(f"motorsim-{name}.toml", f"[bus]\n{bus_text}")
+        if self.single_cpu:
+            # Measured in vcan-vm: at 200 Hz the loop of two legs and their two emulators took the
+            # 95 % of the one CPU that SCHED_FIFO may (a system call costs ~55 µs there, more on a
+            # loaded host), and the interface answered 5 status queries in 84 s. At 100 Hz
+            # the loop's frames and system calls are half, and so is its share.
+            legs_text += f"[loop]\nperiod_us = {2 * SINGLE_CPU_PERIOD_US}\n"
         self.legs_overlay = self.overlay("legs.toml", legs_text)
         self.truths = {name: tmp / f"truth-{name}.mcap" for name in LEGS}
 

@@ -270,6 +270,15 @@ class Rig:
         t0 = lines[0][0]
         return "\n".join(f"{(t - t0) * 1e-9:8.3f} s  {msg}" for t, msg in lines[-last:])
 
+    def last_words(self, lines: int = 12) -> str:
+        """Each process's exit code and last stderr lines: what a failed run's processes said."""
+        out = []
+        for p in self.procs:
+            code = p.p.poll()
+            tail = p.stderr.strip().splitlines()[-lines:]
+            out.append(f"{Path(p.args[0]).name} (exit {code}):" + "".join(f"\n  {t}" for t in tail))
+        return "\n".join(out) or "no processes"
+
     def _recorded_loop_figures(self) -> tuple[int, int, float] | None:
         """The loop's figures in the record's last status (a SIGKILLed daemon prints none)."""
         from exoctl.record.mcaplog import read_messages
@@ -315,4 +324,8 @@ def wait_mode(c, mode: str, timeout_s: float = 30.0) -> dict:
         if st.get("mode") == mode and st.get("motors"):
             return st
         time.sleep(0.1)
+    if not st:
+        raise AssertionError(f"not {mode} within {timeout_s} s: no status answered")
+    if "mode" not in st:
+        raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('error', st)}")
     raise AssertionError(f"not {mode} within {timeout_s} s: {st.get('mode')} ({st.get('fault')}; {st.get('note')})")

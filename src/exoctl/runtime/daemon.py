@@ -308,8 +308,11 @@ class LoopProcess:
             time.sleep(timeout_s)
             return
         ready, _, _ = select.select(self._fds, (), (), timeout_s)
-        if ready:
-            for port in ports:
+        if not ready:
+            return
+        shared = len(self._fds) != len(ports)  # legs sharing one bus: each takes its own frames
+        for port in ports:
+            if shared or port.fd in ready:  # a poll of a quiet bus is a system call for nothing
                 port.take_waiting()
 
     def _requests(self, t_s: float) -> list[Request]:

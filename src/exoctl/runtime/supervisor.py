@@ -28,6 +28,28 @@ log = logging.getLogger("exoctld")
 INTERFACE_STALL_S = 15.0
 INTERFACE_FINISH_MAX_S = 180.0
 STARTUP_S = 60.0  # an interface process not up after this is killed and started again
+# A silent interface whose main thread stayed runnable (state R) at STARVED_RUNNABLE of the
+# looks over a probe of PROBE_S, yet ran under STARVED_CPU of it, waits for a CPU: starved,
+# not stuck. Killing it helps nothing (its replacement needs seconds of CPU to start; measured
+# on one CPU where the loop's system calls left the rest 5 %: each replacement was killed in
+# turn before it was up). Stopped, blocked or running flat out without beating: stuck.
+STARVED_RUNNABLE = 0.8
+STARVED_CPU = 0.5
+PROBE_S = 0.5
+
+
+def main_thread(pid: int) -> tuple[str, float] | None:
+    """The state letter and CPU time (s) of the main thread of `pid`, from procfs (a read of
+    kernel memory, never the disk); None where it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return fields[0].decode(), (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
 class InterfaceSupervisor:
@@ -59,9 +81,13 @@ class InterfaceSupervisor:
         self.greet_on_spawn = False  # once the motors answered, a new interface is greeted at once
         self._kept: deque[tuple[int, str, str]] = deque(maxlen=2000)  # events while none runs
         self._spawned_ns = 0
-        self._down_since: float | None = None
         self._restart_at = 0.0
         self._stop_asked = False
+        self._beat_seen = 0
+        self._heard_s: float | None = None  # when an interface last beat (None: not yet watched)
+        self._probe: tuple[float, float, int, int] | None = None  # a silent one's: since, CPU s, looks, runnable
+        self._starved_said = False
+        self._killed = False
 
     # -- talking to it ---------------------------------------------------------------------------
     def send(self, msg: Message) -> bool:
@@ -93,6 +119,7 @@ class InterfaceSupervisor:
         r.header[H["interface_generation"]] = self.generation
         r.header[H["interface_heartbeat_ns"]] = 0  # it beats once it is up
         self._spawned_ns = time.monotonic_ns()
+        self._beat_seen, self._probe, self._starved_said, self._killed = 0, None, False, False
         os.set_inheritable(r.fd, True)
         self.proc = subprocess.Popen(self._command(), pass_fds=(r.fd,), stdin=subprocess.DEVNULL, close_fds=True)
         if self.greet_on_spawn:
@@ -136,23 +163,29 @@ class InterfaceSupervisor:
         return self.proc is not None and self.proc.poll() == EXIT_USAGE
 
     def supervise(self, now_s: float, mode: Mode, ending: bool) -> Request | None:
-        """Restart a dead or stuck interface; after too long without one, the stop to ask for."""
+        """Restart a dead or stuck interface (a starved one is left to run); after too long
+        without one that beats, the stop to ask for. now_s: time.monotonic()."""
         cfg = self.cfg.interface
+        if self._heard_s is None:
+            self._heard_s = now_s  # the outage clock starts with the first watch
         p = self.proc
         if p is not None:
+            beat = self.region.header[H["interface_heartbeat_ns"]]
+            if beat != self._beat_seen:
+                self._beat_seen, self._heard_s = beat, now_s
+                self._probe, self._starved_said, self._stop_asked = None, False, False
             code = p.poll()
             if code is None:
-                beat = self.region.header[H["interface_heartbeat_ns"]]
                 if beat:
                     silent_s, limit_s, what = (time.monotonic_ns() - beat) * 1e-9, cfg.stuck_after_s, "silent"
                 else:  # still starting (imports, Zenoh, the record): a loaded host takes seconds
                     silent_s, limit_s, what = (time.monotonic_ns() - self._spawned_ns) * 1e-9, STARTUP_S, "not up"
-                if silent_s > limit_s:
+                if silent_s > limit_s and not self._killed and self._stuck(p.pid, now_s, silent_s, what):
                     self.event("error", f"interface process {p.pid} {what} after {silent_s:.1f} s: killed, restarting")
                     p.kill()
-                return None
+                    self._killed = True
+                return self._outage(now_s, mode, ending)
             self.proc = None
-            self._down_since = now_s
             self._restart_at = now_s + cfg.restart_after_s
             self.event(
                 "error",
@@ -162,18 +195,49 @@ class InterfaceSupervisor:
             return None
         if ending:
             return None
-        stop = None
-        down = now_s - (self._down_since or now_s)
-        if down >= cfg.max_outage_s and mode in TORQUE_MODES and not self._stop_asked:
-            self._stop_asked = True
-            stop = Request(RequestKind.STOP, {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
+        stop = self._outage(now_s, mode, ending)
         if now_s >= self._restart_at:
             self.counters.interface_restarts += 1
             self.spawn()
-            self._down_since = None
-            self._stop_asked = False
             self.event("info", f"interface process restarted (generation {self.generation})")
         return stop
+
+    def _stuck(self, pid: int, now_s: float, silent_s: float, what: str) -> bool:
+        """Whether a silent interface is stuck, not starved (STARVED_RUNNABLE, STARVED_CPU) over
+        a probe of PROBE_S; undecided (False) while the probe runs; stuck where procfs says nothing."""
+        seen = main_thread(pid)
+        if seen is None:
+            return True
+        state, cpu_s = seen
+        if self._probe is None:
+            self._probe = (now_s, cpu_s, 0, 0)
+            return False
+        t0, cpu0, looks, runnable = self._probe
+        looks, runnable = looks + 1, runnable + (state == "R")
+        if now_s - t0 < PROBE_S:
+            self._probe = (t0, cpu0, looks, runnable)
+            return False
+        self._probe = (now_s, cpu_s, 0, 0)
+        ran = (cpu_s - cpu0) / (now_s - t0)
+        if runnable < STARVED_RUNNABLE * looks or ran >= STARVED_CPU:
+            return True
+        if not self._starved_said:
+            self._starved_said = True
+            self.event(
+                "warning",
+                f"interface process {pid} {what} after {silent_s:.1f} s, waiting for a CPU (it ran "
+                f"{100 * ran:.0f} % of the last {now_s - t0:.1f} s): starved, not stuck, so not killed",
+            )
+        return False
+
+    def _outage(self, now_s: float, mode: Mode, ending: bool) -> Request | None:
+        """The loop's own stop, once an outage (no interface beating: dead, stuck, starved or
+        starting) has lasted max_outage_s of a walk: the operator has lost the controls."""
+        down = now_s - (self._heard_s if self._heard_s is not None else now_s)
+        if ending or down < self.cfg.interface.max_outage_s or mode not in TORQUE_MODES or self._stop_asked:
+            return None
+        self._stop_asked = True
+        return Request(RequestKind.STOP, {"bounded": "no interface"}, f"exoctld (no interface for {down:.0f} s)")
 
     def end(self, bye: Callable[[], Bye]) -> None:
         """Tell it the session ended (it closes the record) and wait for it; then say what
