@@ -135,7 +135,8 @@ def test_a_stuck_interface_is_killed_and_replaced(rig) -> None:
     # CPU a replacement's start alone may take that, and this test is of the replacement
     stuck = rig.overlay("stuck.toml", "[interface]\nstuck_after_s = 1.5\nmax_outage_s = 120.0\n")
     d, c = walking(rig, overlays=(stuck,))
-    pid = c.status()["interface"]["pid"]
+    before = c.status()
+    pid = before["interface"]["pid"]
     os.kill(pid, signal.SIGSTOP)
     try:
         replaced = lambda: (c.status() or {}).get("interface", {}).get("pid") not in (None, pid)  # noqa: E731
@@ -146,7 +147,11 @@ def test_a_stuck_interface_is_killed_and_replaced(rig) -> None:
         except ProcessLookupError:
             pass
     st = c.status()
-    assert st["mode"] == "active", (st["fault"], st["loop"])
+    # the loop walked on through it: no fault of its own meanwhile (on one CPU a host's pause
+    # may have faulted the walk before the test stopped the interface: vcan-vm, a 504 ms
+    # silence of the emulator 9 s into the walk; that fault is then the one still latched)
+    assert st["mode"] == before["mode"] and st["fault"] == before["fault"], (before["fault"], st["fault"], st["loop"])
+    assert before["mode"] == "active" or (rig.single_cpu and before["fault"]["kind"] == "feedback"), before["fault"]
     c.close()
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0
