@@ -302,6 +302,33 @@ def test_two_robots_through_one_router(fleet) -> None:
         assert f"exo/{robot}/status" in topics and all(t.startswith(f"exo/{robot}/") for t in topics), topics
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", ["udp"], indirect=True)
+def test_a_certificate_revoked_at_a_live_router_reaches_no_robot_after_its_reload(fleet) -> None:
+    fleet.start_router()
+    r1 = fleet.rigs["leg1"]
+    r1.start_motorsim("patient.scenario=none", configs=(r1.sim_rate,))
+    r1.start_daemon(overlays=(r1.fleet_overlay,))
+    leg1 = fleet.local("leg1")
+    wait_mode(leg1, "idle")
+    fleet.wait_fleet({"leg1": "idle"}, 15.0)
+    r = fleet.cli("anna", "status", "--robot", "leg1")
+    assert r.returncode == 0 and "idle" in r.stdout, r.stderr  # her operator's role on leg1, through the router
+
+    certs.revoke(fleet.certs, "anna")
+    assert fleet.router is not None
+    fleet.router.signal(signal.SIGHUP)  # the router alone re-reads: what it refuses, no robot sees
+    fleet.router.wait_for("re-read", 10.0)
+    fleet.wait_fleet({"leg1": "idle"}, 15.0)  # the robot and bob are back through the new ACL
+    for args in (("start", "--robot", "leg1"), ("status", "--robot", "leg1"), ("estop", "--robot", "leg1")):
+        r = fleet.cli("anna", *args)
+        assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+    time.sleep(0.5)
+    assert leg1.status()["mode"] == "idle"  # neither her start nor her e-stop reached it
+    r = fleet.cli("bob", "status", "--robot", "leg1")
+    assert r.returncode == 0 and "idle" in r.stdout, r.stderr
+
+
 def _keep(got: list[str], lock: threading.Lock, sample) -> None:
     with lock:
         got.append(sample.payload.to_string())
