@@ -132,22 +132,24 @@ def serve(certs_dir: Path, listen: list[str], zenohd: bool = False) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGHUP, lambda *_: reload.set())
     print(f"exoctl router: listening on {', '.join(listen)} (mTLS, the ACL of {certs_dir}/roles.toml)", flush=True)
-    down_since: float | None = None
+    retry_at_s: float | None = None  # set while closed with a port that would not reopen: the next try
     try:
         while not stop.wait(0.2):
-            if reload.is_set() or (down_since is not None and time.monotonic() - down_since >= 1.0):
-                reload.clear()
-                try:
-                    router.open()
-                    log.warning("router: roles.toml and revoked.toml re-read; clients reconnect")
-                    down_since = None
-                except ExoError as exc:
-                    if router.session is not None:  # the new files did not parse: nothing was closed
-                        log.error("%s; the previous ACL stays", exc)
-                    else:  # closed, and the port would not reopen (yet): try again each second
-                        if down_since is None:
-                            log.error("%s; retrying each second", exc)
-                        down_since = time.monotonic()
+            if not (reload.is_set() or (retry_at_s is not None and time.monotonic() >= retry_at_s)):
+                continue
+            reload.clear()
+            try:
+                router.open()
+            except ExoError as exc:
+                if router.session is not None:  # the new files did not parse: nothing was closed
+                    log.error("%s; the previous ACL stays", exc)
+                    continue
+                if retry_at_s is None:
+                    log.error("%s; retrying each second", exc)
+                retry_at_s = time.monotonic() + 1.0
+                continue
+            retry_at_s = None
+            log.warning("router: roles.toml and revoked.toml re-read; clients reconnect")
     finally:
         router.close()
     return 0
