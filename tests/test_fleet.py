@@ -328,6 +328,15 @@ def test_a_certificate_revoked_at_a_live_router_reaches_no_robot_after_its_reloa
     r = fleet.cli("bob", "status", "--robot", "leg1")
     assert r.returncode == 0 and "idle" in r.stdout, r.stderr
 
+    # a roles.toml broken before a reload: one line, and the ACL in force stays (anna still out, bob in)
+    (fleet.certs / "roles.toml").write_text('[[cert]\nname = "anna"\x00')
+    fleet.router.signal(signal.SIGHUP)
+    fleet.router.wait_for("the previous ACL stays", 10.0)
+    r = fleet.cli("bob", "status", "--robot", "leg1")
+    assert r.returncode == 0 and "idle" in r.stdout, r.stderr
+    r = fleet.cli("anna", "status", "--robot", "leg1")
+    assert r.returncode != 0 and "roles.toml" not in r.stderr, r.stderr  # refused at the router, not by the file
+
 
 def _keep(got: list[str], lock: threading.Lock, sample) -> None:
     with lock:
