@@ -103,21 +103,6 @@ def test_requests_cross_processes_through_an_inherited_fd() -> None:
     assert inbox.get() is None and r.header[15] == 4242
 
 
-def test_the_channel_unpickles_the_projects_values_only() -> None:
-    assert unpack(pack(Request("stop", {"release": True}, "x", 3))) == Request("stop", {"release": True}, "x", 3)
-
-    class Evil:
-        def __reduce__(self):
-            return (os.system, ("true",))
-
-    with pytest.raises(pickle.UnpicklingError, match="not allowed"):
-        unpack(pickle.dumps(Evil()))
-    import collections
-
-    with pytest.raises(pickle.UnpicklingError):
-        unpack(pickle.dumps(collections.OrderedDict(a=1)))
-
-
 def test_attaching_to_something_else_is_refused() -> None:
     fd = os.memfd_create("not-exoctld")
     os.ftruncate(fd, 8192)
@@ -136,27 +121,62 @@ def test_byte_ring_rejects_a_bad_capacity() -> None:
 
 
 def test_the_channel_carries_data_and_the_projects_classes_never_a_callable() -> None:
-    """A message is data: an unpickler that let `builtins.eval` or an exoctl function through
-    would run code in the loop process."""
-    import pickle
+    """A message is data: the format names only the project's listed classes, and decoding
+    calls nothing a message names (pickle's REDUCE would run `builtins.eval` in the loop)."""
 
-    from exoctl.core.modes import Request, RequestKind
-    from exoctl.runtime.ipc import Answer, Event, pack, unpack
+    from exoctl.config.params import LiveParams
+    from exoctl.config.settings import ExoConfig
+    from exoctl.core.modes import Mode, Request, RequestKind
+    from exoctl.runtime.ipc import Answer, ChannelError, Event, State, unpack
 
-    for msg in (Event(1, "info", "x"), Answer(7, {"ok": True, "q": [0.1, float("inf")]}), Request(RequestKind.STOP)):
-        assert unpack(pack(msg)) == msg
-    assert unpack(pack({"a": {1, 2}, "b": frozenset({3}), "c": complex(1, 2)})) == {"a": {1, 2}, "b": {3}, "c": 1 + 2j}
+    params = LiveParams.from_config(ExoConfig())
+    for msg in (
+        Event(1, "info", "x"),
+        Answer(7, {"ok": True, "q": [0.1, float("inf")], "pair": (1.0, 2.0), "mode": Mode.ACTIVE}),
+        Request(RequestKind.STOP),
+        Request(RequestKind.SET, params, "[local] t", 9),
+        State({"mode": Mode.FAULT, "faults": ["knee: lost"]}, params),
+    ):
+        back = unpack(pack(msg))
+        assert back == msg and type(back) is type(msg)
+    assert type(unpack(pack(Request(RequestKind.ESTOP))).kind) is RequestKind
+    assert unpack(pack((1, [2, (3,)]))) == (1, [2, (3,)])
 
     class Evil:
         def __reduce__(self):
             return (eval, ("__import__('os').getpid()",))
 
-    class Calls:
-        def __reduce__(self):
-            from exoctl.runtime.ipc import pack as a_function
+    with pytest.raises(TypeError, match="cannot cross"):
+        pack(Evil())
+    with pytest.raises(TypeError, match="cannot cross"):
+        pack({1, 2})
+    for hostile in (pickle.dumps(Evil()), pickle.dumps(Request(RequestKind.ESTOP)), b"", b"\xc1", b"\x92\x01"):
+        with pytest.raises(ChannelError):
+            unpack(hostile)
 
-            return (a_function, (1,))
 
-    for hostile in (Evil(), Calls()):
-        with pytest.raises(pickle.UnpicklingError, match="not allowed"):
-            unpack(pickle.dumps(hostile))
+def test_the_channels_bytes_are_fixed_and_refuse_what_is_not_listed() -> None:
+    """The same bytes on every Python the project supports (CI runs this file on each): a
+    golden e-stop request, and a named class or member the channel does not list refused."""
+    import msgpack
+
+    from exoctl.core.modes import RequestKind
+    from exoctl.runtime.ipc import ChannelError, unpack
+
+    estop = pack(Request(RequestKind.ESTOP, None, "[local] t", 5))
+    assert estop.hex() == (
+        "c72b0195a752657175657374c7130292ab526571756573744b696e64a56573746f70c0a95b6c6f63616c5d207405"
+    )
+    assert unpack(bytes.fromhex(estop.hex())) == Request(RequestKind.ESTOP, None, "[local] t", 5)
+
+    def ext(code: int, *items: object) -> bytes:
+        return msgpack.packb(msgpack.ExtType(code, msgpack.packb(list(items))))
+
+    with pytest.raises(ChannelError, match="not allowed"):
+        unpack(ext(1, "Popen", ["sh"]))
+    with pytest.raises(ChannelError, match="no member"):
+        unpack(ext(2, "RequestKind", "launch"))
+    with pytest.raises(ChannelError, match="fields"):
+        unpack(ext(1, "Event", 1))
+    with pytest.raises(ChannelError, match="does not fit"):
+        unpack(ext(2, "Event", 1))

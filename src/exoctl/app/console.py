@@ -42,7 +42,7 @@ from aiohttp import WSMsgType, web
 from exoctl.app.operator import who
 from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.untrusted import BadInput, parse_object, patient_id
-from exoctl.remote.zenoh_link import Client
+from exoctl.remote.zenoh_link import Client, command_payload
 
 log = logging.getLogger("exoctl.console")
 STATIC = Path(str(resources.files("exoctl.app") / "console_static"))
@@ -411,7 +411,9 @@ class Console:
         return {"type": "reply", "id": rid, **{k: r.get(k) for k in ("ok", "error", "mode", "changed")}}
 
     def _ask(self, robot: str, what: str, body: dict[str, Any]) -> dict[str, Any] | None:
-        return self.client.query(self.key(robot, what), json.dumps(body).encode())
+        cmd = what.removeprefix("cmd/")
+        payload = command_payload(cmd, body) if cmd != what else json.dumps(body).encode()
+        return self.client.query(self.key(robot, what), payload)
 
     def _request(
         self, req: dict[str, Any], robot: str | None = None

@@ -157,6 +157,11 @@ def plain_links_off_loopback(path: str | Path) -> list[str]:
 
 
 # -- the clients' side -------------------------------------------------------------------------
+def command_payload(cmd: str, body: dict[str, Any] | None = None) -> bytes:
+    """A command's query body: it names the command (the daemon refuses a body that does not)."""
+    return json.dumps({**(body or {}), "cmd": cmd}).encode()
+
+
 class Client:
     """What the CLI (and tests) use: queries with a timeout, subscriptions."""
 
@@ -314,7 +319,7 @@ class Client:
         return self.query(self.k["params"], payload)
 
     def command(self, cmd: str, body: dict[str, Any] | None = None) -> dict[str, Any] | None:
-        return self.query(f"{self.k['cmd']}/{cmd}", json.dumps(body or {}).encode())
+        return self.query(f"{self.k['cmd']}/{cmd}", command_payload(cmd, body))
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None], signed: bool = False) -> Any:
         """Samples of key to callback(key, payload); a sample the callback cannot take (any

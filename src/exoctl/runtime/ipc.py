@@ -16,13 +16,16 @@ bytes not yet all visible on a weakly ordered CPU) leaves it for its next poll.
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import mmap
 import os
-import pickle
 import struct
 import zlib
 from dataclasses import dataclass
 from typing import Any
+
+import msgpack
 
 MAGIC = 0x45584F43544C3031  # "EXOCTL01"
 HEADER_BYTES = 4096
@@ -399,28 +402,136 @@ class Bye:
 
 
 Message = Hello | State | Event | Answer | Reload | Bye
-# The builtins a message's data may name (pickle's opcodes cover the rest): never a callable.
-_BUILTINS = frozenset({"set", "frozenset", "complex", "bytearray", "slice", "range"})
 
 
-class _Unpickler(pickle.Unpickler):
-    """Only the project's own classes and plain data: the channel carries data, never code."""
+# -- the channel's encoding ---------------------------------------------------------------------
+# The project's own format, the same bytes on every supported Python: msgpack for plain data
+# (None, bool, int, float, str, bytes, list, dict), and three extension types of ours, each
+# naming only what `WIRE_TYPES` lists: a dataclass (its name, then its fields in order), an
+# enum member (its name, then its value) and a tuple. Decoding builds data and those classes,
+# never calls anything a message names (pickle did: Python 3.11.2 pickles an Enum member
+# through builtins.getattr, which the old restricted unpickler rightly refused).
+_EXT_DATACLASS, _EXT_ENUM, _EXT_TUPLE = 1, 2, 3
+MAX_MESSAGE_BYTES = 1 << 20
 
-    def find_class(self, module: str, name: str) -> Any:
-        if module == "builtins" and name in _BUILTINS:
-            return super().find_class(module, name)
-        if module.split(".")[0] == "exoctl" and not name.startswith("_"):
-            found = super().find_class(module, name)
-            if isinstance(found, type):
-                return found
-        raise pickle.UnpicklingError(f"{module}.{name} is not allowed on the exoctld channel")
+
+class ChannelError(ValueError):
+    """A message that is not of the channel's format (one line)."""
+
+
+def _wire_types() -> dict[str, type]:
+    from exoctl.config.params import LiveParams
+    from exoctl.config.settings import GaitConfig, SafetyConfig
+    from exoctl.core.admittance import AdmittanceParams
+    from exoctl.core.control import AsmcParams
+    from exoctl.core.modes import Drive, Mode, Request, RequestKind, StopPhase
+
+    classes: tuple[type, ...] = (
+        Hello,
+        State,
+        Event,
+        Answer,
+        Reload,
+        Bye,
+        Request,
+        RequestKind,
+        Mode,
+        StopPhase,
+        Drive,
+        LiveParams,
+        AdmittanceParams,
+        AsmcParams,
+        GaitConfig,
+        SafetyConfig,
+    )
+    return {c.__name__: c for c in classes}
+
+
+_TYPES: dict[str, type] = {}
+
+
+def wire_types() -> dict[str, type]:
+    """What may cross the channel by name (built once, on first use: the config layer imports late)."""
+    if not _TYPES:
+        _TYPES.update(_wire_types())
+    return _TYPES
+
+
+def _default(obj: Any) -> Any:
+    cls = type(obj)
+    if cls is tuple:
+        return msgpack.ExtType(_EXT_TUPLE, _packb(list(obj)))
+    name = cls.__name__
+    if wire_types().get(name) is cls:
+        if isinstance(obj, enum.Enum):
+            return msgpack.ExtType(_EXT_ENUM, _packb([name, obj.value]))
+        if dataclasses.is_dataclass(obj):
+            values = [getattr(obj, f.name) for f in dataclasses.fields(obj)]
+            return msgpack.ExtType(_EXT_DATACLASS, _packb([name, *values]))
+    if isinstance(obj, enum.Enum) and isinstance(obj.value, (str, int)):
+        return obj.value  # another of our enums: its value, as JSON would carry it
+    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # a numpy scalar
+        return obj.item()
+    if hasattr(obj, "tolist"):  # a numpy array
+        return obj.tolist()
+    if isinstance(obj, dict):
+        return dict(obj)
+    if isinstance(obj, list):
+        return list(obj)
+    if isinstance(obj, str):
+        return str(obj)
+    if isinstance(obj, float):
+        return float(obj)
+    if isinstance(obj, int):
+        return int(obj)
+    raise TypeError(f"{cls.__module__}.{cls.__qualname__} cannot cross the exoctld channel")
+
+
+def _packb(obj: Any) -> bytes:
+    return msgpack.packb(obj, default=_default, strict_types=True, use_bin_type=True)
+
+
+def _ext_hook(code: int, data: bytes) -> Any:
+    items = _unpackb(data)
+    if code == _EXT_TUPLE and isinstance(items, list):
+        return tuple(items)
+    if not isinstance(items, list) or not items or not isinstance(items[0], str):
+        raise ChannelError(f"extension {code}: not [name, ...]")
+    cls = wire_types().get(items[0])
+    if cls is None:
+        raise ChannelError(f"{items[0][:40]!r} is not allowed on the exoctld channel")
+    if code == _EXT_ENUM and len(items) == 2 and not dataclasses.is_dataclass(cls):
+        try:
+            return cls(items[1])  # an enum's lookup by value: no code of the message's
+        except ValueError:
+            raise ChannelError(f"{cls.__name__}: no member {str(items[1])[:40]!r}") from None
+    if code == _EXT_DATACLASS and dataclasses.is_dataclass(cls):
+        fields = dataclasses.fields(cls)
+        if len(items) - 1 != len(fields):
+            raise ChannelError(f"{cls.__name__}: {len(items) - 1} fields, expected {len(fields)}")
+        obj = object.__new__(cls)
+        for f, value in zip(fields, items[1:]):
+            object.__setattr__(obj, f.name, value)  # data only: no __init__ or __post_init__ runs
+        return obj
+    raise ChannelError(f"extension {code} does not fit {cls.__name__}")
+
+
+def _unpackb(data: bytes) -> Any:
+    return msgpack.unpackb(data, ext_hook=_ext_hook, raw=False, strict_map_key=False)
 
 
 def pack(obj: Any) -> bytes:
-    return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    """One message in the channel's format (TypeError for what may not cross it)."""
+    return _packb(obj)
 
 
 def unpack(data: bytes) -> Any:
-    import io
-
-    return _Unpickler(io.BytesIO(data)).load()
+    """The message in `data`; ChannelError for anything not of the channel's format."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ChannelError(f"a message of {len(data)} bytes (at most {MAX_MESSAGE_BYTES})")
+    try:
+        return _unpackb(data)
+    except ChannelError:
+        raise
+    except Exception as exc:  # msgpack's own errors: truncated, extra data, bad types
+        raise ChannelError(f"not an exoctld message: {type(exc).__name__}: {str(exc)[:80]}") from None

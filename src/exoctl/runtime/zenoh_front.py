@@ -25,7 +25,13 @@ from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, m
 log = logging.getLogger("exoctl.zenoh")
 
 Reply = Callable[[dict[str, Any]], None]
-BODY_KEYS = {"start": {"by", "mode", "patient"}, "stop": {"by", "release"}, "estop": {"by"}, "reset": {"by"}}
+BODY_KEYS = {
+    "start": {"cmd", "by", "mode", "patient"},
+    "stop": {"cmd", "by", "release"},
+    "estop": {"cmd", "by"},
+    "reset": {"cmd", "by"},
+}
+WILDCARD_CHARS = ("*", "$")  # Zenoh's wildcards: `*`, `**`, `$*`
 
 
 # the interface's kinds -> their keys
@@ -89,24 +95,24 @@ class DaemonZenoh:
             for name in ("telemetry", "joint_states", "status", "events", "params_changed", "strides")
         }
         self.published = self.publish_errors = self.queries = self.busy = 0
-        on_params, on_status = self._guarded(self._on_params), self._guarded(self._on_status)
-        on_robot = self._guarded(self._on_robot_description)
+        reads = {"params": self._on_params, "status": self._on_status, "robot_description": self._on_robot_description}
+        # each queryable answers on its own concrete key, also a wildcard's read of it
         self.queryables = [
-            self.session.declare_queryable(self.k["params"], on_params),
-            self.session.declare_queryable(self.k["status"], on_status),
-            self.session.declare_queryable(self.k["robot_description"], on_robot),
+            self.session.declare_queryable(self.k[name], self._read_handler(handler, self.k[name]))
+            for name, handler in reads.items()
         ]
         for c in COMMANDS:
-            self.queryables.append(self.session.declare_queryable(f"{self.k['cmd']}/{c}", self._cmd_handler(c)))
+            own = f"{self.k['cmd']}/{c}"
+            self.queryables.append(self.session.declare_queryable(own, self._cmd_handler(c, own)))
         if cfg.remote.enabled or cfg.fleet.router:  # each certificate speaks under its own name (the ACLs see to it)
             base = f"exo/{self.robot}/as/*"
             self.queryables += [
-                self.session.declare_queryable(f"{base}/params", on_params),
-                self.session.declare_queryable(f"{base}/status", on_status),
-                self.session.declare_queryable(f"{base}/robot_description", on_robot),
+                self.session.declare_queryable(f"{base}/{name}", self._read_handler(handler, None))
+                for name, handler in reads.items()
             ]
             for c in COMMANDS:
-                self.queryables.append(self.session.declare_queryable(f"{base}/cmd/{c}", self._cmd_handler(c)))
+                own = f"{base}/cmd/{c}"
+                self.queryables.append(self.session.declare_queryable(own, self._cmd_handler(c, own)))
         log.info(
             "zenoh: %s/** (listening on %s)%s",
             f"exo/{cfg.robot.name}",
@@ -130,8 +136,22 @@ class DaemonZenoh:
         refused = f"; refused now: {', '.join(gone)}" if gone else ""
         return "info", f"remote: {len(fresh)} certificates valid{refused}"
 
-    def _cmd_handler(self, cmd: str) -> Callable[[Any], None]:
-        return self._guarded(lambda query: self._on_cmd(query, cmd))
+    def _read_handler(self, handler: Callable[[Any, str | None], None], own_key: str | None) -> Callable[[Any], None]:
+        return self._guarded(lambda query: handler(query, own_key))
+
+    def _cmd_handler(self, cmd: str, own_key: str) -> Callable[[Any], None]:
+        return self._guarded(lambda query: self._on_cmd(query, cmd, own_key))
+
+    def _inexact(self, query: Any, own_key: str, what: str) -> bool:
+        """Refuse (one line, nothing done) a command asked by a wildcard: a read of
+        `exo/<robot>/**` reaches every queryable, and must never start, stop or reset."""
+        key = str(query.key_expr)
+        if not any(c in key for c in WILDCARD_CHARS):
+            return False
+        self.iface.counters.iface_refused += 1
+        why = f"{what}: a command is asked on its own key ({own_key}), never by a wildcard ({clean_text(key, 60)})"
+        self._reply(query, {"ok": False, "error": why}, on=own_key)
+        return True
 
     def _guarded(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
         """No input may end a Zenoh callback without an answer (nor kill its thread)."""
@@ -160,8 +180,9 @@ class DaemonZenoh:
             if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
                 log.warning("publish failed (%d so far): %s", self.publish_errors, exc)
 
-    def _reply(self, query: Any, obj: dict[str, Any] | bytes) -> None:
-        """Answer once, signed over the client's nonce, key and payload (identity.py)."""
+    def _reply(self, query: Any, obj: dict[str, Any] | bytes, on: str | None = None) -> None:
+        """Answer once, signed over the client's nonce, key and payload (identity.py); on the
+        query's key, or `on` (a concrete key of ours: the answer to a wildcard query)."""
         try:
             payload = obj if isinstance(obj, bytes) else dumps(obj)
             att = query.attachment
@@ -169,7 +190,7 @@ class DaemonZenoh:
             asked = query.payload.to_bytes() if query.payload is not None else b""
             key = str(query.key_expr)
             signature = self.iface.key.sign(nonce, key, asked, payload)
-            query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=signature)
+            query.reply(on or key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=signature)
         except Exception as exc:
             log.warning("zenoh reply failed: %s", exc)
         finally:
@@ -249,22 +270,22 @@ class DaemonZenoh:
         except BadInput as exc:
             return None, str(exc)
 
-    def _on_status(self, query: Any) -> None:
+    def _on_status(self, query: Any, own_key: str | None) -> None:
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
-            self._reply(query, self.iface.status_json)
+            self._reply(query, self.iface.status_json, on=own_key)
 
-    def _on_robot_description(self, query: Any) -> None:
+    def _on_robot_description(self, query: Any, own_key: str | None) -> None:
         """The URDF (std_msgs/String), to whoever may read the status."""
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
-            self._reply(query, self.iface.robot_description_json)
+            self._reply(query, self.iface.robot_description_json, on=own_key)
 
-    def _on_params(self, query: Any) -> None:
+    def _on_params(self, query: Any, own_key: str | None) -> None:
         client = self._client(query)
         if not self._admit(query, client):
             return
         body, error = self._body(query)
         if error is not None or body is None:
-            return self._reply(query, {"ok": False, "error": error})
+            return self._reply(query, {"ok": False, "error": error}, on=own_key)
         if self._denied(query, "set" if body else "get"):
             return
         if not body:
@@ -273,16 +294,20 @@ class DaemonZenoh:
             if key:
                 if key not in params:
                     why = f"{clean_text(key, 60)!r}: unknown parameter (known: {', '.join(KEYS)})"
-                    return self._reply(query, {"ok": False, "error": why})
-                return self._reply(query, {"ok": True, "params": {key: params[key]}})
-            return self._reply(query, {"ok": True, "params": params})
+                    return self._reply(query, {"ok": False, "error": why}, on=own_key)
+                return self._reply(query, {"ok": True, "params": {key: params[key]}}, on=own_key)
+            return self._reply(query, {"ok": True, "params": params}, on=own_key)
+        if self._inexact(query, self.k["params"], "set"):
+            return
         if not isinstance(body.get("set"), dict) or set(body) - {"set", "by"}:
             return self._reply(query, {"ok": False, "error": 'expected {"set": {key: value, ...}, "by": "who"}'})
         busy = self.iface.submit_set(body["set"], self._who(body.get("by"), query), lambda r: self._reply(query, r))
         if busy:
             self._busy(query, busy)
 
-    def _on_cmd(self, query: Any, cmd: str) -> None:
+    def _on_cmd(self, query: Any, cmd: str, own_key: str) -> None:
+        if self._inexact(query, own_key, cmd):
+            return
         client = self._client(query)
         if cmd not in URGENT and not self._admit(query, client):
             return
@@ -291,6 +316,9 @@ class DaemonZenoh:
         body, error = self._body(query)
         if error is not None or body is None:
             return self._reply(query, {"ok": False, "error": error})
+        if body.get("cmd") != cmd:  # an empty body, or one meant for another command, does nothing
+            why = f'{cmd}: the body must name the command ({{"cmd": "{cmd}", ...}})'
+            return self._reply(query, {"ok": False, "error": why})
         extra = set(body) - BODY_KEYS[cmd]
         if extra:
             first = clean_text(sorted(map(str, extra))[0], 40)
