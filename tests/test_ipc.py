@@ -132,15 +132,21 @@ def test_the_channel_carries_data_and_the_projects_classes_never_a_callable() ->
     params = LiveParams.from_config(ExoConfig())
     for msg in (
         Event(1, "info", "x"),
-        Answer(7, {"ok": True, "q": [0.1, float("inf")], "pair": (1.0, 2.0), "mode": Mode.ACTIVE}),
+        Answer(7, {"ok": True, "q": [0.1, float("inf")], "pair": [1.0, 2.0], "mode": "active"}),
         Request(RequestKind.STOP),
         Request(RequestKind.SET, params, "[local] t", 9),
-        State({"mode": Mode.FAULT, "faults": ["knee: lost"]}, params),
+        State({"mode": "fault", "faults": ["knee: lost"]}, params),
     ):
         back = unpack(pack(msg))
         assert back == msg and type(back) is type(msg)
+    # in plain data a tuple comes back a list and an enum its value (as JSON carries them);
+    # a dataclass's typed fields come back typed
+    assert unpack(pack(Answer(1, {"pair": (1.0, 2.0), "mode": Mode.ACTIVE}))).body == {
+        "pair": [1.0, 2.0],
+        "mode": "active",
+    }
+    assert type(unpack(pack(params)).safety.torque_max_nm) is tuple
     assert type(unpack(pack(Request(RequestKind.ESTOP))).kind) is RequestKind
-    assert unpack(pack((1, [2, (3,)]))) == (1, [2, (3,)])
 
     class Evil:
         def __reduce__(self):
@@ -164,19 +170,19 @@ def test_the_channels_bytes_are_fixed_and_refuse_what_is_not_listed() -> None:
     from exoctl.runtime.ipc import ChannelError, unpack
 
     estop = pack(Request(RequestKind.ESTOP, None, "[local] t", 5))
-    assert estop.hex() == (
-        "c72b0195a752657175657374c7130292ab526571756573744b696e64a56573746f70c0a95b6c6f63616c5d207405"
-    )
+    assert estop.hex() == ("95c7070152657175657374a56573746f70c0a95b6c6f63616c5d207405")
     assert unpack(bytes.fromhex(estop.hex())) == Request(RequestKind.ESTOP, None, "[local] t", 5)
 
-    def ext(code: int, *items: object) -> bytes:
-        return msgpack.packb(msgpack.ExtType(code, msgpack.packb(list(items))))
+    def named(name: str, *fields: object, code: int = 1) -> bytes:
+        return msgpack.packb([msgpack.ExtType(code, name.encode()), *fields])
 
     with pytest.raises(ChannelError, match="not allowed"):
-        unpack(ext(1, "Popen", ["sh"]))
+        unpack(named("Popen", ["sh"]))
     with pytest.raises(ChannelError, match="no member"):
-        unpack(ext(2, "RequestKind", "launch"))
+        unpack(named("Request", "launch", None, "x", 1))
     with pytest.raises(ChannelError, match="fields"):
-        unpack(ext(1, "Event", 1))
-    with pytest.raises(ChannelError, match="does not fit"):
-        unpack(ext(2, "Event", 1))
+        unpack(named("Event", 1))
+    with pytest.raises(ChannelError, match="extension type 2"):
+        unpack(named("Event", 1, "info", "x", code=2))
+    with pytest.raises(ChannelError, match="alone"):
+        unpack(msgpack.packb(msgpack.ExtType(1, b"Event")))

@@ -21,6 +21,7 @@ import enum
 import mmap
 import os
 import struct
+import threading
 import zlib
 from dataclasses import dataclass
 from typing import Any
@@ -406,12 +407,13 @@ Message = Hello | State | Event | Answer | Reload | Bye
 
 # -- the channel's encoding ---------------------------------------------------------------------
 # The project's own format, the same bytes on every supported Python: msgpack for plain data
-# (None, bool, int, float, str, bytes, list, dict), and three extension types of ours, each
-# naming only what `WIRE_TYPES` lists: a dataclass (its name, then its fields in order), an
-# enum member (its name, then its value) and a tuple. Decoding builds data and those classes,
-# never calls anything a message names (pickle did: Python 3.11.2 pickles an Enum member
-# through builtins.getattr, which the old restricted unpickler rightly refused).
-_EXT_DATACLASS, _EXT_ENUM, _EXT_TUPLE = 1, 2, 3
+# (None, bool, int, float, str, bytes, list, dict; a tuple travels as a list, an enum of str or
+# int as its value), and one extension type of ours for a dataclass that `WIRE_TYPES` lists:
+# its name, then its fields in order. Decoding builds data and those classes, their tuple and
+# enum fields typed again from the class's own annotations; it never calls anything a message
+# names (pickle did: Python 3.11.2 pickles an Enum member through builtins.getattr, which the
+# old restricted unpickler rightly refused, so no e-stop reached the loop).
+_EXT_DATACLASS = 1
 MAX_MESSAGE_BYTES = 1 << 20
 
 
@@ -419,116 +421,134 @@ class ChannelError(ValueError):
     """A message that is not of the channel's format (one line)."""
 
 
-def _wire_types() -> dict[str, type]:
+@dataclass(frozen=True)
+class _WireType:
+    cls: type
+    names: tuple[str, ...]
+    typed: tuple[tuple[int, Any], ...]  # (field index, the type a decoded value is made again)
+
+
+def _wire_classes() -> tuple[type, ...]:
     from exoctl.config.params import LiveParams
     from exoctl.config.settings import GaitConfig, SafetyConfig
     from exoctl.core.admittance import AdmittanceParams
     from exoctl.core.control import AsmcParams
-    from exoctl.core.modes import Drive, Mode, Request, RequestKind, StopPhase
+    from exoctl.core.modes import Request
 
-    classes: tuple[type, ...] = (
-        Hello,
-        State,
-        Event,
-        Answer,
-        Reload,
-        Bye,
-        Request,
-        RequestKind,
-        Mode,
-        StopPhase,
-        Drive,
-        LiveParams,
-        AdmittanceParams,
-        AsmcParams,
-        GaitConfig,
-        SafetyConfig,
-    )
-    return {c.__name__: c for c in classes}
+    return (Hello, State, Event, Answer, Reload, Bye, Request, LiveParams, AdmittanceParams, AsmcParams,
+            GaitConfig, SafetyConfig)  # fmt: skip
 
 
-_TYPES: dict[str, type] = {}
+def _describe(cls: type) -> _WireType:
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    typed = []
+    for i, f in enumerate(fields):
+        hint = hints.get(f.name)
+        if isinstance(hint, type) and issubclass(hint, enum.Enum):
+            typed.append((i, hint))
+        elif typing.get_origin(hint) is tuple:
+            typed.append((i, tuple))
+    return _WireType(cls, tuple(f.name for f in fields), tuple(typed))
 
 
-def wire_types() -> dict[str, type]:
+_BY_NAME: dict[str, _WireType] = {}
+_BY_CLASS: dict[type, tuple[str, tuple[str, ...]]] = {}
+
+
+def _registry() -> dict[str, _WireType]:
     """What may cross the channel by name (built once, on first use: the config layer imports late)."""
-    if not _TYPES:
-        _TYPES.update(_wire_types())
-    return _TYPES
+    if not _BY_NAME:
+        for cls in _wire_classes():
+            w = _describe(cls)
+            _BY_NAME[cls.__name__] = w
+            _BY_CLASS[cls] = (cls.__name__, w.names)
+            _NAMES[cls.__name__] = msgpack.ExtType(_EXT_DATACLASS, cls.__name__.encode())
+    return _BY_NAME
 
 
 def _default(obj: Any) -> Any:
-    cls = type(obj)
-    if cls is tuple:
-        return msgpack.ExtType(_EXT_TUPLE, _packb(list(obj)))
-    name = cls.__name__
-    if wire_types().get(name) is cls:
-        if isinstance(obj, enum.Enum):
-            return msgpack.ExtType(_EXT_ENUM, _packb([name, obj.value]))
-        if dataclasses.is_dataclass(obj):
-            values = [getattr(obj, f.name) for f in dataclasses.fields(obj)]
-            return msgpack.ExtType(_EXT_DATACLASS, _packb([name, *values]))
-    if isinstance(obj, enum.Enum) and isinstance(obj.value, (str, int)):
-        return obj.value  # another of our enums: its value, as JSON would carry it
+    found = _BY_CLASS.get(type(obj))
+    if found is not None:  # [its name as our extension, its fields...]: one pass of msgpack's C packer
+        name, names = found
+        return [_NAMES[name], *[getattr(obj, n) for n in names]]
     if hasattr(obj, "item") and hasattr(obj, "dtype"):  # a numpy scalar
         return obj.item()
     if hasattr(obj, "tolist"):  # a numpy array
         return obj.tolist()
-    if isinstance(obj, dict):
-        return dict(obj)
-    if isinstance(obj, list):
-        return list(obj)
-    if isinstance(obj, str):
-        return str(obj)
-    if isinstance(obj, float):
-        return float(obj)
-    if isinstance(obj, int):
-        return int(obj)
+    if isinstance(obj, enum.Enum) and isinstance(obj.value, (str, int)):
+        return obj.value
+    cls = type(obj)
     raise TypeError(f"{cls.__module__}.{cls.__qualname__} cannot cross the exoctld channel")
 
 
-def _packb(obj: Any) -> bytes:
-    return msgpack.packb(obj, default=_default, strict_types=True, use_bin_type=True)
+_NAMES: dict[str, msgpack.ExtType] = {}
+
+
+class _Name(str):
+    """A decoded class name (our extension), as the first item of the list it heads."""
 
 
 def _ext_hook(code: int, data: bytes) -> Any:
-    items = _unpackb(data)
-    if code == _EXT_TUPLE and isinstance(items, list):
-        return tuple(items)
-    if not isinstance(items, list) or not items or not isinstance(items[0], str):
-        raise ChannelError(f"extension {code}: not [name, ...]")
-    cls = wire_types().get(items[0])
-    if cls is None:
+    if code != _EXT_DATACLASS:
+        raise ChannelError(f"extension type {code} is not of the exoctld channel")
+    try:
+        return _Name(data.decode())
+    except UnicodeDecodeError:
+        raise ChannelError("a class name that is not UTF-8") from None
+
+
+def _list_hook(items: list[Any]) -> Any:
+    if not items or type(items[0]) is not _Name:
+        return items
+    w = _BY_NAME.get(items[0])
+    if w is None:
         raise ChannelError(f"{items[0][:40]!r} is not allowed on the exoctld channel")
-    if code == _EXT_ENUM and len(items) == 2 and not dataclasses.is_dataclass(cls):
-        try:
-            return cls(items[1])  # an enum's lookup by value: no code of the message's
-        except ValueError:
-            raise ChannelError(f"{cls.__name__}: no member {str(items[1])[:40]!r}") from None
-    if code == _EXT_DATACLASS and dataclasses.is_dataclass(cls):
-        fields = dataclasses.fields(cls)
-        if len(items) - 1 != len(fields):
-            raise ChannelError(f"{cls.__name__}: {len(items) - 1} fields, expected {len(fields)}")
-        obj = object.__new__(cls)
-        for f, value in zip(fields, items[1:]):
-            object.__setattr__(obj, f.name, value)  # data only: no __init__ or __post_init__ runs
-        return obj
-    raise ChannelError(f"extension {code} does not fit {cls.__name__}")
+    values = items[1:]
+    if len(values) != len(w.names):
+        raise ChannelError(f"{w.cls.__name__}: {len(values)} fields, expected {len(w.names)}")
+    for i, kind in w.typed:
+        v = values[i]
+        if kind is tuple:
+            if isinstance(v, list):
+                values[i] = tuple(v)
+        elif v is not None:
+            try:
+                values[i] = kind(v)  # an enum's lookup by value: no code of the message's
+            except ValueError:
+                raise ChannelError(f"{w.cls.__name__}.{w.names[i]}: no member {str(v)[:40]!r}") from None
+    obj = object.__new__(w.cls)
+    for name, value in zip(w.names, values):
+        object.__setattr__(obj, name, value)  # data only: no __init__ or __post_init__ runs
+    return obj
+
+
+_LOCAL = threading.local()  # a Packer is not for two threads at once (it calls _default mid-pack)
 
 
 def _unpackb(data: bytes) -> Any:
-    return msgpack.unpackb(data, ext_hook=_ext_hook, raw=False, strict_map_key=False)
+    value = msgpack.unpackb(data, ext_hook=_ext_hook, list_hook=_list_hook, raw=False, strict_map_key=False)
+    if type(value) is _Name:
+        raise ChannelError("a class name alone is not a message")
+    return value
 
 
 def pack(obj: Any) -> bytes:
     """One message in the channel's format (TypeError for what may not cross it)."""
-    return _packb(obj)
+    _registry()
+    packer = getattr(_LOCAL, "packer", None)
+    if packer is None:
+        packer = _LOCAL.packer = msgpack.Packer(default=_default, use_bin_type=True)
+    return packer.pack(obj)
 
 
 def unpack(data: bytes) -> Any:
     """The message in `data`; ChannelError for anything not of the channel's format."""
     if len(data) > MAX_MESSAGE_BYTES:
         raise ChannelError(f"a message of {len(data)} bytes (at most {MAX_MESSAGE_BYTES})")
+    _registry()
     try:
         return _unpackb(data)
     except ChannelError:
