@@ -5,7 +5,9 @@ processes on a real bus wherever the row involves them; each test says the row i
 from __future__ import annotations
 
 import json
+import os
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -80,3 +82,133 @@ def test_an_estop_reaches_the_loop_and_no_wildcard_or_empty_body_commands_anythi
         assert c.params("gait.speed")["params"]["gait.speed"] == speed  # and no set came through a wildcard
         r = c.command("reset", {"by": "the therapist"})  # the command as meant still works
         assert r["ok"] and r["mode"] == "idle", r
+
+
+# -- row 3: confirmation under the shipped unit (User=exoctl) ----------------------------------
+@pytest.fixture
+def shared_tmp():
+    """A folder other users can reach (pytest's own is root's alone), removed after."""
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="exoctl-users-"))
+    os.chmod(folder, 0o755)
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+SIGN_AS_DAEMON = """
+import sys
+from pathlib import Path
+from exoctl.remote.identity import DaemonKey
+key = DaemonKey()
+key.publish(Path(sys.argv[1]), "leg1")
+sys.stdout.write(key.seal("exo/leg1/status", b'{"mode": "idle"}').hex())
+"""
+VERIFY_AS_CLIENT = """
+import sys
+from pathlib import Path
+from exoctl.remote.identity import TrustedKey
+t = TrustedKey(Path(sys.argv[1]), "leg1", sys.argv[3] or None)
+ok = t.verify_published(bytes.fromhex(sys.argv[2]), "exo/leg1/status", b'{"mode": "idle"}')
+print("confirmed" if ok else f"NOT confirmed: {t.problem}")
+"""
+
+
+def _as_user(user: str, code: str, *args: str) -> str:
+    import subprocess
+    import sys
+
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": os.pathsep.join(sys.path)}
+    r = subprocess.run([sys.executable, "-c", code, *args], user=user, env=env, capture_output=True, text=True,
+                       timeout=30)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root: a daemon and clients as three users")
+def test_a_daemon_running_as_its_own_user_is_confirmed_by_root_and_a_third_user(shared_tmp: Path) -> None:
+    """Row 3: the daemon as `nobody` (the shipped unit's User=exoctl stands for it) writes its
+    key in its RuntimeDirectory (a folder of its own, 0755, in a root-owned /run); root and a
+    third user (`daemon`) confirm its publication when the config names the daemon's user,
+    and neither does without it (before the fix: 'writable by others', exit 3)."""
+    import pwd
+    import shutil
+
+    run = shared_tmp / "run"
+    run.mkdir(mode=0o755)
+    nobody = pwd.getpwnam("nobody").pw_uid
+    folder = run / "exoctl"
+    folder.mkdir(mode=0o755)
+    shutil.chown(folder, nobody, nobody)  # systemd's RuntimeDirectory=exoctl with User=exoctl
+    os.chmod(folder, 0o755)
+    sealed = _as_user("nobody", SIGN_AS_DAEMON, str(folder))
+    key_file = folder / "leg1.pub"
+    assert key_file.stat().st_uid == nobody and oct(key_file.stat().st_mode & 0o777) == "0o644"
+    assert _as_user("root", VERIFY_AS_CLIENT, str(folder), sealed, "nobody") == "confirmed"
+    assert _as_user("daemon", VERIFY_AS_CLIENT, str(folder), sealed, "nobody") == "confirmed"
+    refused = _as_user("daemon", VERIFY_AS_CLIENT, str(folder), sealed, "")
+    assert refused.startswith("NOT confirmed") and "not trusted" in refused, refused
+    # the daemon's user may not vouch for a folder of a fourth user's
+    shutil.chown(folder, pwd.getpwnam("daemon").pw_uid)
+    assert _as_user("root", VERIFY_AS_CLIENT, str(folder), sealed, "nobody").startswith("NOT confirmed")
+
+
+# -- row 4: signed publications cannot be replayed ---------------------------------------------
+def test_a_publication_is_taken_once_in_order_fresh_and_only_from_the_running_launch(tmp_path: Path) -> None:
+    """Row 4: a replay of a signed status, an older one after a newer, one stamped 6 s off, one
+    of a previous launch, and any once the key file is withdrawn are all dropped (counted)."""
+    from exoctl.remote.identity import DaemonKey, TrustedKey
+
+    run = tmp_path / "run"
+    daemon = DaemonKey()
+    daemon.publish(run, "leg1")
+    client = TrustedKey(run, "leg1")
+    first = daemon.seal("exo/leg1/status", b"1")
+    second = daemon.seal("exo/leg1/status", b"2")
+    assert client.present
+    assert client.verify_published(second, "exo/leg1/status", b"2")
+    assert not client.verify_published(second, "exo/leg1/status", b"2")  # the same sample again
+    assert not client.verify_published(first, "exo/leg1/status", b"1")  # older than one taken
+    assert client.verify_published(daemon.seal("exo/leg1/events", b"e"), "exo/leg1/events", b"e")  # per key
+    late = daemon.seal("exo/leg1/status", b"3")
+    assert not client.verify_published(late, "exo/leg1/status", b"3", now_ns=time.time_ns() + 6_000_000_000)
+    assert client.stale == 3
+    assert not client.verify_published(late[:-1], "exo/leg1/status", b"3")  # malformed: not even counted
+    relaunch = DaemonKey()
+    relaunch.publish(run, "leg1")
+    assert not client.verify_published(daemon.seal("exo/leg1/status", b"4"), "exo/leg1/status", b"4")
+    assert client.verify_published(relaunch.seal("exo/leg1/status", b"5"), "exo/leg1/status", b"5")
+    daemon.withdraw()  # not its file any more: the successor's stays
+    assert (run / "leg1.pub").exists()
+    relaunch.withdraw()
+    assert not (run / "leg1.pub").exists() and not client.present
+    assert not client.verify_published(relaunch.seal("exo/leg1/status", b"6"), "exo/leg1/status", b"6")
+    assert client.problem is not None and "no daemon key" in client.problem
+
+
+# -- row 5: the fallback identity folder is never adopted --------------------------------------
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root: a folder planted by another user")
+def test_a_planted_identity_folder_or_link_is_refused_in_one_line_and_nothing_is_written_through_it(
+    tmp_path: Path,
+) -> None:
+    import pwd
+    import shutil
+
+    from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
+
+    planted = tmp_path / "exoctl-0"
+    planted.mkdir(mode=0o755)
+    shutil.chown(planted, pwd.getpwnam("nobody").pw_uid)  # another local user was first
+    with pytest.raises(IdentityError) as e:
+        writable_dir(planted)
+    assert "\n" not in str(e.value) and str(planted) in str(e.value)
+    target = tmp_path / "elsewhere"
+    target.mkdir(mode=0o755)
+    link = tmp_path / "exoctl-link"
+    link.symlink_to(target)
+    with pytest.raises(IdentityError, match="not a folder"):
+        DaemonKey().publish(link, "leg1")
+    assert list(target.iterdir()) == []  # nothing written where the link points
+    fresh = tmp_path / "new" / "exoctl"
+    assert writable_dir(fresh) == fresh and oct(fresh.stat().st_mode & 0o777) == "0o755"

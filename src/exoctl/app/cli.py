@@ -158,7 +158,12 @@ def _client(args: argparse.Namespace):
     if any(e.startswith("tls/") for e in endpoints) and not args.cert:
         raise ExoError("a tls/ endpoint needs --cert DIR/NAME (a certificate from exoctl certs issue)", EXIT_USAGE)
     return connect(
-        robot, endpoints, args.timeout, Path(args.cert) if args.cert else None, cfg.resolve(cfg.interface.identity_dir)
+        robot,
+        endpoints,
+        args.timeout,
+        Path(args.cert) if args.cert else None,
+        cfg.resolve(cfg.interface.identity_dir),
+        cfg.interface.daemon_user,
     )
 
 

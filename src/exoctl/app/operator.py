@@ -33,10 +33,15 @@ def who(tool: str = "exoctl") -> str:
 
 
 def connect(
-    robot: str, endpoints: list[str], timeout_s: float, cert: Path | None = None, identity_dir: Path | None = None
+    robot: str,
+    endpoints: list[str],
+    timeout_s: float,
+    cert: Path | None = None,
+    identity_dir: Path | None = None,
+    daemon_user: str | None = None,
 ) -> Client:
     try:
-        return Client(robot, endpoints, timeout_s, cert=cert, identity_dir=identity_dir)
+        return Client(robot, endpoints, timeout_s, cert=cert, identity_dir=identity_dir, daemon_user=daemon_user)
     except ZenohError as exc:
         raise ExoError(str(exc), EXIT_UNREACHABLE) from None
 

@@ -181,6 +181,11 @@ class InterfaceConfig:
         doc="where the interface writes <robot>.pub, the key local clients check its replies with "
         "(a folder only its owner may write; relative: to this file)",
     )
+    daemon_user: str = spec(
+        "exoctl",
+        doc="the user exoctld runs as (the shipped unit's User=): local clients believe a key file of "
+        "root's, their own, or this user's",
+    )
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,14 @@ signs every reply over what the client asked:
 The client sends a fresh 16-byte nonce in the query's attachment and takes only a reply
 whose signature checks against that file: an impostor's answer, a replayed one, or the
 daemon's answer to another question is ignored (and counted).
+
+What it publishes (status, events, accepted sets) is signed the same way with, in place of
+the nonce, the sample's sequence number and wall-clock stamp (8 + 8 bytes, little-endian;
+the attachment is the signature, then those 16 bytes). A subscriber takes a sample only
+under the key file there now (a new launch, a new key), newer than every sample of that key
+it took, and stamped within `FRESH_S` of its own clock: a recording replayed while the
+daemon runs, or once it is gone, is never believed. The interface removes its key file when
+it ends, so a client can tell "no daemon" from "a daemon that says nothing".
 """
 
 from __future__ import annotations
@@ -18,7 +26,10 @@ from __future__ import annotations
 import hashlib
 import os
 import stat
+import struct
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
@@ -28,6 +39,8 @@ from exoctl.core.errors import UsageError
 
 NONCE_BYTES = 16
 SIGNATURE_BYTES = 64
+SEAL = struct.Struct("<QQ")  # a publication's sequence number and stamp (ns since the epoch)
+FRESH_S = 5.0  # a publication stamped further than this from the subscriber's clock is stale
 MAGIC = b"exoctl-reply/1"
 DEFAULT_DIR = "/run/exoctl"
 
@@ -54,23 +67,49 @@ def candidate_dirs(configured: Path) -> list[Path]:
     return [configured, own]
 
 
-def _check_folder(folder: Path) -> None:
-    """Refuse a folder that someone else could write (they could swap the key in it)."""
-    st = folder.stat()
-    if st.st_uid not in (0, os.geteuid()) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+def trusted_owners(daemon_user: str | None = None) -> frozenset[int]:
+    """Whose key files a client believes: root's, its own, and those of the user the daemon
+    is configured to run as (`[interface] daemon_user`: the shipped unit's User=exoctl)."""
+    owners = {0, os.geteuid()}
+    if daemon_user:
+        import pwd
+
+        try:
+            owners.add(pwd.getpwnam(daemon_user).pw_uid)
+        except KeyError:
+            pass  # no such user here: the daemon runs as root or as the client
+    return frozenset(owners)
+
+
+def _check_folder(folder: Path, owners: frozenset[int] | None = None) -> os.stat_result:
+    """Refuse a folder that someone else could write (they could swap the key in it), or a link."""
+    st = os.stat(folder, follow_symlinks=False)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise IdentityError(f"{folder}: not a folder (a link?): the daemon's key cannot be trusted there")
+    if st.st_uid not in (owners or frozenset({0, os.geteuid()})) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
         raise IdentityError(
             f"{folder}: writable by others (mode {stat.S_IMODE(st.st_mode):o}, owner uid {st.st_uid}): "
             "the daemon's key cannot be trusted there"
         )
+    return st
 
 
 def ensure_folder(folder: Path) -> None:
-    """The key's folder, made readable by every local tool if it is new; refused if others may write it."""
+    """The key's folder, made readable by every local tool if it is new; refused if it is a
+    link, or another's, or others may write it (never adopted: set interface.identity_dir)."""
     try:
-        if not folder.exists():
-            folder.mkdir(parents=True, exist_ok=True)
+        try:
+            os.stat(folder, follow_symlinks=False)
+        except FileNotFoundError:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            os.mkdir(folder, 0o700)  # ours alone while we check it, then readable by the clients
             os.chmod(folder, 0o755)  # the daemon's umask is 077: its clients must read the key
-        _check_folder(folder)
+        st = _check_folder(folder)
+        if st.st_uid != os.geteuid() and not os.access(folder, os.W_OK):
+            raise IdentityError(
+                f"interface.identity_dir: {folder} belongs to uid {st.st_uid}, not this user: "
+                "not adopted (remove it, or set interface.identity_dir to a folder of the daemon's)"
+            )
     except OSError as exc:
         raise IdentityError(f"interface.identity_dir: {folder}: {exc.strerror or exc}") from None
 
@@ -82,8 +121,20 @@ class DaemonKey:
         self._key = Ed25519PrivateKey.generate()
         self.public_bytes = self._key.public_key().public_bytes_raw()
 
+        self.seq = 0
+        self.path: Path | None = None
+        self._seal_lock = threading.Lock()  # publishers on more than one thread: each sequence once
+
     def sign(self, nonce: bytes, key: str, query_payload: bytes, reply_payload: bytes) -> bytes:
         return self._key.sign(signed_message(nonce, key, query_payload, reply_payload))
+
+    def seal(self, key: str, payload: bytes) -> bytes:
+        """A publication's attachment: the signature over its sequence, stamp, key and payload,
+        then the sequence and stamp (one thread publishes: the interface's)."""
+        with self._seal_lock:
+            self.seq += 1
+            seal = SEAL.pack(self.seq, time.time_ns())
+        return self.sign(seal, key, b"", payload) + seal
 
     def publish(self, folder: Path, robot: str) -> Path:
         """Write the public key (hex) for the clients, atomically, never through a link."""
@@ -101,7 +152,19 @@ class DaemonKey:
             raise IdentityError(
                 f"interface.identity_dir: cannot write the daemon's key in {folder}: {exc.strerror or exc}"
             ) from None
+        self.path = path
         return path
+
+    def withdraw(self) -> None:
+        """Remove the key file if it is still this launch's (a successor's is left alone)."""
+        if self.path is None:
+            return
+        try:
+            if bytes.fromhex(self.path.read_text().strip()) == self.public_bytes:
+                self.path.unlink()
+        except (OSError, ValueError):
+            pass
+        self.path = None
 
 
 def writable_dir(configured: Path) -> Path:
@@ -123,8 +186,35 @@ class TrustedKey:
     """A client's copy of the daemon's public key, from the first candidate folder that
     holds one and is trusted (identity_dir, candidate_dirs)."""
 
-    def __init__(self, folder: Path, robot: str) -> None:
-        self.keys = [_KeyFile(key_path(d, robot)) for d in candidate_dirs(folder)]
+    def __init__(self, folder: Path, robot: str, daemon_user: str | None = None) -> None:
+        owners = trusted_owners(daemon_user)
+        self.keys = [_KeyFile(key_path(d, robot), owners) for d in candidate_dirs(folder)]
+        self._last: dict[tuple[bytes, str], int] = {}  # (the launch's key, the sample's key) -> its last sequence
+        self.stale = 0  # publications signed, but replayed, out of order or out of date: dropped
+
+    @property
+    def present(self) -> bool:
+        """A trusted key file is there now (else: no daemon of this robot runs)."""
+        return any(k.load() is not None for k in self.keys)
+
+    def verify_published(self, attachment: bytes, key: str, payload: bytes, now_ns: int | None = None) -> bool:
+        """A publication of the daemon's running launch, newer than every one taken of this key,
+        and fresh (identity.py); anything else is counted in `stale` when signed, and dropped."""
+        if len(attachment) != SIGNATURE_BYTES + SEAL.size:
+            return False
+        signature, seal = attachment[:SIGNATURE_BYTES], attachment[SIGNATURE_BYTES:]
+        for k in self.keys:
+            if not k.verify(signature, seal, key, b"", payload):
+                continue
+            seq, stamp_ns = SEAL.unpack(seal)
+            now_ns = time.time_ns() if now_ns is None else now_ns
+            slot = (k.raw, key)
+            if seq <= self._last.get(slot, 0) or abs(now_ns - stamp_ns) > FRESH_S * 1e9:
+                self.stale += 1
+                return False
+            self._last[slot] = seq
+            return True
+        return False
 
     @property
     def problem(self) -> str | None:
@@ -138,17 +228,19 @@ class TrustedKey:
 class _KeyFile:
     """One key file, re-read when it changes (a restarted interface process makes a new key)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, owners: frozenset[int]) -> None:
         self.path = path
+        self.owners = owners
         self._seen: tuple[int, int] | None = None
         self._key: Ed25519PublicKey | None = None
+        self.raw = b""
         self.problem: str | None = None
 
     def load(self) -> Ed25519PublicKey | None:
         try:
             st = os.stat(self.path, follow_symlinks=False)
         except OSError:
-            self._key, self._seen = None, None
+            self._key, self._seen, self.raw = None, None, b""
             self.problem = f"no daemon key at {self.path} (is exoctld running with this config?)"
             return None
         if (st.st_ino, st.st_mtime_ns) == self._seen and self._key is not None:
@@ -157,11 +249,14 @@ class _KeyFile:
         try:
             if not stat.S_ISREG(st.st_mode):
                 raise IdentityError(f"{self.path}: not a regular file")
-            if st.st_uid not in (0, os.geteuid()) or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            if st.st_uid not in self.owners or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
                 raise IdentityError(f"{self.path}: writable by others: not trusted")
-            _check_folder(self.path.parent)
+            folder = _check_folder(self.path.parent, self.owners)
+            if folder.st_uid not in (0, st.st_uid):  # the key's owner's folder, or root's
+                raise IdentityError(f"{self.path.parent}: another user's folder: not trusted")
             raw = bytes.fromhex(self.path.read_text().strip())
             self._key = Ed25519PublicKey.from_public_bytes(raw)
+            self.raw = raw
             self.problem = None
         except (IdentityError, OSError, ValueError) as exc:
             self.problem = f"daemon key {self.path} not trusted: {exc}"

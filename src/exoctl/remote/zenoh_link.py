@@ -172,6 +172,7 @@ class Client:
         timeout_s: float = 2.0,
         cert: Path | None = None,
         identity_dir: Path | None = None,
+        daemon_user: str | None = None,
     ) -> None:
         """A local client (loopback TCP), or with `cert` (DIR/NAME: NAME.pem, NAME.key and
         the CA's ca.pem in DIR) a remote one over mutual TLS, speaking as the certificate's name.
@@ -191,7 +192,7 @@ class Client:
             # Loopback retries are cheap: a console or monitor is live again within ~0.5 s of
             # a daemon's return, not after Zenoh's default backoff of up to 4 s.
             cfg.insert_json5("connect/retry", json.dumps(LOCAL_RETRY))
-            self.trusted = TrustedKey(identity_dir or Path(DEFAULT_IDENTITY_DIR), robot)
+            self.trusted = TrustedKey(identity_dir or Path(DEFAULT_IDENTITY_DIR), robot, daemon_user)
         else:
             from exoctl.remote.access import client_settings
 
@@ -323,8 +324,9 @@ class Client:
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None], signed: bool = False) -> Any:
         """Samples of key to callback(key, payload); a sample the callback cannot take (any
-        local peer may publish under exo/**), or with `signed` one the daemon did not sign
-        (its status and events are), is counted in `bad_samples` and dropped."""
+        local peer may publish under exo/**), or with `signed` one not of the daemon's running
+        launch, fresh and in order (its status and events are signed: identity.py), is counted
+        in `bad_samples` and dropped."""
 
         def on_sample(s: Any) -> None:
             try:
@@ -332,7 +334,7 @@ class Client:
                 sample_key = str(s.key_expr)
                 if signed and self.trusted is not None:
                     att = s.attachment
-                    if att is None or not self.trusted.verify(att.to_bytes(), b"", sample_key, b"", payload):
+                    if att is None or not self.trusted.verify_published(att.to_bytes(), sample_key, payload):
                         self.bad_samples += 1
                         return
                 callback(sample_key, payload)

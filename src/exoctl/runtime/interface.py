@@ -143,6 +143,7 @@ class Interface:
             from exoctl.runtime.zenoh_front import DaemonZenoh
 
             self.key.publish(writable_dir(cfg.resolve(cfg.interface.identity_dir)), cfg.robot.name)
+            self._closing.callback(self.key.withdraw)  # gone with us: a client then says "no daemon"
             try:
                 self.zenoh = DaemonZenoh(self, cfg)
             except Exception as exc:

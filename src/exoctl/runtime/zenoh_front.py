@@ -173,7 +173,7 @@ class DaemonZenoh:
             if name in ("telemetry", "joint_states"):
                 self.pub[name].put(payload)
             else:
-                self.pub[name].put(payload, attachment=self.iface.key.sign(b"", self.k[name], b"", payload))
+                self.pub[name].put(payload, attachment=self.iface.key.seal(self.k[name], payload))
             self.published += 1
         except Exception as exc:  # a network hiccup must not stop the record
             self.publish_errors += 1
