@@ -212,3 +212,63 @@ def test_a_planted_identity_folder_or_link_is_refused_in_one_line_and_nothing_is
     assert list(target.iterdir()) == []  # nothing written where the link points
     fresh = tmp_path / "new" / "exoctl"
     assert writable_dir(fresh) == fresh and oct(fresh.stat().st_mode & 0o777) == "0o755"
+
+
+# -- row 6: no writes through links, no file names from the network ----------------------------
+def test_every_file_written_for_a_user_replaces_a_planted_link_and_never_follows_it(tmp_path: Path) -> None:
+    """Row 6: a link planted at an output's path (a figure, the progress page, an export) is
+    replaced by the file, at 0600; the file it pointed at keeps its bytes and its mode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exoctl.app.plots import save_figure
+    from exoctl.record.outputs import OutputError, write_file
+
+    victim = tmp_path / "root-only"
+    victim.write_bytes(b"secret")
+    os.chmod(victim, 0o600)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    for name in ("progress.html", "trend-steps.png", "P001.csv"):
+        (shared / name).symlink_to(victim)
+    (shared / "dangling.png").symlink_to(tmp_path / "created-by-the-link")
+    write_file(shared / "progress.html", "<html></html>")
+    write_file(shared / "P001.csv", "a,b\n")
+    fig = plt.figure()
+    save_figure(fig, shared / "trend-steps.png")
+    save_figure(plt.figure(), shared / "dangling.png")
+    assert victim.read_bytes() == b"secret" and oct(victim.stat().st_mode & 0o777) == "0o600"
+    assert not (tmp_path / "created-by-the-link").exists()
+    for name in ("progress.html", "trend-steps.png", "P001.csv", "dangling.png"):
+        p = shared / name
+        assert not p.is_symlink() and oct(p.stat().st_mode & 0o777) == "0o600", name
+    assert (shared / "trend-steps.png").read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in shared.iterdir()) == ["P001.csv", "dangling.png", "progress.html", "trend-steps.png"]
+    with pytest.raises(OutputError) as e:
+        write_file(tmp_path / "no-such-folder" / "x.csv", "x")
+    assert "\n" not in str(e.value)
+
+
+def test_the_clinics_record_names_no_file_from_a_hostile_key(tmp_path: Path) -> None:
+    """Row 6: `exoctl record --out DIR` files a sample under its robot's folder only when the
+    key's robot is a robot's name: exo/../telemetry and friends write nothing, anywhere."""
+    from exoctl.app.clinic_record import ClinicRecorder
+
+    class LocalClient:
+        identity = None
+
+        def subscribe(self, key, callback):  # noqa: ANN001
+            return None
+
+    out = tmp_path / "out"
+    out.mkdir()
+    rec = ClinicRecorder(LocalClient(), out, "exo/**", 512.0, 3600.0)  # type: ignore[arg-type]
+    for key in ("exo/../telemetry", "exo/.hidden/telemetry", "exo/a b/telemetry", "exo/" + "x" * 60 + "/status"):
+        rec.write(key, time.time_ns(), b'{"seq": 1}')
+    assert rec.refused == 4 and list(out.iterdir()) == [] and not (tmp_path / "telemetry").exists()
+    rec.write("exo/leg1/telemetry", time.time_ns(), b'{"seq": 1}')
+    assert [p.name for p in out.iterdir()] == ["leg1"]
+    for robot in list(rec.files):
+        rec._finish(robot, "test")

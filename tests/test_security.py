@@ -692,6 +692,19 @@ def test_a_revoked_certificate_is_refused_after_sighup_and_its_name_issued_again
     remote = {"endpoint": f"tls/127.0.0.1:{port}"}
     r = remote_cli(rig, remote, stolen / "anna", "status")
     assert r.returncode == 0, r.stderr
+    from exoctl.remote.zenoh_link import Client
+
+    def watch() -> tuple[Client, list[int]]:  # anna's `exoctl monitor`: telemetry as it comes
+        got: list[int] = []
+        c = Client("leg1", [remote["endpoint"]], 5.0, cert=stolen / "anna")
+        c.subscribe(c.k["telemetry"], lambda _k, _p: got.append(1))
+        return c, got
+
+    open_watch, seen = watch()
+    deadline = time.monotonic() + rig.patience_s(10.0)
+    while not seen and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert seen, "anna's subscription got no telemetry before her revocation"
     certs.revoke(d, "anna")
     daemon.signal(signal.SIGHUP)
     deadline = time.monotonic() + rig.patience_s(10.0)
@@ -701,6 +714,17 @@ def test_a_revoked_certificate_is_refused_after_sighup_and_its_name_issued_again
             break
         time.sleep(0.5)
     assert r.returncode == 1 and "revoked" in r.stderr, (r.returncode, r.stderr)
+    # Row 7 (issue 29): her open subscription is cut by the reload (within the few seconds above),
+    # a new one gets nothing, and her status is a refusal in one line, exit 1 (was `mode None`, 0).
+    time.sleep(1.0)
+    after_cut = len(seen)
+    fresh_watch, fresh = watch()
+    time.sleep(3.0)
+    assert len(seen) == after_cut and fresh == [], (len(seen) - after_cut, len(fresh))
+    open_watch.close()
+    fresh_watch.close()
+    r = remote_cli(rig, remote, stolen / "anna", "status")
+    assert r.returncode == 1 and "revoked" in r.stderr and r.stderr.count("\n") <= 1, (r.returncode, r.stderr)
     certs.issue(d, "anna", "operator")  # anna again: a new identity
     daemon.signal(signal.SIGHUP)
     time.sleep(rig.patience_s(2.0))

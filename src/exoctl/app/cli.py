@@ -19,6 +19,7 @@ from exoctl import __version__
 from exoctl.config.settings import ExoConfig, default_config_path, load_config
 from exoctl.core.errors import EXIT_OK, EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
+from exoctl.record.outputs import SHARED, write_file
 
 
 def _load(args: argparse.Namespace) -> ExoConfig:
@@ -90,7 +91,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             )
     out.mkdir(parents=True, exist_ok=True)
     metrics["figures"] = [p.name for p in figures]
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_file(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:
@@ -285,7 +286,7 @@ def cmd_dbc(args: argparse.Namespace) -> int:
         cfg = cfg.leg_config(legs[args.leg])
     text = generate_dbc(cfg.motors, cfg.motor_limits)
     if args.out:
-        Path(args.out).write_text(text)
+        write_file(args.out, text, SHARED)
     else:
         sys.stdout.write(text)
     return EXIT_OK
@@ -378,7 +379,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
         from exoctl.app.foxglove_layout import layout_json
 
         text = json.dumps(json.loads(layout_json(_load(args).joint_names)), indent=2, ensure_ascii=False) + "\n"
-        Path(args.write_layout).write_text(text)
+        write_file(args.write_layout, text, SHARED)
         print(f"wrote {args.write_layout}: in Foxglove, Layouts → Import from file")
         return EXIT_OK
     client = _client(args)
@@ -401,7 +402,7 @@ def cmd_urdf(args: argparse.Namespace) -> int:
         return _render_poses(cfg, legs_of(cfg), Path(args.record), Path(args.render))
     text = urdf(cfg)
     if args.out:
-        Path(args.out).write_text(text)
+        write_file(args.out, text, SHARED)
         print(f"wrote {args.out}")
     else:
         sys.stdout.write(text)

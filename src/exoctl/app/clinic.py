@@ -4,7 +4,6 @@ and `exoctl progress` (a patient's trend)."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ from exoctl.app.summary import DEG, fmt, when
 from exoctl.config.settings import ExoConfig
 from exoctl.core.errors import EXIT_OK, EXIT_USAGE, ExoError
 from exoctl.record.index import INDEX_FILE, SqliteIndex
+from exoctl.record.outputs import write_file
 
 
 def default_index(cfg: ExoConfig) -> Path:
@@ -71,9 +71,7 @@ def export(index: Path, patient: str, out: Path | None) -> int:
     if out is None:
         print(text, end="")
         return EXIT_OK
-    fd = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)  # a patient's: owner only
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
+    write_file(out, text)  # a patient's: owner only, never through a link
     print(f"{len(rows)} sessions of {patient} in {out}")
     return EXIT_OK
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.core.errors import EXIT_OK, EXIT_UNREACHABLE, ExoError
+from exoctl.core.untrusted import ROBOT_NAME
 from exoctl.record.mcaplog import ChannelSpec, McapFile
 from exoctl.record.schemas import for_sample
 from exoctl.record.strict_json import loads
@@ -51,6 +52,7 @@ class ClinicRecorder:
         self.rotate_s = rotate_s
         self.items: queue.Queue[tuple[str, int, bytes]] = queue.Queue(maxsize=200_000)
         self.dropped = 0
+        self.refused = 0  # samples under a key that names no robot of ours
         self.files: dict[str, RobotFile] = {}
         self.finished: list[dict[str, Any]] = []
         self.via_router = client.identity is not None
@@ -109,6 +111,9 @@ class ClinicRecorder:
         if len(parts) < 3 or parts[0] != "exo" or parts[1] in ("fleet", "*", "**"):
             return
         robot = parts[1]
+        if not ROBOT_NAME.fullmatch(robot) or (self.via_router and robot not in self.subs):
+            self.refused += 1  # a file's name never comes from a key unchecked (exo/../telemetry)
+            return
         f = self.files.get(robot) or self._open(robot)
         w = f.writer
         if w.size_bytes() >= self.rotate_bytes or time.monotonic() - w.opened_monotonic >= self.rotate_s:
@@ -181,7 +186,7 @@ def record_clinic(
                 continue
     finally:
         rec.close()
-    summary = {"folder": str(out), "files": rec.finished, "dropped": rec.dropped}
+    summary = {"folder": str(out), "files": rec.finished, "dropped": rec.dropped, "refused": rec.refused}
     if as_json:
         print(json.dumps(summary, indent=2))
     else:

@@ -28,7 +28,6 @@ import hmac
 import json
 import logging
 import math
-import re
 import secrets
 import threading
 import time
@@ -41,7 +40,7 @@ from aiohttp import WSMsgType, web
 
 from exoctl.app.operator import who
 from exoctl.core.errors import EXIT_USAGE, ExoError
-from exoctl.core.untrusted import BadInput, parse_object, patient_id
+from exoctl.core.untrusted import ROBOT_NAME, BadInput, parse_object, patient_id
 from exoctl.remote.zenoh_link import Client, command_payload
 
 log = logging.getLogger("exoctl.console")
@@ -54,7 +53,6 @@ MAX_MESSAGE_BYTES = 16384  # a page's request is a few hundred bytes: larger one
 MAX_FRAME_BYTES = 262144  # larger still: the socket is closed (aiohttp)
 MAX_IN_FLIGHT = 4  # requests of one socket waiting for the daemon (Stop and E-stop apart), then "busy"
 MAX_TILES = 64  # robots on the fleet overview
-ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,40}")
 SECURITY_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'",
     "X-Frame-Options": "DENY",

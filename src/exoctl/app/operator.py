@@ -60,6 +60,12 @@ def _unconfirmed(client: Client, what: str, r: dict[str, Any]) -> ExoError:
 
 
 def _unreachable(client: Client) -> ExoError:
+    if client.trusted is not None and not client.trusted.present:
+        return ExoError(
+            f"no daemon: exo/{client.robot}'s key ({client.trusted.problem or 'its key file'}) is not there, "
+            "and nothing answered",
+            EXIT_UNREACHABLE,
+        )
     return ExoError(
         f"no daemon answers on exo/{client.robot} within {client.timeout_s:g} s "
         f"(is exoctld running, with this --robot and --connect?)",
@@ -120,6 +126,8 @@ def status(client: Client, as_json: bool) -> int:
         raise _unreachable(client)
     if st.get("unconfirmed"):
         raise _unconfirmed(client, "status", st)
+    if st.get("ok") is False:  # a refusal (a revoked or unknown certificate), never a status
+        raise _refused(st, f"status: {st.get('error', 'refused')}")
     print(json.dumps(st, indent=2) if as_json else format_status(st))
     return EXIT_OK
 
@@ -478,5 +486,12 @@ def report(path: Path, truth_paths: list[Path], out: Path, as_json: bool) -> int
             f"  work p50/p99 {m['work_us']['p50']:.0f}/{m['work_us']['p99']:.0f} µs; faults: "
             + ("; ".join(m["fault_events"]) or "none")
         )
+        if m["duplicate_rows"] or m["rejected_rows"]:
+            print(
+                f"  not taken: {m['duplicate_rows']} rows whose seq was already in the record, "
+                f"{m['rejected_rows']} messages that are not cycle records (a peer's, beside the daemon's?)"
+            )
+        if m["summary_pages_left_out"]:
+            print(f"  {m['summary_pages_left_out']} more walks in metrics.json only (no page drawn)")
         print(f"  metrics.json and {len(m['figures'])} figures in {out}/")
     return EXIT_OK

@@ -13,12 +13,17 @@ JOINT_NAMES = ("hip", "knee")
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     """Lay the figure out, write it as PNG and free it; its path."""
+    import io
+
     import matplotlib.pyplot as plt
 
+    from exoctl.record.outputs import write_file
+
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    png = io.BytesIO()
+    fig.savefig(png, dpi=dpi, format="png")
     plt.close(fig)
-    return path
+    return write_file(path, png.getvalue())  # a patient's figure: owner-only, never through a link
 
 
 def _pyplot():
@@ -51,8 +56,7 @@ def observer_figures(
     ax.legend()
     fig.tight_layout()
     paths.append(out_dir / f"{prefix}fig3_estimation_error_{name}.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save_figure(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(9, 3.6))
     ax.plot(t_s, truth_nm[:, joint], "k", lw=0.8, label="true τ_ext")
@@ -63,8 +67,7 @@ def observer_figures(
     ax.legend()
     fig.tight_layout()
     paths.append(out_dir / f"{prefix}fig3b_torque_estimates_{name}.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    save_figure(fig, paths[-1])
     return paths
 
 
@@ -91,8 +94,7 @@ def estimate_figures(
         ax.legend()
         fig.tight_layout()
         paths.append(out_dir / f"{prefix}fig{first_fig + j}_torque_estimate_{name}.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        save_figure(fig, paths[-1])
     return paths
 
 
@@ -122,8 +124,7 @@ def tracking_figures(
         ax.legend(ncol=3, fontsize=8)
         fig.tight_layout()
         paths.append(out_dir / f"{prefix}fig{6 + j}_tracking_{name}.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        save_figure(fig, paths[-1])
     for j, name in enumerate(joints):
         fig, ax = plt.subplots(figsize=(9, 3.6))
         for i, (label, run) in enumerate(runs.items()):
@@ -133,8 +134,7 @@ def tracking_figures(
         ax.legend()
         fig.tight_layout()
         paths.append(out_dir / f"{prefix}fig{6 + n + j}_tracking_error_{name}.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        save_figure(fig, paths[-1])
     return paths
 
 
@@ -153,8 +153,7 @@ def timing_figure(work_us: np.ndarray, lateness_us: np.ndarray, out_dir: Path, p
         ax.legend()
     fig.tight_layout()
     path = out_dir / "timing.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -187,6 +186,5 @@ def leg_poses_figure(legs: Sequence[Any], poses_rad: Sequence[Sequence[float]], 
     ax.legend(loc="upper right")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out)
     return out

@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from exoctl.record.outputs import write_file
 from exoctl.record.records import SequenceGaps
 from exoctl.record.score import Session, Truth, load_session, load_truth, score, truth_at, truth_window
 
@@ -24,17 +25,26 @@ def fault_events(session: Session) -> list[str]:
     return [e["message"] for e in session.events if "→ fault" in e["message"] or "→ estop" in e["message"]]
 
 
+MAX_SUMMARY_PAGES = 20  # a record of many short "walks" (a peer's rows among the daemon's) draws no more
+
+
 def session_numbers(session: Session, truth: Truth | None, out: Path, period_us: float | None) -> dict[str, Any]:
     """The therapist's numbers of the record's walks (core/strides.py) and each one's page
-    (summary.html; summary-2.html, ... for a record of several walks)."""
+    (summary.html; summary-2.html, ... for a record of several walks, the first MAX_SUMMARY_PAGES)."""
     from exoctl.app.summary import write_summary
     from exoctl.record.sessions import sessions_of
 
     found = sessions_of(session, truth, period_us * 1e-6 if period_us else None)
     pages = [
-        write_summary(s, out, "summary.html" if k == 0 else f"summary-{k + 1}.html").name for k, s in enumerate(found)
+        write_summary(s, out, "summary.html" if k == 0 else f"summary-{k + 1}.html").name
+        for k, s in enumerate(found[:MAX_SUMMARY_PAGES])
     ]
-    numbers: dict[str, Any] = {"steps": sum(s["steps"] for s in found), "sessions": found, "summary_pages": pages}
+    numbers: dict[str, Any] = {
+        "steps": sum(s["steps"] for s in found),
+        "sessions": found,
+        "summary_pages": pages,
+        "summary_pages_left_out": max(0, len(found) - MAX_SUMMARY_PAGES),
+    }
     if len(found) == 1:  # the usual record: one walk
         numbers.update({k: found[0][k] for k in ("walk_time_s", "cadence_per_min", "rom_rad", "rom_gait_rad")})
         numbers["participation_strides_j"] = [st["work_j"] for st in found[0]["strides"]]
@@ -74,6 +84,8 @@ def session_report(
             "modes": sorted(set(session.mode)),
             "fault_events": fault_events(session),
             "sequence_gaps": sequence_gaps(session.seq),
+            "duplicate_rows": session.duplicate_rows,
+            "rejected_rows": session.rejected_rows,
         }
     )
     m.update(extra or {})
@@ -98,5 +110,5 @@ def session_report(
         period_us = float(session.t_s[1] - session.t_s[0]) * 1e6 if len(session.t_s) > 1 else 1000.0
     figs.append(timing_figure(session.work_us, session.lateness_us, out, round(period_us)))
     m["figures"] = [p.name for p in figs]
-    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    write_file(out / "metrics.json", json.dumps(m, indent=2) + "\n")
     return session, m

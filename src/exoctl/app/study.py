@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from exoctl.app.plots import save_figure
 from exoctl.sim.study import AXES, REMEDIES
 
 AXIS_LABEL = {
@@ -99,8 +100,7 @@ def figures(points: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.suptitle(f"{axis}: dotted line the nominal point; × would have faulted on the shipped limits", fontsize=10)
         fig.tight_layout()
         path = out / f"study-{axis}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
+        save_figure(fig, path, dpi=90)
         files.append(path)
     return files
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.app.plots import _pyplot, save_figure
+from exoctl.record.outputs import write_file
 
 DEG = 180.0 / math.pi
 
@@ -180,7 +181,7 @@ def write_summary(summary: dict[str, Any], out: Path, name: str = "summary.html"
     out.mkdir(mode=0o700, parents=True, exist_ok=True)
     figs = per_stride_figures(summary, out)
     path = out / name
-    path.write_text(page(summary, [f.name for f in figs]))
+    write_file(path, page(summary, [f.name for f in figs]))
     return path
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from exoctl.app.plots import _pyplot, save_figure
 from exoctl.app.summary import DEG, fmt, when
+from exoctl.record.outputs import write_file
 
 # (title, unit, value of a session; per joint or not)
 SERIES: tuple[tuple[str, str, str, bool], ...] = (
@@ -86,7 +87,8 @@ def write_progress(patient: str, sessions: Sequence[dict[str, Any]], out: Path) 
         rows.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in cells) + "</tr>")
     imgs = "".join(f'<img src="{e(f.name)}" alt="{e(f.name)}">' for f in figs)
     path = out / "progress.html"
-    path.write_text(
+    write_file(
+        path,
         f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
 <meta http-equiv="Content-Security-Policy" content="default-src 'none'; img-src 'self'; style-src 'unsafe-inline'">
@@ -103,7 +105,7 @@ img {{ max-width: 48%; margin: 0.5em 0.5% }}
 <table><tr>{"".join(f"<th>{e(h)}</th>" for h in head)}</tr>{"".join(rows)}</table>
 {imgs}
 </body></html>
-"""
+""",
     )
     return path
 

@@ -74,6 +74,7 @@ def clean_text(value: Any, limit: int = 100) -> str:
     return _CONTROL.sub("", value)[:limit].strip()
 
 
+ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,40}")  # a robot's name: a key's chunk, a file's name
 PATIENT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{1,31}")
 
 

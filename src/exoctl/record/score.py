@@ -48,6 +48,8 @@ class Session:
     joints: list[str] = field(default_factory=lambda: ["hip", "knee"])  # the columns of every joint array
     gait_cycles: np.ndarray | None = None  # the legs' gait phase in cycles (NaN: not walking; None: v<4 rows)
     session_records: list[dict[str, Any]] = field(default_factory=list)  # the record's /exo/session messages
+    duplicate_rows: int = 0  # cycles whose seq was already in the record (a peer's or a replay), not taken
+    rejected_rows: int = 0  # messages on a cycle topic that are not a cycle record (wrong fields or types)
 
     @property
     def walking(self) -> np.ndarray:
@@ -65,21 +67,39 @@ class Session:
 
 
 def load_session(paths: Iterable[str | Path]) -> Session:
-    """The cycles (and events) of one or more consecutive MCAP files (rotation)."""
+    """The cycles (and events) of one or more consecutive MCAP files (rotation).
+
+    A record of Zenoh (`exoctl record`) may hold what a local peer published beside the
+    daemon: a row whose seq was already taken is dropped (the first stays), a row that is
+    not a cycle record (fields missing, wrong types, another joint count) is refused;
+    both are counted, never a traceback."""
     rows: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
     sessions: list[dict[str, Any]] = []
+    seen: set[int] = set()
+    duplicates = rejected = 0
+    width: int | None = None
     for path in paths:
         for topic, log_ns, msg in read_messages(path):
             # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
             if topic == TOPIC_CYCLE or topic.endswith("/telemetry"):
-                rows.append(msg)
+                n_joints = _cycle_width(msg)
+                if n_joints is None or (width is not None and n_joints != width):
+                    rejected += 1
+                elif msg["seq"] in seen:
+                    duplicates += 1
+                else:
+                    width = n_joints
+                    seen.add(msg["seq"])
+                    rows.append(msg)
             elif topic == TOPIC_EVENTS or topic.endswith("/events"):
-                events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
-            elif topic == TOPIC_SESSION:
+                if isinstance(msg, dict) and isinstance(msg.get("message", ""), str):
+                    events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
+            elif topic == TOPIC_SESSION and isinstance(msg, dict):
                 sessions.append(msg)
     if not rows:
-        raise ValueError("no cycle records in " + ", ".join(map(str, paths)))
+        refused = f" ({rejected} messages were not cycle records)" if rejected else ""
+        raise ValueError("no cycle records in " + ", ".join(map(str, paths)) + refused)
 
     def arr(key: str) -> np.ndarray:
         return np.array([r[key] for r in rows], dtype=float)
@@ -95,16 +115,59 @@ def load_session(paths: Iterable[str | Path]) -> Session:
         dq=arr("dq_radps"),
         tau_sent=arr("tau_sent_nm"),
         tau_hat=arr("tau_ext_hat_nm"),
-        k_hat=arr("k_hat_nm") if "k_hat_nm" in rows[0] else np.zeros((len(rows), len(row_joints(rows[0])))),
+        k_hat=arr("k_hat_nm") if all("k_hat_nm" in r for r in rows) else np.zeros((len(rows), width or 2)),
         lateness_us=np.array([r["timing"]["lateness_us"] for r in rows]),
         work_us=np.array([r["timing"]["work_us"] for r in rows]),
         events=events,
         stale=np.array([bool(r.get("stale", False)) for r in rows]),
         valid=np.array([bool(r.get("estimate_valid", True)) for r in rows]),
         joints=row_joints(rows[0]),
-        gait_cycles=_cycles(rows) if "gait_cycles" in rows[0] else None,
+        gait_cycles=_cycles(rows) if all("gait_cycles" in r for r in rows) else None,
         session_records=sessions,
+        duplicate_rows=duplicates,
+        rejected_rows=rejected,
     )
+
+
+_JOINT_ARRAYS = ("q_d_rad", "q_r_rad", "q_rad", "dq_radps", "tau_sent_nm", "tau_ext_hat_nm")
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _cycle_width(msg: Any) -> int | None:
+    """The joint count of a well-formed cycle record, else None."""
+    if not isinstance(msg, dict):
+        return None
+    timing = msg.get("timing")
+    if not (
+        isinstance(msg.get("seq"), int)
+        and isinstance(msg.get("stamp_ns"), int)
+        and _number(msg.get("t_s"))
+        and isinstance(msg.get("mode"), str)
+        and isinstance(timing, dict)
+        and _number(timing.get("lateness_us"))
+        and _number(timing.get("work_us"))
+    ):
+        return None
+    arrays = [msg.get(k) for k in _JOINT_ARRAYS]
+    if "k_hat_nm" in msg:
+        arrays.append(msg["k_hat_nm"])
+    width = len(arrays[0]) if isinstance(arrays[0], list) else 0
+    if not 0 < width <= 16 or not all(isinstance(a, list) and len(a) == width and all(map(_number, a)) for a in arrays):
+        return None
+    cycles = msg.get("gait_cycles")  # one per leg
+    if cycles is not None and not (
+        isinstance(cycles, list) and 0 < len(cycles) <= width and all(c is None or _number(c) for c in cycles)
+    ):
+        return None
+    joints = msg.get("joints")
+    if joints is not None and not (
+        isinstance(joints, list) and len(joints) == width and all(isinstance(j, str) for j in joints)
+    ):
+        return None
+    return width
 
 
 def _cycles(rows: list[dict[str, Any]]) -> np.ndarray:

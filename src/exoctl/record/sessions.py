@@ -10,7 +10,6 @@ when it is recovered: the same meter (core/strides.py) over the same rows.
 from __future__ import annotations
 
 import json
-import os
 import secrets
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 from exoctl.core.strides import SessionMeter
 from exoctl.record.index import SessionIndex
 from exoctl.record.mcaplog import read_messages
+from exoctl.record.outputs import write_file
 from exoctl.record.records import TOPIC_SESSION, foxglove_time
 from exoctl.record.score import TRACKING_MODES, Session, Truth, truth_at, truth_velocity_at, truth_window
 
@@ -183,9 +183,7 @@ def store_summary(index: SessionIndex, pages: Path, summary: dict[str, Any]) -> 
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     summary["page"] = str(folder / "summary.html")
     data = folder / "summary.json"
-    fd = os.open(data, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
-    with os.fdopen(fd, "w") as f:
-        json.dump(summary, f, indent=1, allow_nan=False)
+    write_file(data, json.dumps(summary, indent=1, allow_nan=False))
     index.add(summary)
     return data
 

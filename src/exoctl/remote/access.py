@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.config.settings import ExoConfig
-from exoctl.remote.certs import ROLES, CertError, valid_identities
+from exoctl.remote.certs import ROLES, CertError, read_revoked, valid_identities
 
 #: what each role may ask of the daemon (status and telemetry are everyone's; anyone who
 #: can see the patient may stop the exoskeleton)
@@ -54,9 +54,10 @@ def identity_of(key: str, robot: str) -> str | None:
     return name or None
 
 
-def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
+def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ...] = ()) -> dict[str, Any]:
     """The access_control section: default deny; loopback TCP as before (but never the
-    `as/` space); each client its own identity space, the feeds, nothing else."""
+    `as/` space); each client its own identity space, the feeds, nothing else; a revoked
+    identity its own space only, where the daemon refuses it in one line, and no feed."""
     base = f"exo/{robot}"
     rules: list[dict[str, Any]] = [
         {
@@ -137,6 +138,11 @@ def acl(robot: str, clients: dict[str, str], local: bool) -> dict[str, Any]:
                 "subjects": [f"cn-{name}"],
             }
         )
+    for name in sorted(set(revoked) - set(clients)):
+        for what, flow in (("query", "ingress"), ("reply", "egress")):
+            rules.append(_rule(f"revoked-{name}-{what}", flow, [what], [f"{base}/as/{name}/**"]))
+        subjects.append({"id": f"revoked-{name}", "cert_common_names": [name], "link_protocols": ["tls"]})
+        policies.append({"rules": [f"revoked-{name}-query", f"revoked-{name}-reply"], "subjects": [f"revoked-{name}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -204,7 +210,8 @@ def daemon_settings(cfg: ExoConfig) -> tuple[dict[str, str], dict[str, str]]:
             "listen_private_key": str(folder / "robot.key"),
             "listen_certificate": str(folder / "robot.pem"),
         }
-    doc = acl(cfg.robot.name, remote_roles, r.local or not r.enabled)
+    revoked = tuple(x.cn for x in read_revoked(cfg.resolve(r.certs_dir))) if r.enabled else ()
+    doc = acl(cfg.robot.name, remote_roles, r.local or not r.enabled, revoked)
     inserts: dict[str, str] = {}
     if fl.router:
         folder = cfg.resolve(fl.certs_dir)

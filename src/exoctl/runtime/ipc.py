@@ -443,8 +443,8 @@ def _describe(cls: type) -> _WireType:
     import typing
 
     hints = typing.get_type_hints(cls)
-    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
-    typed = []
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type,unused-ignore]
+    typed: list[tuple[int, Any]] = []
     for i, f in enumerate(fields):
         hint = hints.get(f.name)
         if isinstance(hint, type) and issubclass(hint, enum.Enum):
@@ -519,7 +519,7 @@ def _list_hook(items: list[Any]) -> Any:
                 values[i] = kind(v)  # an enum's lookup by value: no code of the message's
             except ValueError:
                 raise ChannelError(f"{w.cls.__name__}.{w.names[i]}: no member {str(v)[:40]!r}") from None
-    obj = object.__new__(w.cls)
+    obj: Any = object.__new__(w.cls)
     for name, value in zip(w.names, values):
         object.__setattr__(obj, name, value)  # data only: no __init__ or __post_init__ runs
     return obj

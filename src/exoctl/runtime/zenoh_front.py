@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -73,20 +74,32 @@ class DaemonZenoh:
         self.cfg = cfg
         self.robot = cfg.robot.name
         self.k = keys(cfg.robot.name)
-        zcfg_path = cfg.resolve(cfg.telemetry.zenoh_config)
-        listen = listen_endpoints(zcfg_path)
+        self.published = self.publish_errors = self.queries = self.busy = 0
         self.roles: dict[str, str] = {}
+        self._open()
+        log.info(
+            "zenoh: %s/** (listening on %s)%s",
+            f"exo/{cfg.robot.name}",
+            ", ".join(self.listen),
+            f"; remote: mTLS, {len(self.roles)} certificates in roles.toml" if cfg.remote.enabled else "",
+        )
+
+    def _open(self) -> None:
+        """The session, its publishers and queryables, with the ACL of the certificates valid now."""
+        zcfg_path = self.cfg.resolve(self.cfg.telemetry.zenoh_config)
+        listen = listen_endpoints(zcfg_path)
         zcfg = make_config(zcfg_path)
-        if cfg.remote.enabled or cfg.fleet.router:
-            inserts, self.roles = daemon_settings(cfg)
-            if cfg.remote.enabled:
-                listen = (listen if cfg.remote.local else []) + list(cfg.remote.listen)
+        if self.cfg.remote.enabled or self.cfg.fleet.router:
+            inserts, self.roles = daemon_settings(self.cfg)
+            if self.cfg.remote.enabled:
+                listen = (listen if self.cfg.remote.local else []) + list(self.cfg.remote.listen)
             inserts["listen/endpoints"] = json.dumps(listen)
             for path, value in inserts.items():
                 zcfg.insert_json5(path, value)
+        self.listen = listen
         self.session = open_session(zcfg)
         # at the clinic's router, this robot is there while this token is (exoctl fleet)
-        self.alive = self.session.liveliness().declare_token(self.k["alive"]) if cfg.fleet.router else None
+        self.alive = self.session.liveliness().declare_token(self.k["alive"]) if self.cfg.fleet.router else None
         js = zenoh.Encoding.APPLICATION_JSON
         self.pub = {
             name: self.session.declare_publisher(
@@ -94,7 +107,6 @@ class DaemonZenoh:
             )
             for name in ("telemetry", "joint_states", "status", "events", "params_changed", "strides")
         }
-        self.published = self.publish_errors = self.queries = self.busy = 0
         reads = {"params": self._on_params, "status": self._on_status, "robot_description": self._on_robot_description}
         # each queryable answers on its own concrete key, also a wildcard's read of it
         self.queryables = [
@@ -104,7 +116,9 @@ class DaemonZenoh:
         for c in COMMANDS:
             own = f"{self.k['cmd']}/{c}"
             self.queryables.append(self.session.declare_queryable(own, self._cmd_handler(c, own)))
-        if cfg.remote.enabled or cfg.fleet.router:  # each certificate speaks under its own name (the ACLs see to it)
+        if (
+            self.cfg.remote.enabled or self.cfg.fleet.router
+        ):  # each certificate speaks under its own name (the ACLs see to it)
             base = f"exo/{self.robot}/as/*"
             self.queryables += [
                 self.session.declare_queryable(f"{base}/{name}", self._read_handler(handler, None))
@@ -113,12 +127,20 @@ class DaemonZenoh:
             for c in COMMANDS:
                 own = f"{base}/cmd/{c}"
                 self.queryables.append(self.session.declare_queryable(own, self._cmd_handler(c, own)))
-        log.info(
-            "zenoh: %s/** (listening on %s)%s",
-            f"exo/{cfg.robot.name}",
-            ", ".join(listen),
-            f"; remote: mTLS, {len(self.roles)} certificates in roles.toml" if cfg.remote.enabled else "",
-        )
+
+    def reopen(self) -> None:
+        """Close the session and open it again (after a revocation: Zenoh's ACL is fixed when a
+        session opens, so a revoked certificate's subscriptions go only with its links)."""
+        self._close_session()
+        for attempt in range(20):  # its ports may take a moment to be free again
+            try:
+                self._open()
+                return
+            except Exception as exc:
+                if attempt == 19:
+                    raise
+                log.warning("zenoh: reopening after a revocation: %s; again in 0.25 s", exc)
+                time.sleep(0.25)
 
     def reload_roles(self) -> tuple[str, str]:
         """Re-read roles.toml and revoked.toml (SIGHUP): a revoked certificate is refused every
@@ -133,7 +155,9 @@ class DaemonZenoh:
             return "error", f"remote: {exc}; every certificate is refused until it reads"
         gone = sorted(set(self.roles) - set(fresh))
         self.roles = fresh
-        refused = f"; refused now: {', '.join(gone)}" if gone else ""
+        if gone and self.cfg.remote.enabled:
+            self.reopen()  # their open subscriptions end with their links; the new ACL lets none back
+        refused = f"; refused now: {', '.join(gone)} (their links closed)" if gone else ""
         return "info", f"remote: {len(fresh)} certificates valid{refused}"
 
     def _read_handler(self, handler: Callable[[Any, str | None], None], own_key: str | None) -> Callable[[Any], None]:
@@ -350,6 +374,9 @@ class DaemonZenoh:
             self._busy(query, busy)
 
     def close(self) -> None:
+        self._close_session()
+
+    def _close_session(self) -> None:
         if self.alive is not None:
             try:
                 self.alive.undeclare()
