@@ -6,13 +6,17 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import threading
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
+from conftest import exe
 from support.rig import wait_mode
 
+from exoctl.remote.provenance import source_tag
 from exoctl.remote.zenoh_link import make_config, open_session
 
 
@@ -272,3 +276,242 @@ def test_the_clinics_record_names_no_file_from_a_hostile_key(tmp_path: Path) -> 
     assert [p.name for p in out.iterdir()] == ["leg1"]
     for robot in list(rec.files):
         rec._finish(robot, "test")
+
+
+# -- row 8: telemetry that is not the daemon's is contained -------------------------------------
+def _forger(session: zenoh.Session, stop: threading.Event, captured: list[tuple[bytes, bytes]]) -> None:
+    """A local peer's rows beside the daemon's: unattributed, under another session's id, and
+    a real sample of the daemon's replayed (its seq taken again), each claiming `active`."""
+    fake = {
+        "v": 4,
+        "seq": 10**9,
+        "stamp_ns": time.time_ns(),
+        "t_s": 1.0,
+        "mode": "active",
+        "joints": ["hip", "knee"],
+        "timing": {"lateness_us": 0.0, "work_us": 1.0},
+        **{k: [0.1, 0.2] for k in ("q_d_rad", "q_r_rad", "q_rad", "dq_radps", "tau_sent_nm", "tau_ext_hat_nm")},
+    }
+    n = 0
+    while not stop.is_set():
+        n += 1
+        fake["seq"] += 1
+        body = json.dumps(fake).encode()
+        session.put("exo/leg1/telemetry", body)
+        session.put("exo/leg1/telemetry", body, attachment=source_tag(os.urandom(16), fake["seq"]))
+        if captured:
+            att, payload = captured[0]
+            session.put("exo/leg1/telemetry", payload.replace(b'"idle"', b'"active"'), attachment=att)
+        time.sleep(0.002)
+
+
+@pytest.mark.slow
+def test_telemetry_not_the_daemons_is_neither_shown_recorded_nor_reported(rig, tmp_path: Path) -> None:
+    """Row 8: with a local peer publishing rows that say `active` beside an idle daemon's,
+    `exoctl monitor --json` shows only idle, `exoctl record` keeps each cycle of the daemon's
+    once (the peer's refused, counted), and `exoctl report` of that file reads it as one idle
+    record. Before: monitor printed the peer's `active` among the daemon's modes, the record
+    held both, seq taken twice."""
+    rig.start_motorsim("patient.scenario=none")
+    rig.start_daemon()
+    with rig.client() as c:
+        wait_mode(c, "idle")
+    peer = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=[rig.endpoint]))
+    captured: list[tuple[bytes, bytes]] = []
+
+    def keep(sample: zenoh.Sample) -> None:
+        if not captured and sample.attachment is not None:
+            captured.append((sample.attachment.to_bytes(), sample.payload.to_bytes()))
+
+    sub = peer.declare_subscriber("exo/leg1/telemetry", keep)
+    deadline = time.monotonic() + rig.patience_s(5.0)
+    while not captured and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert captured, "the peer saw no telemetry of the daemon's"
+    sub.undeclare()
+    stop = threading.Event()
+    forger = threading.Thread(target=_forger, args=(peer, stop, captured), daemon=True)
+    forger.start()
+    out = tmp_path / "peer.mcap"
+    try:
+        recorder = subprocess.Popen(
+            rig.cli_args("record", "--out", str(out), "--duration", "4", "--json"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=rig.bus.child_env(),
+        )
+        mon = rig.cli("monitor", "--json", "--duration", "3", "--rate", "20")
+        rec_out, rec_err = recorder.communicate(timeout=rig.patience_s(60.0))
+    finally:
+        stop.set()
+        forger.join(5)
+        peer.close()
+    assert mon.returncode == 0, mon.stderr
+    lines = [json.loads(line) for line in mon.stdout.splitlines() if line.strip()]
+    assert len(lines) >= 10, mon.stdout[-500:]
+    assert {m["telemetry"]["mode"] for m in lines} == {"idle"}, [m["telemetry"]["mode"] for m in lines]
+    refused = lines[-1]["not_the_daemons"]
+    assert refused["other_source"] > 100 and refused["duplicate_seq"] > 100, refused
+    assert recorder.returncode == 0, rec_err
+    summary = json.loads(rec_out)
+    assert summary["not_the_daemons"]["other_source"] > 100 and summary["not_the_daemons"]["duplicate_seq"] > 100
+    from exoctl.record.mcaplog import read_messages
+
+    rows = [m for topic, _, m in read_messages(out) if topic.endswith("/telemetry")]
+    seqs = [r["seq"] for r in rows]
+    assert len(rows) > 100 and {r["mode"] for r in rows} == {"idle"}, {r["mode"] for r in rows}
+    assert len(seqs) == len(set(seqs)) and max(seqs) < 10**9, (len(seqs), len(set(seqs)))
+    rep = subprocess.run(
+        [exe("exoctl"), "report", str(out), "--out", str(tmp_path / "rep"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=rig.patience_s(120.0),
+    )
+    assert rep.returncode == 0, rep.stderr
+    m = json.loads(rep.stdout)
+    assert m["modes"] == ["idle"] and m["duplicate_rows"] == 0 and m["rejected_rows"] == 0, m
+
+
+def test_a_report_of_a_record_with_a_peers_rows_is_bounded_and_counts_what_it_refused(tmp_path: Path) -> None:
+    """Row 8's report: 60 "walks" (the mode flipping active/fault every 20 cycles, as a peer's
+    rows among the daemon's did), each cycle twice, and rows that are no cycle record (a wrong
+    type, another joint count): the report finishes with at most 20 pages, every duplicate and
+    rejected row counted, in one line each; before it drew a page per walk (1,454 pages, over
+    6 minutes, for a 20 s file) and a wrong-typed row was a KeyError traceback."""
+    from exoctl.app.report import MAX_SUMMARY_PAGES
+    from exoctl.record.mcaplog import McapLogger
+    from exoctl.record.records import MODES, TOPIC_CYCLE, row_layout
+    from exoctl.runtime.interface import channels
+
+    lay = row_layout(("hip", "knee"))
+    rec = McapLogger(str(tmp_path), "rec", channels(lay), path=str(tmp_path / "rec.mcap"))
+    t0 = 1_766_000_000_000_000_000
+    n = 1200
+    for k in range(n):
+        v: list = []
+        for f in lay.fields:
+            if f.name == "mode":
+                v.append(MODES.index("active" if (k // 20) % 2 == 0 else "fault"))
+            elif f.name == "stop_phase":
+                v.append(0)
+            elif f.code in "?B":
+                v += [1] * f.count
+            elif f.code == "h":
+                v += [31] * f.count
+            else:
+                v += [0.01 * k] * f.count
+        v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
+        row = lay.cycle_json(tuple(v))
+        for _ in range(2):  # the daemon's and the peer's copy
+            rec.log(TOPIC_CYCLE, row, t0 + k * 1_000_000)
+    bad = json.loads(lay.cycle_json(tuple(v)))
+    rec.log(TOPIC_CYCLE, json.dumps({**bad, "seq": "9999"}).encode(), t0 + n * 1_000_000)
+    rec.log(TOPIC_CYCLE, json.dumps({**bad, "seq": 9998, "q_rad": [0.0]}).encode(), t0 + n * 1_000_000)
+    rec.close()
+    t = time.monotonic()
+    r = subprocess.run(
+        [exe("exoctl"), "report", str(tmp_path / "rec.mcap"), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    took_s = time.monotonic() - t
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["cycles"] == n and m["duplicate_rows"] == n and m["rejected_rows"] == 2, m
+    assert len(m["sessions"]) >= 25 and len(m["summary_pages"]) == MAX_SUMMARY_PAGES, len(m["sessions"])
+    assert m["summary_pages_left_out"] == len(m["sessions"]) - MAX_SUMMARY_PAGES
+    assert len(list((tmp_path / "out").glob("summary*.html"))) == MAX_SUMMARY_PAGES
+    assert f"not taken: {n} rows whose seq was already in the record, 2 messages" in r.stdout, r.stdout
+    assert "Traceback" not in r.stderr, (r.stderr, took_s)
+
+
+def _truth_flood(session: zenoh.Session, stop: threading.Event) -> None:
+    """A peer's truth samples as fast as it can put them: good, hostile and huge."""
+    bodies = [
+        json.dumps({"stamp_ns": time.time_ns(), "tau_ext_nm": [1.0, 2.0]}).encode(),
+        json.dumps({"stamp_ns": "x", "tau_ext_nm": [1.0] * 5000}).encode(),
+        json.dumps({"stamp_ns": time.time_ns(), "tau_ext_nm": [1.0] * 5000}).encode(),
+        b"[" * 4000,
+        b"",
+    ]
+    while not stop.is_set():
+        for b in bodies:
+            session.put("exo/leg1/sim/truth", b)
+
+
+@pytest.mark.slow
+def test_the_console_opens_under_a_flood_and_closes_connections_that_never_ask(rig) -> None:
+    """Rows 8 and 9 at the console: 40 pages open (each its hello) while a peer floods truth
+    samples (before, 15 of 40 failed: "deque mutated during iteration" in Console.hello);
+    100 connections that send nothing: those over the cap are closed at once, the others
+    after the header timeout, and the page is served throughout (before: held open, 45 s+)."""
+    import asyncio
+    import socket
+
+    import aiohttp
+    from test_console import ConsoleProc
+
+    from exoctl.app.console import HEADER_TIMEOUT_S, MAX_CONNECTIONS
+
+    rig.start_motorsim("patient.scenario=none")
+    rig.start_daemon()
+    console = ConsoleProc(rig)
+    port = int(console.url.split(":")[2].split("/")[0])
+    token = console.url.split("token=")[1]
+    own = f"http://127.0.0.1:{port}"
+    with rig.client() as c:
+        wait_mode(c, "idle")
+    peer = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=[rig.endpoint]))
+    stop = threading.Event()
+    flood = threading.Thread(target=_truth_flood, args=(peer, stop), daemon=True)
+    flood.start()
+
+    async def pages(n: int) -> list[str]:
+        async def one() -> str:
+            async with (
+                aiohttp.ClientSession() as s,
+                s.ws_connect(f"ws://127.0.0.1:{port}/ws?token={token}", headers={"Origin": own}) as ws,
+            ):
+                msg = await ws.receive(timeout=20)
+                return json.loads(msg.data)["type"] if msg.type == aiohttp.WSMsgType.TEXT else str(msg.type)
+
+        return list(await asyncio.gather(*(one() for _ in range(n)), return_exceptions=False))
+
+    try:
+        time.sleep(1.0)
+        assert asyncio.run(pages(40)) == ["hello"] * 40
+    finally:
+        stop.set()
+        flood.join(5)
+        peer.close()
+    assert console.p.poll() is None
+
+    idle = []
+    for _ in range(100):
+        s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        idle.append(s)
+    time.sleep(0.5)
+    closed_at_once = 0
+    for s in idle:
+        s.settimeout(0.05)
+        try:
+            closed_at_once += s.recv(1) == b""
+        except (TimeoutError, ConnectionError):
+            pass
+    # the cap counts every connection the console holds (its own pages' are closed by now)
+    assert 100 - MAX_CONNECTIONS - 2 <= closed_at_once <= 100 - MAX_CONNECTIONS + 2, closed_at_once
+    t = time.monotonic()
+    for s in idle:
+        s.settimeout(HEADER_TIMEOUT_S + rig.patience_s(10.0))
+        try:
+            assert s.recv(1) == b""
+        except ConnectionError:
+            pass
+        s.close()
+    assert time.monotonic() - t < HEADER_TIMEOUT_S + rig.patience_s(10.0)
+    page = socket.create_connection(("127.0.0.1", port), timeout=5)
+    page.sendall(f"GET /?token={token} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n".encode())
+    assert page.recv(64).startswith(b"HTTP/1.1 200"), "the page was not served after the idle connections"
+    page.close()

@@ -73,7 +73,7 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
             with lock:
                 strides.append(payload)
 
-        sub = c.subscribe("exo/leg1/strides", on_stride, signed=True)  # only the daemon's own
+        sub = c.subscribe("exo/leg1/strides", on_stride, from_daemon=True)  # only the daemon's own
         # hostile patient fields are refused by the daemon itself, one line, and nothing moves
         for bad in ("Anna Smith", "anna", 7, "P" * 5000, {"id": "P001"}, "P001\u202e"):
             r = c.command("start", {"patient": bad, "by": "test"})

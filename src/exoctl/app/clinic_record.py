@@ -67,7 +67,7 @@ class ClinicRecorder:
 
     def start(self) -> None:
         if not self.via_router:
-            self._global_subs.append(self.client.subscribe(self.key_expr, self.on_sample))
+            self._global_subs.append(self.client.subscribe(self.key_expr, self.on_sample, from_daemon=True))
 
     def _robots_alive(self) -> set[str] | None:
         """The robots alive at the router (None: it did not answer: keep what is open)."""
@@ -92,7 +92,9 @@ class ClinicRecorder:
         return f
 
     def _subscribe(self, robot: str) -> None:
-        self.subs[robot] = [self.client.subscribe(f"exo/{robot}/{feed}", self.on_sample) for feed in FEEDS]
+        self.subs[robot] = [
+            self.client.subscribe(f"exo/{robot}/{feed}", self.on_sample, from_daemon=True) for feed in FEEDS
+        ]
 
     def _unsubscribe(self, robot: str) -> None:
         for sub in self.subs.pop(robot, []):
@@ -186,7 +188,15 @@ def record_clinic(
                 continue
     finally:
         rec.close()
-    summary = {"folder": str(out), "files": rec.finished, "dropped": rec.dropped, "refused": rec.refused}
+    from exoctl.app.operator import not_the_daemons
+
+    summary = {
+        "folder": str(out),
+        "files": rec.finished,
+        "dropped": rec.dropped,
+        "refused": rec.refused,
+        "not_the_daemons": not_the_daemons(rec.client),
+    }
     if as_json:
         print(json.dumps(summary, indent=2))
     else:

@@ -106,8 +106,11 @@ class Feed:
         stamp = m.get("stamp_ns")
         if stamp is None:
             return
+        tau = m.get("tau_ext_nm")
+        if not isinstance(stamp, int) or not isinstance(tau, list) or len(tau) != len(self.joints):
+            return  # the emulator's truth is not signed: a sample the page cannot draw is not kept
         ref_ns, ref_t = self.clock
-        self.truth.append([round(ref_t + (stamp - ref_ns) * 1e-9, 4), *m["tau_ext_nm"]])
+        self.truth.append([round(ref_t + (stamp - ref_ns) * 1e-9, 4), *map(_num, tau)])
 
     def on_status(self, _key: str, payload: bytes) -> None:
         st = json.loads(payload)
@@ -168,6 +171,7 @@ class Console:
         self.estop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-estop")
         self.stop_pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="console-stop")
         self.refused = 0  # HTTP requests and sockets turned away (Host, token, Origin)
+        self.cut: dict[str, int] = {}  # connections closed by bound_connections, by why
         self.subs: dict[str, list[Any]] = {}
         self._watch_lock = threading.Lock()
         self._watch(client.robot)
@@ -201,9 +205,9 @@ class Console:
             f = Feed(self.every)
             c, base = self.client, f"exo/{robot}"
             subs = [
-                c.subscribe(f"{base}/telemetry", f.on_telemetry),
-                c.subscribe(f"{base}/status", f.on_status, signed=True),  # the mode shown is the daemon's
-                c.subscribe(f"{base}/events", f.on_event, signed=True),
+                c.subscribe(f"{base}/telemetry", f.on_telemetry, from_daemon=True),
+                c.subscribe(f"{base}/status", f.on_status, from_daemon=True),  # the mode shown is the daemon's
+                c.subscribe(f"{base}/events", f.on_event, from_daemon=True),
             ]
             if c.identity is None:  # a remote certificate may subscribe to the feeds only
                 subs.append(c.subscribe(f"{base}/sim/truth", f.on_truth))
@@ -309,7 +313,10 @@ class Console:
     def hello(self, robot: str | None = None) -> dict[str, Any]:
         robot = robot or self.client.robot
         f = self._watch(robot)
-        t_end = f.points[-1][0] if f.points else 0.0
+        # copies first (one C call each): Zenoh's threads append while this runs, and a
+        # deque iterated in Python as another thread appends raises (a flood did)
+        points, truth, events = list(f.points), list(f.truth), list(f.events)
+        t_end = points[-1][0] if points else 0.0
         return {
             "type": "hello",
             "robot": robot,
@@ -317,9 +324,9 @@ class Console:
             "who": self.who,
             "history_s": HISTORY_S,
             "joints": f.joints,
-            "points": [p for p in f.points if p[0] >= t_end - HISTORY_S],
-            "truth": [p for p in f.truth if p[0] >= t_end - HISTORY_S],
-            "events": list(f.events)[-50:],
+            "points": [p for p in points if p[0] >= t_end - HISTORY_S],
+            "truth": [p for p in truth if p[0] >= t_end - HISTORY_S],
+            "events": events[-50:],
             "status": f.status,
             "reachable": f.reachable,
             "walked_s": f.walked_s,
@@ -476,6 +483,37 @@ class Console:
             pool.shutdown(wait=False, cancel_futures=True)
 
 
+MAX_CONNECTIONS = 64  # open at once (pages, their sockets, fetches); one more is closed at once
+HEADER_TIMEOUT_S = 10.0  # a connection that has sent no whole request by then is closed
+KEEPALIVE_S = 15.0  # an idle kept-alive connection
+
+
+def bound_connections(server: web.Server) -> dict[str, int]:
+    """Close what aiohttp would keep: a connection over MAX_CONNECTIONS, and one that sent no
+    complete request within HEADER_TIMEOUT_S (a half-open or trickling client holds a slot
+    for ever otherwise). Returns the counts (`over_cap`, `no_request`), kept up to date."""
+    counts = {"over_cap": 0, "no_request": 0}
+    register = server.connection_made
+    loop = asyncio.get_running_loop()
+
+    def check(handler: Any, transport: asyncio.Transport) -> None:
+        # aiohttp counts each request it has parsed on the connection (a websocket's too)
+        if not transport.is_closing() and getattr(handler, "_request_count", 0) == 0:
+            counts["no_request"] += 1
+            transport.close()
+
+    def connection_made(handler: Any, transport: asyncio.Transport) -> None:
+        register(handler, transport)
+        if len(server.connections) > MAX_CONNECTIONS:
+            counts["over_cap"] += 1
+            transport.close()
+            return
+        loop.call_later(HEADER_TIMEOUT_S, check, handler, transport)
+
+    server.connection_made = connection_made  # type: ignore[method-assign]
+    return counts
+
+
 def serve(
     client: Client, host: str, port: int, push_hz: float = 30.0, every: int = 16, token: str | None = None
 ) -> int:
@@ -499,8 +537,10 @@ def serve(
     )
 
     async def main() -> None:
-        runner = web.AppRunner(console.app(), handle_signals=True)
+        runner = web.AppRunner(console.app(), handle_signals=True, keepalive_timeout=KEEPALIVE_S)
         await runner.setup()
+        assert runner.server is not None
+        console.cut = bound_connections(runner.server)
         site = web.TCPSite(runner, host, port)
         await site.start()
         console.port = bound = runner.addresses[0][1] if runner.addresses else port

@@ -158,9 +158,9 @@ def serve(client: Client, host: str, port: int, rate_hz: float, duration_s: floa
         raise ExoError(f"foxglove: cannot listen on {host}:{port}: {exc}") from None
     k = client.k
     subs = [
-        client.subscribe(k["telemetry"], bridge.on_telemetry),
-        client.subscribe(k["status"], bridge.on_feed("/exo/status"), signed=True),
-        client.subscribe(k["events"], bridge.on_feed("/exo/events"), signed=True),
+        client.subscribe(k["telemetry"], bridge.on_telemetry, from_daemon=True),
+        client.subscribe(k["status"], bridge.on_feed("/exo/status"), from_daemon=True),
+        client.subscribe(k["events"], bridge.on_feed("/exo/events"), from_daemon=True),
         client.subscribe(k["truth"], bridge.on_feed("/sim/truth")),
     ]
     bridge.describe()

@@ -249,6 +249,19 @@ def fleet(client: Client, as_json: bool) -> int:
 
 
 # -- monitor --------------------------------------------------------------------------------
+def not_the_daemons(client: Client) -> dict[str, int]:
+    """What a subscription took for the daemon's feeds and refused, by why."""
+    return {
+        "other_source": client.foreign_samples,
+        "duplicate_seq": client.duplicate_samples,
+        "unsigned_or_stale": client.bad_samples,
+    }
+
+
+def _counts(c: dict[str, int]) -> str:
+    return ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items() if v)
+
+
 def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: bool) -> int:
     """A live view of joints, torques, estimate vs truth and loop timing."""
     latest: dict[str, Any] = {}
@@ -279,7 +292,11 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
             truth.update(msg)
 
     k = keys(client.robot)
-    subs = [client.subscribe(k["telemetry"], on_tel), client.subscribe(k["truth"], on_truth)]
+    subs = [
+        client.subscribe(k["telemetry"], on_tel, from_daemon=True),
+        client.subscribe(k["status"], lambda _k, _p: None, from_daemon=True),  # it vouches for the telemetry
+        client.subscribe(k["truth"], on_truth),
+    ]
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -298,10 +315,14 @@ def monitor(client: Client, duration_s: float | None, rate_hz: float, as_json: b
                     raise _unreachable(client)
                 continue
             shown += 1
+            refused = not_the_daemons(client)
             if as_json:
-                print(json.dumps({"telemetry": snap, "truth": tr or None, "received": n, "gaps": gaps}), flush=True)
+                msg = {"telemetry": snap, "truth": tr or None, "received": n, "gaps": gaps, "not_the_daemons": refused}
+                print(json.dumps(msg), flush=True)
                 continue
             text = _monitor_screen(snap, tr, n, gaps)
+            if sum(refused.values()):
+                text += f"\nnot the daemon's, not shown: {_counts(refused)}"
             if tty:
                 sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
             else:
@@ -398,7 +419,7 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
     if description:
         write(f"exo/{client.robot}/robot_description", time.time_ns(), dumps({"data": description}))
 
-    subs = [client.subscribe(k, on_sample) for k in key_exprs]
+    subs = [client.subscribe(k, on_sample, from_daemon=True) for k in key_exprs]
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -429,12 +450,21 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
             write(key, t_ns, payload)
             n += 1
         writer.close()
-    summary = {"file": str(out), "messages": n, "dropped": dropped[0], "channels": sorted(writer.topics)}
+    not_theirs = not_the_daemons(client)
+    summary = {
+        "file": str(out),
+        "messages": n,
+        "dropped": dropped[0],
+        "not_the_daemons": not_theirs,
+        "channels": sorted(writer.topics),
+    }
+    refused = sum(not_theirs.values())
     print(
         json.dumps(summary, indent=2)
         if as_json
         else f"recorded {n} messages on {len(writer.topics)} channels into {out}"
         + (f" ({dropped[0]} dropped)" if dropped[0] else "")
+        + (f"; not taken, not the daemon's: {refused} ({_counts(not_theirs)})" if refused else "")
     )
     if n == 0:
         raise ExoError(f"nothing was published under {', '.join(key_exprs)} (is a daemon running?)", EXIT_UNREACHABLE)

@@ -42,6 +42,7 @@ import zenoh
 
 from exoctl.remote.identity import DEFAULT_DIR as DEFAULT_IDENTITY_DIR
 from exoctl.remote.identity import NONCE_BYTES, TrustedKey
+from exoctl.remote.provenance import Provenance
 
 log = logging.getLogger("exoctl.zenoh")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -51,6 +52,10 @@ URGENT = ("estop", "stop")  # never refused as busy: what makes the exoskeleton 
 
 class ZenohError(RuntimeError):
     pass
+
+
+SIGNED_FEEDS = frozenset({"status", "events", "strides", "params/changed"})  # sealed by the daemon's key
+TAGGED_FEEDS = frozenset({"telemetry", "joint_states"})  # the loop's rate: a source tag (provenance.py)
 
 
 def keys(robot: str) -> dict[str, str]:
@@ -186,7 +191,8 @@ class Client:
         self.identity: str | None = None
         self.trusted: TrustedKey | None = None
         self.foreign_replies = 0  # answers not the daemon's, ignored
-        self.bad_samples = 0  # published samples a subscriber could not take
+        self.bad_samples = 0  # published samples a subscriber could not take, or not the daemon's
+        self.provenance: dict[str, Provenance] = {}  # per robot: whose telemetry is the daemon's
         if cert is None:
             cfg = make_config(listen=["tcp/127.0.0.1:0"], connect=connect)
             # Loopback retries are cheap: a console or monitor is live again within ~0.5 s of
@@ -302,7 +308,10 @@ class Client:
         return body if att is not None and self.trusted.verify(att.to_bytes(), nonce, asked, sent, body) else None
 
     def status(self) -> dict[str, Any] | None:
-        return self.query(self.k["status"])
+        st = self.query(self.k["status"])
+        if st is not None and "source" in st:
+            self._provenance(self.robot).learn(st)  # the daemon's answer: its telemetry's session
+        return st
 
     def robot_description(self) -> str | None:
         """The robot's URDF, as the daemon answers it (None: no answer)."""
@@ -322,23 +331,59 @@ class Client:
     def command(self, cmd: str, body: dict[str, Any] | None = None) -> dict[str, Any] | None:
         return self.query(f"{self.k['cmd']}/{cmd}", command_payload(cmd, body))
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None], signed: bool = False) -> Any:
-        """Samples of key to callback(key, payload); a sample the callback cannot take (any
-        local peer may publish under exo/**), or with `signed` one not of the daemon's running
-        launch, fresh and in order (its status and events are signed: identity.py), is counted
-        in `bad_samples` and dropped."""
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None], from_daemon: bool = False) -> Any:
+        """Samples of key (an expression) to callback(key, payload). With `from_daemon`, each
+        sample of a robot's daemon feed must be the daemon's: its signed feeds (status, events,
+        strides, parameter changes) of its running launch, fresh and in order (identity.py);
+        its telemetry and joint states of the session that status vouches for, each cycle
+        once (provenance.py). Others under the expression (the emulator's truth) pass. A
+        sample refused, or that the callback cannot take (any local peer may publish under
+        exo/**), is counted (`bad_samples`, `foreign_samples`, `duplicate_samples`), dropped."""
 
         def on_sample(s: Any) -> None:
             try:
                 payload = s.payload.to_bytes()
                 sample_key = str(s.key_expr)
-                if signed and self.trusted is not None:
-                    att = s.attachment
-                    if att is None or not self.trusted.verify_published(att.to_bytes(), sample_key, payload):
-                        self.bad_samples += 1
-                        return
+                if from_daemon and not self._from_daemon(sample_key, s.attachment, payload):
+                    return
                 callback(sample_key, payload)
             except Exception:
                 self.bad_samples += 1
 
         return self.session.declare_subscriber(key, on_sample)
+
+    def _from_daemon(self, key: str, attachment: Any, payload: bytes) -> bool:
+        parts = key.split("/")
+        if len(parts) < 3 or parts[0] != "exo":
+            return True
+        robot, feed = parts[1], "/".join(parts[2:])
+        att = attachment.to_bytes() if attachment is not None else None
+        if feed in SIGNED_FEEDS:
+            if self.trusted is not None and (
+                robot != self.robot or att is None or not self.trusted.verify_published(att, key, payload)
+            ):
+                self.bad_samples += 1
+                return False
+            if feed == "status":
+                self._provenance(robot).learn(json.loads(payload))
+            return True
+        if feed in TAGGED_FEEDS:
+            # a local client checks the source; through TLS the ACL admits only the robot there
+            return self._provenance(robot).take(feed, att, vouched=self.trusted is not None)
+        return True
+
+    def _provenance(self, robot: str) -> Provenance:
+        p = self.provenance.get(robot)
+        if p is None:
+            p = self.provenance[robot] = Provenance()
+        return p
+
+    @property
+    def foreign_samples(self) -> int:
+        """Telemetry not of the daemon's vouched session (or before its first status), dropped."""
+        return sum(p.foreign for p in self.provenance.values())
+
+    @property
+    def duplicate_samples(self) -> int:
+        """Telemetry cycles already taken, dropped."""
+        return sum(p.duplicates for p in self.provenance.values())

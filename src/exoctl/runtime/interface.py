@@ -380,6 +380,7 @@ class Interface:
             "stamp_ns": stamp_ns,
             "stamp": foxglove_time(stamp_ns),
             "robot": self.cfg.robot.name,
+            "source": z.source_hex if z is not None else None,  # whose telemetry is ours (provenance.py)
             "joints": list(self.layout.joints),
             "legs": st.get("legs"),
             "mode": st.get("mode", "idle"),

@@ -24,7 +24,7 @@ class Publisher(Protocol):
     published: int
     publish_errors: int
 
-    def publish(self, key: str, payload: bytes) -> None: ...
+    def publish(self, key: str, payload: bytes, seq: int = 0) -> None: ...
 
 
 class RowPump:
@@ -119,9 +119,9 @@ class RowPump:
                         add((TOPIC_TF, stamp, transforms(list(v[q_i : q_i + n_joints]), stamp)))
                 if z is not None and seq % decim == 0:
                     if stamp >= stale_before_ns:
-                        z.publish("telemetry", payload)
+                        z.publish("telemetry", payload, seq)
                         if seq % joints_every == 0:
-                            z.publish("joint_states", joints or joint_states_json(v))
+                            z.publish("joint_states", joints or joint_states_json(v), seq)
                     else:
                         shed += 1
                 if v[valid_i]:

@@ -21,6 +21,7 @@ from exoctl.core.untrusted import BadInput, clean_text, parse_object, patient_id
 from exoctl.record.strict_json import dumps
 from exoctl.remote.access import daemon_settings, identity_of, refusal
 from exoctl.remote.identity import NONCE_BYTES, DaemonKey
+from exoctl.remote.provenance import source_tag, zid_bytes
 from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, make_config, open_session
 
 log = logging.getLogger("exoctl.zenoh")
@@ -98,6 +99,8 @@ class DaemonZenoh:
                 zcfg.insert_json5(path, value)
         self.listen = listen
         self.session = open_session(zcfg)
+        self.source_hex = str(self.session.info.zid())  # announced in the signed status (provenance.py)
+        self.source = zid_bytes(self.source_hex)
         # at the clinic's router, this robot is there while this token is (exoctl fleet)
         self.alive = self.session.liveliness().declare_token(self.k["alive"]) if self.cfg.fleet.router else None
         js = zenoh.Encoding.APPLICATION_JSON
@@ -189,13 +192,14 @@ class DaemonZenoh:
 
         return run
 
-    def publish(self, kind: str, payload: bytes) -> None:
+    def publish(self, kind: str, payload: bytes, seq: int = 0) -> None:
         """Put a sample; status and events are signed (a few a second: a local peer must not
-        show the console a mode of its own making), telemetry at the loop's rate is not."""
+        show the console a mode of its own making), telemetry at the loop's rate is not: it
+        carries this session's id and its cycle (`seq`), which the signed status vouches for."""
         name = PUBLISHED_AS.get(kind, kind)
         try:
             if name in ("telemetry", "joint_states"):
-                self.pub[name].put(payload)
+                self.pub[name].put(payload, attachment=source_tag(self.source, seq))
             else:
                 self.pub[name].put(payload, attachment=self.iface.key.seal(self.k[name], payload))
             self.published += 1
