@@ -515,3 +515,28 @@ def test_the_console_opens_under_a_flood_and_closes_connections_that_never_ask(r
     page.sendall(f"GET /?token={token} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n".encode())
     assert page.recv(64).startswith(b"HTTP/1.1 200"), "the page was not served after the idle connections"
     page.close()
+
+
+def test_certificate_names_are_one_person_whatever_their_case(tmp_path: Path) -> None:
+    """Row 9: anna and ANNA were two people; a name with a trailing newline passed the check;
+    the length message said 1-63 where 41 is the limit. Each is refused in one line, nothing written."""
+    from exoctl.remote import certs
+
+    d = tmp_path / "certs"
+    certs.init(d, robot="leg1")
+    certs.issue(d, "anna", "operator")
+    before = sorted(p.name for p in d.iterdir()), (d / "roles.toml").read_text()
+    for name, says in (
+        ("ANNA", "already has a certificate as 'anna'"),
+        ("Anna", "already has a certificate as 'anna'"),
+        ("LEG1", "is the robot's own name"),
+        ("anna\n", "1-41 characters"),
+        ("a" * 42, "1-41 characters"),
+    ):
+        with pytest.raises(certs.CertError) as err:
+            certs.issue(d, name, "operator")
+        assert says in str(err.value) and "\n" not in str(err.value), err.value
+    assert (sorted(p.name for p in d.iterdir()), (d / "roles.toml").read_text()) == before
+    (d / "roles.toml").write_text(before[1] + '\n[clients."ANNA"]\nrole = "viewer"\n')
+    with pytest.raises(certs.CertError, match="are one name"):
+        certs.read_roles(d)

@@ -139,8 +139,8 @@ def _name(common_name: str) -> x509.Name:
 
 
 def _check_name(name: str, what: str) -> None:
-    if not NAME_RE.match(name):
-        raise CertError(f"{what} {name!r}: letters, digits, '_', '.', '-' only (1-63 characters)")
+    if not NAME_RE.fullmatch(name):
+        raise CertError(f"{what} {name!r}: letters, digits, '_', '.', '-' only (1-41 characters)")
 
 
 def _host_names(hosts: tuple[str, ...]) -> list[x509.GeneralName]:
@@ -271,13 +271,15 @@ def issue(
         raise CertError(f"client name {name!r} is taken by the folder's own files")
     ca, ca_key = _load(folder)
     robot_cn = common_name(folder / "robot.pem") if (folder / "robot.pem").exists() else ""
-    if name == robot_cn:
+    if name.casefold() == robot_cn.casefold():
         raise CertError(f"client name {name!r} is the robot's own name: no client may take it")
     clients = {c.name: c for c in read_roles(folder)}
-    if name in clients:
+    # names are people: anna and ANNA are one (and one file on a case-blind disk)
+    held = next((c for c in clients.values() if c.name.casefold() == name.casefold()), None)
+    if held is not None:
         raise CertError(
-            f"{name!r} already has a certificate (serial {clients[name].serial}): "
-            f"exoctl certs revoke {folder} {name} first, or choose another name"
+            f"{name!r} already has a certificate as {held.name!r} (serial {held.serial}): "
+            f"exoctl certs revoke {folder} {held.name} first, or choose another name"
         )
     revoked = read_revoked(folder)
     serial = x509.random_serial_number()
@@ -330,14 +332,18 @@ def _read_table(path: Path) -> dict:
 def read_roles(folder: Path) -> list[Client]:
     path = folder / "roles.toml"
     out = []
+    folded: dict[str, str] = {}
     for name, entry in _read_table(path).get("clients", {}).items():
-        if not NAME_RE.match(name) or not isinstance(entry, dict) or entry.get("role") not in ISSUABLE:
+        if not NAME_RE.fullmatch(name) or not isinstance(entry, dict) or entry.get("role") not in ISSUABLE:
             raise CertError(f"{path}: clients.{name}: needs role = {' | '.join(ISSUABLE)}")
+        if name.casefold() in folded:
+            raise CertError(f"{path}: clients.{name} and clients.{folded[name.casefold()]} are one name (case aside)")
+        folded[name.casefold()] = name
         cn = str(entry.get("cn", ""))
-        if cn and not (cn.startswith(name + ".") and NAME_RE.match(cn.rpartition(".")[2])):
+        if cn and not (cn.startswith(name + ".") and NAME_RE.fullmatch(cn.rpartition(".")[2])):
             raise CertError(f"{path}: clients.{name}: cn {cn!r} is not NAME.SERIAL")
         robots = entry.get("robots", [])
-        if not isinstance(robots, list) or not all(isinstance(r, str) and NAME_RE.match(r) for r in robots):
+        if not isinstance(robots, list) or not all(isinstance(r, str) and NAME_RE.fullmatch(r) for r in robots):
             raise CertError(f"{path}: clients.{name}: robots must be a list of robot names")
         elsewhere = entry.get("elsewhere", "")
         if elsewhere not in ("", "viewer"):
