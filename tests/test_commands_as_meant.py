@@ -44,6 +44,7 @@ def _get_all(session: zenoh.Session, key: str, body: bytes | None, timeout_s: fl
 
 
 @pytest.mark.slow
+@pytest.mark.every_python
 def test_an_estop_reaches_the_loop_and_no_wildcard_or_empty_body_commands_anything(rig) -> None:
     """Rows 1 and 2. `exoctl estop` puts a walking daemon in estop on the Python running this
     test (CI runs it on each supported one: 3.11.2 pickled Enum members through
@@ -130,6 +131,7 @@ def _as_user(user: str, code: str, *args: str) -> str:
     return r.stdout.strip()
 
 
+@pytest.mark.every_python
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root: a daemon and clients as three users")
 def test_a_daemon_running_as_its_own_user_is_confirmed_by_root_and_a_third_user(shared_tmp: Path) -> None:
     """Row 3: the daemon as `nobody` (the shipped unit's User=exoctl stands for it) writes its
@@ -138,7 +140,12 @@ def test_a_daemon_running_as_its_own_user_is_confirmed_by_root_and_a_third_user(
     and neither does without it (before the fix: 'writable by others', exit 3)."""
     import pwd
     import shutil
+    import sys
 
+    try:
+        _as_user("nobody", "pass")
+    except PermissionError:  # a venv linked to a Python under /root (pyenv's): Debian's runs it
+        pytest.skip(f"{sys.executable} cannot be run by another user here")
     run = shared_tmp / "run"
     run.mkdir(mode=0o755)
     nobody = pwd.getpwnam("nobody").pw_uid

@@ -7,6 +7,12 @@
 Needs nothing but Python 3.11+: it creates `.venv/` beside this repository's
 pyproject.toml and installs the project (editable, with its test extras) there,
 again whenever pyproject.toml changes.
+
+`test` then runs the fast tier and the tests marked every_python (the e-stop end to end)
+on each other Python on this machine that pyproject.toml says is supported (Debian's
+/usr/bin/python3, python3.X on PATH, pyenv's), each in its own `.venv-<version>/`:
+a bug that only one Python shows is still a bug. EXOCTL_PYTHONS=/path/a:/path/b names
+them instead; EXOCTL_SKIP_OTHER_PYTHONS=1 skips them.
 """
 
 from __future__ import annotations
@@ -29,25 +35,90 @@ def _say(msg: str) -> None:
     print(f"[dev] {msg}", file=sys.stderr, flush=True)
 
 
-def ensure_venv() -> Path:
-    """The venv's python, with the project installed (re-installed when pyproject changes)."""
+def ensure_venv(base: str | None = None, folder: Path = VENV) -> Path:
+    """The venv's python, with the project installed (re-installed when pyproject changes);
+    made with this Python, or with the interpreter `base`."""
     if sys.version_info < (3, 11):  # noqa: UP036 (a user may run it with an older python3)
         sys.exit(f"[dev] Python 3.11 or newer is needed, this is {sys.version.split()[0]}")
-    python = BIN / "python"
+    python = folder / "bin" / "python"
+    stamp = folder / STAMP.name
     digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
-    if python.exists() and STAMP.exists() and STAMP.read_text().strip() == digest:
+    if python.exists() and stamp.exists() and stamp.read_text().strip() == digest:
         return python
     if not python.exists():
-        _say(f"creating {VENV}")
-        venv.EnvBuilder(with_pip=True, clear=False).create(VENV)
-    _say("installing exoctl and its dependencies (pip install -e '.[test]')")
+        _say(f"creating {folder}" + (f" with {base}" if base else ""))
+        if base is None:
+            venv.EnvBuilder(with_pip=True, clear=False).create(folder)
+        else:
+            subprocess.run([base, "-m", "venv", str(folder)], check=True)
+    _say(f"installing exoctl and its dependencies in {folder.name} (pip install -e '.[test]')")
     subprocess.run(
         [str(python), "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-e", f"{ROOT}[test]"],
         check=True,
         cwd=ROOT,
     )
-    STAMP.write_text(digest + "\n")
+    stamp.write_text(digest + "\n")
     return python
+
+
+EVERY_PYTHON = "(not hil and not slow) or every_python"  # what runs again on each other Python
+
+
+def supported_minors() -> set[str]:
+    """The Python versions (3.X) pyproject.toml's classifiers name."""
+    import re
+
+    text = (ROOT / "pyproject.toml").read_text()
+    return set(re.findall(r'"Programming Language :: Python :: (3\.\d+)"', text))
+
+
+def other_pythons(main: Path) -> list[tuple[str, str]]:
+    """(version, interpreter) of each supported Python here other than the main venv's."""
+    listed = os.environ.get("EXOCTL_PYTHONS")
+    if listed:
+        candidates = [c for c in listed.split(os.pathsep) if c]
+    else:
+        candidates = ["/usr/bin/python3"]
+        candidates += [shutil.which(f"python{m}") or "" for m in sorted(supported_minors())]
+        pyenv = Path(os.environ.get("PYENV_ROOT", Path.home() / ".pyenv")) / "versions"
+        candidates += sorted(str(p) for p in pyenv.glob("3.*/bin/python3")) if pyenv.is_dir() else []
+    ask = "import sys; print('%d.%d.%d' % sys.version_info[:3])"
+    found: dict[str, str] = {}
+    main_version = subprocess.run([str(main), "-c", ask], capture_output=True, text=True).stdout.strip()
+    for c in candidates:
+        if not c or not os.access(c, os.X_OK):
+            continue
+        r = subprocess.run([c, "-c", ask], capture_output=True, text=True)
+        version = r.stdout.strip()
+        if r.returncode != 0 or version == main_version or version in found:
+            continue
+        if version.rpartition(".")[0] in supported_minors():
+            found[version] = c
+    return sorted(found.items())
+
+
+def run_other_pythons(main: Path) -> int:
+    """The fast tier and the every_python tests on each other supported Python here."""
+    if os.environ.get("EXOCTL_SKIP_OTHER_PYTHONS"):
+        _say("EXOCTL_SKIP_OTHER_PYTHONS set: only the main venv's Python was tested")
+        return 0
+    others = other_pythons(main)
+    if not others:
+        _say("no other supported Python on this machine")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    for version, base in others:
+        python = ensure_venv(base, ROOT / f".venv-{version}")
+        env["PATH"] = f"{python.parent}{os.pathsep}{os.environ.get('PATH', '')}"
+        _say(f"Python {version} ({base}): the fast tier and the e-stop end to end")
+        rc = subprocess.run(
+            [str(python), "-m", "pytest", "-m", EVERY_PYTHON, "-p", "no:cacheprovider", "-q"],
+            cwd=ROOT,
+            env=env,
+        ).returncode
+        if rc != 0:
+            _say(f"Python {version} ({base}) failed (exit {rc})")
+            return rc
+    return 0
 
 
 def find_vcan_vm() -> str | None:
@@ -85,6 +156,9 @@ def run_tests(python: Path, extra: list[str]) -> int:
         if rc != 0:
             return rc
     rc = subprocess.run([str(python), "-m", "pytest", *extra], cwd=ROOT, env=env).returncode
+    if rc != 0:
+        return rc
+    rc = run_other_pythons(python)
     if rc != 0:
         return rc
     if os.environ.get("EXOCTL_SKIP_VCAN_VM"):
