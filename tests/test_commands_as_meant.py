@@ -547,3 +547,94 @@ def test_certificate_names_are_one_person_whatever_their_case(tmp_path: Path) ->
     (d / "roles.toml").write_text(before[1] + '\n[clients."ANNA"]\nrole = "viewer"\n')
     with pytest.raises(certs.CertError, match="are one name"):
         certs.read_roles(d)
+
+
+@pytest.mark.slow
+def test_with_the_daemon_gone_its_replayed_status_shows_no_live_robot(rig) -> None:
+    """Row 4 on the real processes: a peer keeps the daemon's signed status and events while it
+    walks; the daemon stops (its key file goes with it); the peer listens on the daemon's
+    port and replays them. The console, still connected, says unreachable and shows none of
+    the old events again; `exoctl status` says no daemon (before: the console showed
+    ACTIVE, daemon live, and took the old events at any time)."""
+    import asyncio
+
+    import aiohttp
+    from test_console import ConsoleProc
+
+    rig.start_motorsim("patient.scenario=none")
+    daemon = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active")
+    console = ConsoleProc(rig)
+    port = int(console.url.split(":")[2].split("/")[0])
+    token = console.url.split("token=")[1]
+    own = f"http://127.0.0.1:{port}"
+    kept: list[tuple[str, bytes, bytes]] = []
+    peer = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=[rig.endpoint]))
+    subs = [
+        peer.declare_subscriber(
+            f"exo/leg1/{feed}",
+            lambda s: (
+                kept.append((str(s.key_expr), s.payload.to_bytes(), s.attachment.to_bytes()))
+                if s.attachment is not None
+                else None
+            ),
+        )
+        for feed in ("status", "events")
+    ]
+    time.sleep(1.5)
+    with rig.client() as c:
+        c.command("stop", {"by": "the test"})  # an event to replay
+        wait_mode(c, "idle", 10.0)
+    time.sleep(0.5)
+    for s in subs:
+        s.undeclare()
+    peer.close()
+    statuses = [k for k in kept if k[0].endswith("/status") and b'"active"' in k[1]]
+    events = [k for k in kept if k[0].endswith("/events")]
+    assert statuses and events, (len(statuses), len(events))
+    daemon.signal(__import__("signal").SIGTERM)
+    assert daemon.wait_exit(30) == 0
+    assert not (rig.identity_dir / "leg1.pub").exists(), "the daemon left its key file"
+
+    impostor = open_session(make_config(listen=[rig.endpoint]))  # the daemon's own port
+    stop = threading.Event()
+
+    def replay() -> None:
+        while not stop.is_set():
+            for key, payload, att in statuses[-4:] + events:
+                impostor.put(key, payload, attachment=att)
+            time.sleep(0.25)
+
+    t = threading.Thread(target=replay, daemon=True)
+    t.start()
+
+    async def watch(seconds: float) -> list[dict]:
+        got: list[dict] = []
+        async with (
+            aiohttp.ClientSession() as s,
+            s.ws_connect(f"ws://127.0.0.1:{port}/ws?token={token}", headers={"Origin": own}) as ws,
+        ):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                try:
+                    msg = await ws.receive(timeout=max(0.05, end - time.monotonic()))
+                except TimeoutError:
+                    break
+                if msg.type == aiohttp.WSMsgType.TEXT:
+                    got.append(json.loads(msg.data))
+        return got
+
+    try:
+        time.sleep(3.0)  # the console's link finds the impostor, its replays flow
+        pushed = asyncio.run(watch(4.0))
+        status = rig.cli("status")
+    finally:
+        stop.set()
+        t.join(5)
+        impostor.close()
+    hello, updates = pushed[0], pushed[1:]
+    assert hello["type"] == "hello" and hello["reachable"] is False, hello.get("reachable")
+    assert updates and not any(u.get("reachable") for u in updates), [u.get("reachable") for u in updates][:10]
+    assert not any(u.get("events") for u in updates), [u["events"] for u in updates if u.get("events")][:2]
+    assert status.returncode == 3 and "no daemon" in status.stderr, (status.returncode, status.stdout, status.stderr)
