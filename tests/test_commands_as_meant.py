@@ -198,6 +198,26 @@ def test_a_publication_is_taken_once_in_order_fresh_and_only_from_the_running_la
     assert client.problem is not None and "no daemon key" in client.problem
 
 
+def test_a_signed_reply_is_no_publication_and_a_publication_no_reply(tmp_path: Path) -> None:
+    """A local user asks for the status with a "nonce" that reads as the seal of sequence
+    2**63 stamped now, and publishes the daemon's signed answer as a status: had replies and
+    publications shared one signed form, every client would take it and then drop each of the
+    daemon's real statuses as older. Neither form passes for the other."""
+    from exoctl.remote.identity import SEAL, DaemonKey, TrustedKey
+
+    daemon = DaemonKey()
+    daemon.publish(tmp_path / "run", "leg1")
+    client = TrustedKey(tmp_path / "run", "leg1")
+    status = b'{"mode": "idle"}'
+    forged_seal = SEAL.pack(2**63, time.time_ns())
+    answer = daemon.sign(forged_seal, "exo/leg1/status", b"", status)  # what the queryable answers
+    assert client.verify(answer, forged_seal, "exo/leg1/status", b"", status)  # a good reply to that query
+    assert not client.verify_published(answer + forged_seal, "exo/leg1/status", status)
+    assert client.verify_published(daemon.seal("exo/leg1/status", status), "exo/leg1/status", status)
+    sealed = daemon.seal("exo/leg1/status", status)
+    assert not client.verify(sealed[:64], sealed[64:], "exo/leg1/status", b"", status)
+
+
 # -- row 5: the fallback identity folder is never adopted --------------------------------------
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root: a folder planted by another user")
 def test_a_planted_identity_folder_or_link_is_refused_in_one_line_and_nothing_is_written_through_it(

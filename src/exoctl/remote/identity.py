@@ -12,13 +12,20 @@ The client sends a fresh 16-byte nonce in the query's attachment and takes only 
 whose signature checks against that file: an impostor's answer, a replayed one, or the
 daemon's answer to another question is ignored (and counted).
 
-What it publishes (status, events, accepted sets) is signed the same way with, in place of
-the nonce, the sample's sequence number and wall-clock stamp (8 + 8 bytes, little-endian;
-the attachment is the signature, then those 16 bytes). A subscriber takes a sample only
-under the key file there now (a new launch, a new key), newer than every sample of that key
-it took, and stamped within `FRESH_S` of its own clock: a recording replayed while the
-daemon runs, or once it is gone, is never believed. The interface removes its key file when
-it ends, so a client can tell "no daemon" from "a daemon that says nothing".
+What it publishes (status, events, accepted sets) is signed under its own prefix, with the
+sample's sequence number and wall-clock stamp (8 + 8 bytes, little-endian) in place of the
+nonce; the attachment is the signature, then those 16 bytes:
+
+    "exoctl-pub/1" NUL seal NUL key NUL the payload
+
+(Were it the reply's form, a client could ask for the status with a nonce that reads as a
+seal of any sequence, and publish the signed answer as a status every client would take.)
+
+A subscriber takes a sample only under the key file there now (a new launch, a new key),
+newer than every sample of that key it took, and stamped within `FRESH_S` of its own
+clock: a recording replayed while the daemon runs, or once it is gone, is never believed.
+The interface removes its key file when it ends, so a client can tell "no daemon" from "a
+daemon that says nothing".
 """
 
 from __future__ import annotations
@@ -41,7 +48,8 @@ NONCE_BYTES = 16
 SIGNATURE_BYTES = 64
 SEAL = struct.Struct("<QQ")  # a publication's sequence number and stamp (ns since the epoch)
 FRESH_S = 5.0  # a publication stamped further than this from the subscriber's clock is stale
-MAGIC = b"exoctl-reply/1"
+REPLY_MAGIC = b"exoctl-reply/1"
+PUBLICATION_MAGIC = b"exoctl-pub/1"
 DEFAULT_DIR = "/run/exoctl"
 
 
@@ -50,7 +58,11 @@ class IdentityError(UsageError):
 
 
 def signed_message(nonce: bytes, key: str, query_payload: bytes, reply_payload: bytes) -> bytes:
-    return b"\0".join((MAGIC, nonce, key.encode(), hashlib.sha256(query_payload).digest(), reply_payload))
+    return b"\0".join((REPLY_MAGIC, nonce, key.encode(), hashlib.sha256(query_payload).digest(), reply_payload))
+
+
+def published_message(seal: bytes, key: str, payload: bytes) -> bytes:
+    return b"\0".join((PUBLICATION_MAGIC, seal, key.encode(), payload))
 
 
 def key_path(folder: Path, robot: str) -> Path:
@@ -134,7 +146,7 @@ class DaemonKey:
         with self._seal_lock:
             self.seq += 1
             seal = SEAL.pack(self.seq, time.time_ns())
-        return self.sign(seal, key, b"", payload) + seal
+        return self._key.sign(published_message(seal, key, payload)) + seal
 
     def publish(self, folder: Path, robot: str) -> Path:
         """Write the public key (hex) for the clients, atomically, never through a link."""
@@ -204,7 +216,7 @@ class TrustedKey:
             return False
         signature, seal = attachment[:SIGNATURE_BYTES], attachment[SIGNATURE_BYTES:]
         for k in self.keys:
-            if not k.verify(signature, seal, key, b"", payload):
+            if not k.verify_message(signature, published_message(seal, key, payload)):
                 continue
             seq, stamp_ns = SEAL.unpack(seal)
             now_ns = time.time_ns() if now_ns is None else now_ns
@@ -263,11 +275,14 @@ class _KeyFile:
         return self._key
 
     def verify(self, signature: bytes, nonce: bytes, key: str, query_payload: bytes, reply_payload: bytes) -> bool:
+        return self.verify_message(signature, signed_message(nonce, key, query_payload, reply_payload))
+
+    def verify_message(self, signature: bytes, message: bytes) -> bool:
         pub = self.load()
         if pub is None or len(signature) != SIGNATURE_BYTES:
             return False
         try:
-            pub.verify(signature, signed_message(nonce, key, query_payload, reply_payload))
+            pub.verify(signature, message)
             return True
         except InvalidSignature:
             return False
