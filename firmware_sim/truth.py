@@ -22,11 +22,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from exoctl.core.feeds import BY_NAME, key, topic
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
-from exoctl.record.records import TRUTH_TOPIC, foxglove_time, truth_record
+from exoctl.record.records import foxglove_time, truth_record
 from exoctl.record.schemas import TRUTH_SCHEMA
 from exoctl.record.strict_json import dumps
 from exoctl.runtime.ipc import H, Layout, Region, pack, unpack
+
+TRUTH_TOPIC = topic("truth")
 
 # one record: stamp_ns, t_s, q (2), dq (2), tau_ext (2), tau_motor (2), stuck (2)
 _ROW = struct.Struct("<qd2d2d2d2d2?")
@@ -135,7 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         mcap = McapLogger(
             str(Path(args.mcap).parent),
             "truth",
-            {TRUTH_TOPIC: ChannelSpec(TRUTH_TOPIC, "exoctl.SimTruth", TRUTH_SCHEMA)},
+            {TRUTH_TOPIC: ChannelSpec(TRUTH_TOPIC, BY_NAME["truth"].schema, TRUTH_SCHEMA)},
             chunk_kib=128,
             flush_s=0.5,
             queue_len=200_000,
@@ -144,10 +147,10 @@ def _run(args: argparse.Namespace) -> int:
         )
     session = pub = None
     if args.zenoh_config:
-        from exoctl.remote.zenoh_link import keys, listen_endpoints, make_config, open_session
+        from exoctl.remote.zenoh_link import listen_endpoints, make_config, open_session
 
         session = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=listen_endpoints(args.zenoh_config)))
-        pub = session.declare_publisher(keys(args.robot)["truth"])
+        pub = session.declare_publisher(key(args.robot, "truth"))
     done = False
     while True:
         batch = rows.read(4096)

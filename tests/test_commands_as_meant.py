@@ -408,7 +408,7 @@ def test_a_report_of_a_record_with_a_peers_rows_is_bounded_and_counts_what_it_re
     6 minutes, for a 20 s file) and a wrong-typed row was a KeyError traceback."""
     from exoctl.app.report import MAX_SUMMARY_PAGES
     from exoctl.record.mcaplog import McapLogger
-    from exoctl.record.records import MODES, TOPIC_CYCLE, row_layout
+    from exoctl.record.records import MODES, row_layout
     from exoctl.runtime.interface import channels
 
     lay = row_layout(("hip", "knee"))
@@ -431,10 +431,10 @@ def test_a_report_of_a_record_with_a_peers_rows_is_bounded_and_counts_what_it_re
         v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
         row = lay.cycle_json(tuple(v))
         for _ in range(2):  # the daemon's and the peer's copy
-            rec.log(TOPIC_CYCLE, row, t0 + k * 1_000_000)
+            rec.log("/exo/cycle", row, t0 + k * 1_000_000)
     bad = json.loads(lay.cycle_json(tuple(v)))
-    rec.log(TOPIC_CYCLE, json.dumps({**bad, "seq": "9999"}).encode(), t0 + n * 1_000_000)
-    rec.log(TOPIC_CYCLE, json.dumps({**bad, "seq": 9998, "q_rad": [0.0]}).encode(), t0 + n * 1_000_000)
+    rec.log("/exo/cycle", json.dumps({**bad, "seq": "9999"}).encode(), t0 + n * 1_000_000)
+    rec.log("/exo/cycle", json.dumps({**bad, "seq": 9998, "q_rad": [0.0]}).encode(), t0 + n * 1_000_000)
     rec.close()
     t = time.monotonic()
     r = subprocess.run(

@@ -289,13 +289,12 @@ def legs_rig(bus, tmp_path):
 def recorded(rig: Any) -> tuple[list[dict[str, Any]], list[tuple[int, str]]]:
     """The daemon's cycle rows and (stamp, message) events."""
     from exoctl.record.mcaplog import read_messages, record_files
-    from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS
 
     rows: list[dict[str, Any]] = []
     events: list[tuple[int, str]] = []
     for path in record_files(Path(rig.mcap)):
-        for topic, log_ns, m in read_messages(path, {TOPIC_CYCLE, TOPIC_EVENTS}):
-            if topic == TOPIC_CYCLE:
+        for topic, log_ns, m in read_messages(path, {"/exo/cycle", "/exo/events"}):
+            if topic == "/exo/cycle":
                 rows.append(m)
             else:
                 events.append((log_ns, m["message"]))
@@ -482,7 +481,7 @@ def test_a_shutdown_ends_the_session_when_the_legs_release_cycles_apart(tmp_path
 def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tmp_path: Path) -> None:
     """exoctl report on a four-joint record: each leg's truth joined; one leg's alone is refused."""
     from exoctl.record.mcaplog import ChannelSpec, McapLogger
-    from exoctl.record.records import TOPIC_CYCLE, TRUTH_TOPIC, row_layout, truth_record
+    from exoctl.record.records import row_layout, truth_record
     from exoctl.record.schemas import TRUTH_SCHEMA
     from exoctl.runtime.interface import channels
 
@@ -493,20 +492,20 @@ def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tm
         v = list(four_joint_row(lay, 0))
         v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
         v[lay.index["mode"]] = 1  # walking
-        rec.log(TOPIC_CYCLE, lay.cycle_json(tuple(v)), t0 + k * 1_000_000)
+        rec.log("/exo/cycle", lay.cycle_json(tuple(v)), t0 + k * 1_000_000)
     rec.close()
     truths = []
     for leg in ("left", "right"):
         t = McapLogger(
             str(tmp_path),
             leg,
-            {TRUTH_TOPIC: ChannelSpec(TRUTH_TOPIC, "exoctl.SimTruth", TRUTH_SCHEMA)},
+            {"/sim/truth": ChannelSpec("/sim/truth", "exoctl.SimTruth", TRUTH_SCHEMA)},
             path=str(tmp_path / f"truth-{leg}.mcap"),
         )
         for k in range(0, 400, 4):
             r = truth_record(k * 1e-3, (0.0, 0.0, 0.0, 0.0), (1.0, 2.0), (0.0, 0.0), [False, False])
             r["stamp_ns"] = t0 + k * 1_000_000
-            t.log(TRUTH_TOPIC, json.dumps(r).encode(), t0 + k * 1_000_000)
+            t.log("/sim/truth", json.dumps(r).encode(), t0 + k * 1_000_000)
         t.close()
         truths.append(str(tmp_path / f"truth-{leg}.mcap"))
     base = ["exoctl.app.cli", "report", str(tmp_path / "rec.mcap"), "--json", "--out", str(tmp_path / "out")]

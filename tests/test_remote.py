@@ -15,9 +15,10 @@ import pytest
 import zenoh
 from conftest import CONFIG, exe
 
+from exoctl.core.feeds import identity_of
 from exoctl.record.mcaplog import read_messages
 from exoctl.remote import certs
-from exoctl.remote.access import acl, identity_of, refusal
+from exoctl.remote.access import acl, refusal
 from exoctl.remote.zenoh_link import Client, ZenohError, free_loopback_port
 
 

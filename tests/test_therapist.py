@@ -22,7 +22,6 @@ from support.rig import wait_mode
 from support.schemas import check_record
 
 from exoctl.record.mcaplog import is_complete, read_messages
-from exoctl.record.records import TOPIC_SESSION, TOPIC_STRIDE
 
 pytestmark = pytest.mark.slow
 FAST_GAIT = "[gait]\nspeed = 2.0\n"
@@ -123,11 +122,11 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
     assert d.stop() == 0
     # the record holds both sessions (begin and end) and their strides
     assert is_complete(rig.mcap)
-    events = [(m["event"], m["id"]) for _, _, m in read_messages(rig.mcap, {TOPIC_SESSION})]
+    events = [(m["event"], m["id"]) for _, _, m in read_messages(rig.mcap, {"/exo/session"})]
     assert events == [(e, r["id"]) for r in rows for e in ("begin", "end")]
-    assert len(list(read_messages(rig.mcap, {TOPIC_STRIDE}))) == len(live)
+    assert len(list(read_messages(rig.mcap, {"/exo/stride"}))) == len(live)
     counts = check_record(rig.mcap)  # every message valid against its channel's schema, as Foxglove loads it
-    assert counts[TOPIC_SESSION] == 4 and counts[TOPIC_STRIDE] == len(live)
+    assert counts["/exo/session"] == 4 and counts["/exo/stride"] == len(live)
 
 
 @pytest.mark.parametrize("bus", ["udp"], indirect=True)

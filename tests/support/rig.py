@@ -255,12 +255,11 @@ class Rig:
         """The record's last events (mode changes, faults, refusals), one a line, in seconds
         of the record: what a failed run's daemon did, where its files are not at hand (CI)."""
         from exoctl.record.mcaplog import read_messages, record_files
-        from exoctl.record.records import TOPIC_EVENTS
 
         lines: list[tuple[int, str]] = []
         try:
             for path in record_files(Path(self.mcap)):
-                for _, _, m in read_messages(path, {TOPIC_EVENTS}):
+                for _, _, m in read_messages(path, {"/exo/events"}):
                     ts = m.get("timestamp", {})
                     lines.append((ts.get("sec", 0) * 10**9 + ts.get("nsec", 0), str(m.get("message", ""))))
         except (OSError, ValueError) as exc:
@@ -282,11 +281,10 @@ class Rig:
     def _recorded_loop_figures(self) -> tuple[int, int, float] | None:
         """The loop's figures in the record's last status (a SIGKILLed daemon prints none)."""
         from exoctl.record.mcaplog import read_messages
-        from exoctl.record.records import TOPIC_STATUS
 
         last = None
         try:
-            for _, _, msg in read_messages(self.mcap, {TOPIC_STATUS}):
+            for _, _, msg in read_messages(self.mcap, {"/exo/status"}):
                 last = msg.get("loop") or last
         except (OSError, ValueError):
             return None

@@ -202,9 +202,10 @@ def cmd_operator(args: argparse.Namespace) -> int:
             return op.fleet(client, args.json)
         if args.command == "record" and not args.out.endswith(".mcap"):  # a folder: one file per robot and session
             from exoctl.app.clinic_record import record_clinic
+            from exoctl.core.feeds import ROOT
 
             t = _load(args).telemetry
-            keys = args.keys or "exo/**"
+            keys = args.keys or f"{ROOT}/**"
             return record_clinic(client, Path(args.out), keys, args.duration, args.json, (t.rotate_mib, t.rotate_s))
         if args.command == "record":
             return op.record(
@@ -412,11 +413,15 @@ def cmd_urdf(args: argparse.Namespace) -> int:
 def _render_poses(cfg: Any, legs: list[Any], record: Path, out: Path) -> int:
     """Eight poses evenly over the record's walk, drawn from the URDF's chain."""
     from exoctl.app.plots import leg_poses_figure
+    from exoctl.core.feeds import topic
     from exoctl.record.mcaplog import read_messages
-    from exoctl.record.records import TOPIC_CYCLE
 
     try:
-        rows = [(m["t_s"], m["q_rad"]) for _, _, m in read_messages(record, {TOPIC_CYCLE}) if m.get("mode") == "active"]
+        rows = [
+            (m["t_s"], m["q_rad"])
+            for _, _, m in read_messages(record, {topic("telemetry")})
+            if m.get("mode") == "active"
+        ]
     except (OSError, ValueError) as exc:
         raise ExoError(f"{record}: {exc}", EXIT_USAGE) from None
     if len(rows) < 10 or len(rows[0][1]) != 2 * len(legs):

@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.core.errors import EXIT_OK, EXIT_UNREACHABLE, ExoError
+from exoctl.core.feeds import FLEET_REGISTRY, remote_keys, split
 from exoctl.core.untrusted import ROBOT_NAME
 from exoctl.record.mcaplog import ChannelSpec, McapFile
 from exoctl.record.schemas import for_sample
 from exoctl.record.strict_json import loads
-from exoctl.remote.access import FEEDS
 from exoctl.remote.zenoh_link import Client
 
 GONE_S = 10.0  # nothing from a robot this long (and no token): its session's file is finished
@@ -71,9 +71,7 @@ class ClinicRecorder:
 
     def _robots_alive(self) -> set[str] | None:
         """The robots alive at the router (None: it did not answer: keep what is open)."""
-        from exoctl.remote.fleet import REGISTRY
-
-        reg = self.client.query(REGISTRY, timeout_s=2.0)
+        reg = self.client.query(FLEET_REGISTRY, timeout_s=2.0)
         if reg is None or not isinstance(reg.get("robots"), list):
             return None
         return {str(r["name"]) for r in reg["robots"] if r.get("alive") and isinstance(r.get("name"), str)}
@@ -93,7 +91,7 @@ class ClinicRecorder:
 
     def _subscribe(self, robot: str) -> None:
         self.subs[robot] = [
-            self.client.subscribe(f"exo/{robot}/{feed}", self.on_sample, from_daemon=True) for feed in FEEDS
+            self.client.subscribe(feed, self.on_sample, from_daemon=True) for feed in remote_keys(robot)
         ]
 
     def _unsubscribe(self, robot: str) -> None:
@@ -109,10 +107,10 @@ class ClinicRecorder:
         self.finished.append({"robot": robot, "file": str(f.path), "messages": f.messages, "ended": why})
 
     def write(self, key: str, t_ns: int, payload: bytes) -> None:
-        parts = key.split("/")
-        if len(parts) < 3 or parts[0] != "exo" or parts[1] in ("fleet", "*", "**"):
+        where = split(key)
+        if where is None or where[0] in ("*", "**") or key.startswith(FLEET_REGISTRY):
             return
-        robot = parts[1]
+        robot = where[0]
         if not ROBOT_NAME.fullmatch(robot) or (self.via_router and robot not in self.subs):
             self.refused += 1  # a file's name never comes from a key unchecked (exo/../telemetry)
             return

@@ -40,6 +40,7 @@ from aiohttp import WSMsgType, web
 
 from exoctl.app.operator import who
 from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.core.feeds import FLEET_REGISTRY, identity_key, key
 from exoctl.core.untrusted import ROBOT_NAME, BadInput, parse_object, patient_id
 from exoctl.remote.zenoh_link import Client, command_payload
 
@@ -193,8 +194,8 @@ class Console:
             head, _, tail = what.partition("/")  # cmd/start: the client's cmd key, then /start
             return self.client.k[head] + (f"/{tail}" if tail else "")
         if self.client.identity is not None:
-            return f"exo/{robot}/as/{self.client.identity}/{what}"
-        return f"exo/{robot}/{what}"
+            return identity_key(robot, self.client.identity, what)
+        return key(robot, what)
 
     def _watch(self, robot: str) -> Feed:
         """The robot's feed, subscribed on first use (its telemetry, status and events)."""
@@ -203,24 +204,22 @@ class Console:
             if f is not None:
                 return f
             f = Feed(self.every)
-            c, base = self.client, f"exo/{robot}"
+            c = self.client
             subs = [
-                c.subscribe(f"{base}/telemetry", f.on_telemetry, from_daemon=True),
-                c.subscribe(f"{base}/status", f.on_status, from_daemon=True),  # the mode shown is the daemon's
-                c.subscribe(f"{base}/events", f.on_event, from_daemon=True),
+                c.subscribe(key(robot, "telemetry"), f.on_telemetry, from_daemon=True),
+                c.subscribe(key(robot, "status"), f.on_status, from_daemon=True),  # the mode shown is the daemon's
+                c.subscribe(key(robot, "events"), f.on_event, from_daemon=True),
             ]
             if c.identity is None:  # a remote certificate may subscribe to the feeds only
-                subs.append(c.subscribe(f"{base}/sim/truth", f.on_truth))
+                subs.append(c.subscribe(key(robot, "truth"), f.on_truth))
             self.subs[robot] = subs
             self.feeds[robot] = f
             return f
 
     def _poll_fleet(self) -> None:
         """The router's register, once a second: a tile per robot, and every live robot watched."""
-        from exoctl.remote.fleet import REGISTRY
-
         while not self._stop.wait(1.0):
-            reg = self.client.query(REGISTRY, timeout_s=1.0)
+            reg = self.client.query(FLEET_REGISTRY, timeout_s=1.0)
             if reg is None or not isinstance(reg.get("robots"), list):
                 continue
             tiles = []
@@ -524,9 +523,7 @@ def serve(
             "with --connect tls/HOST:PORT --cert DIR/NAME",
             EXIT_USAGE,
         )
-    from exoctl.remote.fleet import REGISTRY
-
-    at_router = client.identity is not None and isinstance(client.query(REGISTRY, timeout_s=2.0), dict)
+    at_router = client.identity is not None and isinstance(client.query(FLEET_REGISTRY, timeout_s=2.0), dict)
     console = Console(
         client,
         client.identity and f"{client.identity} (certificate)" or who("console"),

@@ -361,11 +361,11 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def _final_status(path: Path) -> dict[str, Any] | None:
+    from exoctl.core.feeds import topic
     from exoctl.record.mcaplog import read_messages
-    from exoctl.record.records import TOPIC_STATUS
 
     last = None
-    for _, _, msg in read_messages(path, {TOPIC_STATUS}):
+    for _, _, msg in read_messages(path, {topic("status")}):
         last = msg
     return last
 

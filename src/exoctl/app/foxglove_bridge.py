@@ -18,6 +18,7 @@ import time
 from typing import Any
 
 from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.core.feeds import key, topic
 from exoctl.record.records import joint_states, row_joints
 from exoctl.record.schemas import for_sample
 from exoctl.record.strict_json import dumps, loads
@@ -49,14 +50,15 @@ class Bridge:
         self.bad_samples = 0
         self._lock = threading.Lock()  # Zenoh delivers on its own threads
 
-    def channel(self, topic: str, key: str, payload: Any) -> Any:
+    def channel(self, feed: str, payload: Any) -> Any:
+        """The Foxglove channel of a feed (core/feeds.py), its schema from its first sample."""
         import foxglove
 
-        ch = self.channels.get(topic)
+        ch = self.channels.get(feed)
         if ch is None:
-            name, schema = for_sample(key, payload)
-            ch = self.channels[topic] = foxglove.Channel(
-                topic,
+            name, schema = for_sample(key(self.client.robot, feed), payload)
+            ch = self.channels[feed] = foxglove.Channel(
+                topic(feed),
                 schema=foxglove.Schema(name=name, encoding="jsonschema", data=dumps(schema)),
                 message_encoding="json",
                 context=self.context,
@@ -71,8 +73,7 @@ class Bridge:
             self.legs = legs_from_urdf(text)
             self.joints = [j for leg in self.legs for j in (leg.hip, leg.knee)]
         if self.description:
-            key = f"exo/{self.client.robot}/robot_description"
-            self.channel("/robot_description", key, None).log(dumps({"data": self.description}))
+            self.channel("robot_description", None).log(dumps({"data": self.description}))
 
     def _keep(self, seq: int, t_s: float) -> bool:
         """One sample in every keep_every cycles, at about rate_hz (from two samples' spacing)."""
@@ -90,7 +91,7 @@ class Bridge:
             log.info("showing one cycle in %d (%.0f Hz of %.0f Hz)", self.keep_every, self.rate_hz, 1.0 / period_s)
         return seq % self.keep_every == 0
 
-    def on_telemetry(self, key: str, payload: bytes) -> None:
+    def on_telemetry(self, _key: str, payload: bytes) -> None:
         try:
             row = loads(payload)
             seq, t_s = int(row["seq"]), float(row["t_s"])
@@ -105,25 +106,23 @@ class Bridge:
         with self._lock:
             if not self._keep(seq, t_s):
                 return
-            self.channel("/exo/cycle", key, row).log(payload, log_time=stamp)
+            self.channel("telemetry", row).log(payload, log_time=stamp)
             js = joint_states(row)
-            self.channel("/exo/joint_states", f"exo/{self.client.robot}/joint_states", js).log(
-                dumps(js), log_time=stamp
-            )
+            self.channel("joint_states", js).log(dumps(js), log_time=stamp)
             if self.legs:
                 tf = frame_transforms(self.legs, [float(x) for x in row["q_rad"]], stamp)
-                self.channel("/tf", f"exo/{self.client.robot}/tf", tf).log(dumps(tf), log_time=stamp)
+                self.channel("tf", tf).log(dumps(tf), log_time=stamp)
             self.forwarded += 1
 
-    def on_feed(self, topic: str) -> Any:
-        def forward(key: str, payload: bytes) -> None:
+    def on_feed(self, feed: str) -> Any:
+        def forward(_key: str, payload: bytes) -> None:
             try:
                 body = loads(payload)
             except ValueError:
                 self.bad_samples += 1
                 return
             with self._lock:
-                self.channel(topic, key, body).log(payload)
+                self.channel(feed, body).log(payload)
 
         return forward
 
@@ -142,7 +141,7 @@ def serve(client: Client, host: str, port: int, rate_hz: float, duration_s: floa
 
     class Listener(ServerListener):
         def on_subscribe(self, _client: Any, channel: Any) -> None:
-            if channel.topic == "/robot_description":  # latched: the newcomer gets it now
+            if channel.topic == topic("robot_description"):  # latched: the newcomer gets it now
                 threading.Thread(target=bridge.describe, daemon=True).start()
 
     try:
@@ -156,12 +155,12 @@ def serve(client: Client, host: str, port: int, rate_hz: float, duration_s: floa
         )
     except Exception as exc:
         raise ExoError(f"foxglove: cannot listen on {host}:{port}: {exc}") from None
-    k = client.k
+    robot = client.robot  # the feeds' keys (a remote certificate subscribes to them as they are)
     subs = [
-        client.subscribe(k["telemetry"], bridge.on_telemetry, from_daemon=True),
-        client.subscribe(k["status"], bridge.on_feed("/exo/status"), from_daemon=True),
-        client.subscribe(k["events"], bridge.on_feed("/exo/events"), from_daemon=True),
-        client.subscribe(k["truth"], bridge.on_feed("/sim/truth")),
+        client.subscribe(key(robot, "telemetry"), bridge.on_telemetry, from_daemon=True),
+        client.subscribe(key(robot, "status"), bridge.on_feed("status"), from_daemon=True),
+        client.subscribe(key(robot, "events"), bridge.on_feed("events"), from_daemon=True),
+        client.subscribe(key(robot, "truth"), bridge.on_feed("truth")),
     ]
     bridge.describe()
     say(

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from exoctl.core.feeds import topic
+
 COLOURS = {"q_d_rad": "#9e9e9e", "q_r_rad": "#1f77b4", "q_rad": "#d62728", "tau_ext_hat_nm": "#2ca02c"}
 
 
@@ -16,7 +18,7 @@ def layout_json(joints: Sequence[str]) -> str:
 
     def series(field: str, j: int, name: str, label: str) -> fl.PlotSeries:
         return fl.PlotSeries(
-            value=f"/exo/cycle.{field}[{j}]", label=f"{label} {name}", color=COLOURS.get(field), enabled=True
+            value=f"{topic('telemetry')}.{field}[{j}]", label=f"{label} {name}", color=COLOURS.get(field), enabled=True
         )
 
     def angle_plot(j: int, name: str) -> fl.PlotPanel:
@@ -45,14 +47,14 @@ def layout_json(joints: Sequence[str]) -> str:
                 "urdf": fl.BaseRendererUrdfLayerSettings(
                     label="exoctl robot",
                     source_type="topic",
-                    topic="/robot_description",
+                    topic=topic("robot_description"),
                     control_mode="transforms",
                     display_mode="visual",
                 ),
             },
         ),
     )
-    events = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render="/exo/events"))
+    events = fl.LogPanel(title="events", config=fl.LogConfig(topic_to_render=topic("events")))
     side = fl.SplitContainer(
         direction="column", items=[fl.SplitItem(proportion=2, content=three_d), fl.SplitItem(content=events)]
     )

@@ -19,8 +19,9 @@ from typing import Any
 
 from exoctl.config.params import ParamError, parse_assignments
 from exoctl.core.errors import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, EXIT_USAGE, ExoError
+from exoctl.core.feeds import BY_NAME, FLEET_REGISTRY, base, feed_of_key, identity_key, key, keys
 from exoctl.record.records import SequenceGaps, row_joints
-from exoctl.remote.zenoh_link import Client, ZenohError, keys
+from exoctl.remote.zenoh_link import Client, ZenohError
 
 
 def who(tool: str = "exoctl") -> str:
@@ -56,18 +57,18 @@ def _refused(r: dict[str, Any], otherwise: str) -> ExoError:
 
 def _unconfirmed(client: Client, what: str, r: dict[str, Any]) -> ExoError:
     """Others answered, the daemon did not: never a success."""
-    return ExoError(f"{what}: {r.get('error')}; exo/{client.robot} may NOT have done it", EXIT_UNREACHABLE)
+    return ExoError(f"{what}: {r.get('error')}; {base(client.robot)} may NOT have done it", EXIT_UNREACHABLE)
 
 
 def _unreachable(client: Client) -> ExoError:
     if client.trusted is not None and not client.trusted.present:
         return ExoError(
-            f"no daemon: exo/{client.robot}'s key ({client.trusted.problem or 'its key file'}) is not there, "
+            f"no daemon: {base(client.robot)}'s key ({client.trusted.problem or 'its key file'}) is not there, "
             "and nothing answered",
             EXIT_UNREACHABLE,
         )
     return ExoError(
-        f"no daemon answers on exo/{client.robot} within {client.timeout_s:g} s "
+        f"no daemon answers on {base(client.robot)} within {client.timeout_s:g} s "
         f"(is exoctld running, with this --robot and --connect?)",
         EXIT_UNREACHABLE,
     )
@@ -84,7 +85,7 @@ def format_status(st: dict[str, Any]) -> str:
     lat, work = loop.get("lateness_us", {}), loop.get("work_us", {})
     rt = st.get("realtime", {})
     lines = [
-        f"exoctld on exo/{st.get('robot')}: mode {st.get('mode')}"
+        f"exoctld on {base(str(st.get('robot')))}: mode {st.get('mode')}"
         + (f", FAULT: {st['fault']['cause']}" if st.get("fault") else "")
         + f", up {st.get('uptime_s', 0):.0f} s, bus {st.get('bus', '')}",
         *([f"  {st['note']}"] if st.get("note") and not st.get("fault") else []),
@@ -200,11 +201,9 @@ def command(
 def fleet(client: Client, as_json: bool) -> int:
     """Every robot the clinic's router has seen: alive or gone since when, and each live one's
     mode, fault, time walked, temperature and last status, as it answers this certificate."""
-    from exoctl.remote.fleet import REGISTRY
-
     if client.identity is None:
         raise ExoError("exoctl fleet asks the clinic's router: --connect tls/HOST:PORT --cert DIR/NAME", EXIT_USAGE)
-    reg = client.query(REGISTRY)
+    reg = client.query(FLEET_REGISTRY)
     if reg is None or not isinstance(reg.get("robots"), list):
         raise _unreachable(client)
     now = time.time()
@@ -215,7 +214,7 @@ def fleet(client: Client, as_json: bool) -> int:
         if not row["alive"]:
             row["gone_s"] = round(now - float(r.get("gone_since", now)), 1)
         else:
-            st = client.query(f"exo/{name}/as/{client.identity}/status")
+            st = client.query(identity_key(name, client.identity, "status"))
             if st is not None and "mode" in st:
                 session = st.get("session") or {}
                 temps = [m.get("temperature_c") for m in (st.get("motors") or {}).values()]
@@ -391,7 +390,7 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
     # attachment, and the links' frames (/tf) from every joint-states sample.
     description = client.robot_description()
     legs = legs_from_urdf(description) if description else []
-    tf_key = f"exo/{client.robot}/tf"
+    tf_key = key(client.robot, "tf")
     # Channels are declared as keys appear: a new MCAP per new key set would be worse,
     # so one file is written with every channel registered on first sight.
     writer = McapFile(
@@ -402,11 +401,11 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
         attachments={"robot.urdf": ("application/xml", description.encode())} if description else None,
     )
 
-    def write(key: str, t_ns: int, payload: bytes) -> None:
-        if key not in writer.topics:
-            writer.add_channel(channel_for(key, payload))
-        writer.write(key, t_ns, payload)
-        if legs and key.endswith("/joint_states"):
+    def write(sample_key: str, t_ns: int, payload: bytes) -> None:
+        if sample_key not in writer.topics:
+            writer.add_channel(channel_for(sample_key, payload))
+        writer.write(sample_key, t_ns, payload)
+        if legs and feed_of_key(sample_key) is BY_NAME["joint_states"]:
             try:
                 js = loads(payload)
                 q = [float(j["position"]) for j in js["joints"]]
@@ -417,7 +416,7 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
                 write(tf_key, t_ns, dumps(frame_transforms(legs, q, stamp)))
 
     if description:
-        write(f"exo/{client.robot}/robot_description", time.time_ns(), dumps({"data": description}))
+        write(key(client.robot, "robot_description"), time.time_ns(), dumps({"data": description}))
 
     subs = [client.subscribe(k, on_sample, from_daemon=True) for k in key_exprs]
     stop = threading.Event()
@@ -431,10 +430,10 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
             if duration_s is not None and time.monotonic() - t0 >= duration_s:
                 break
             try:
-                key, t_ns, payload = items.get(timeout=0.1)
+                sample_key, t_ns, payload = items.get(timeout=0.1)
             except _q.Empty:
                 continue
-            write(key, t_ns, payload)
+            write(sample_key, t_ns, payload)
             n += 1
             if time.monotonic() - last_flush > 0.5:
                 writer.flush()
@@ -444,10 +443,10 @@ def record(client: Client, out: Path, key_exprs: list[str], duration_s: float | 
             sub.undeclare()
         while True:
             try:
-                key, t_ns, payload = items.get_nowait()
+                sample_key, t_ns, payload = items.get_nowait()
             except _q.Empty:
                 break
-            write(key, t_ns, payload)
+            write(sample_key, t_ns, payload)
             n += 1
         writer.close()
     not_theirs = not_the_daemons(client)

@@ -24,9 +24,9 @@ from typing import Any
 import zenoh
 
 from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.core.feeds import ALIVE, FLEET_REGISTRY, key, split
 from exoctl.record.strict_json import dumps
-from exoctl.remote.access import ALIVE
-from exoctl.remote.fleet import REGISTRY, router_settings
+from exoctl.remote.fleet import router_settings
 
 log = logging.getLogger("exoctl.router")
 
@@ -39,10 +39,10 @@ class Register:
         self.robots: dict[str, dict[str, Any]] = {}
 
     def on_token(self, sample: Any) -> None:
-        parts = str(sample.key_expr).split("/")
-        if len(parts) != 3 or parts[0] != "exo" or parts[2] != ALIVE:
+        where = split(str(sample.key_expr))
+        if where is None or where[1] != ALIVE:
             return
-        name, now = parts[1], time.time()
+        name, now = where[0], time.time()
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             r = self.robots.setdefault(name, {"name": name, "first_seen": now})
@@ -83,13 +83,13 @@ class FleetRouter:
             raise ExoError(f"router: cannot listen on {', '.join(self.listen)}: {exc}") from None
         s = self.session
         self._held = [
-            s.liveliness().declare_subscriber(f"exo/*/{ALIVE}", self.register.on_token, history=True),
-            s.declare_queryable(REGISTRY, self._on_register),
+            s.liveliness().declare_subscriber(key("*", ALIVE), self.register.on_token, history=True),
+            s.declare_queryable(FLEET_REGISTRY, self._on_register),
         ]
 
     def _on_register(self, query: Any) -> None:
         try:
-            query.reply(REGISTRY, dumps({"robots": self.register.snapshot(), "stamp_s": time.time()}))
+            query.reply(FLEET_REGISTRY, dumps({"robots": self.register.snapshot(), "stamp_s": time.time()}))
         except Exception as exc:  # a query must never end the router's thread
             log.warning("register query failed: %s", exc)
 

@@ -313,21 +313,7 @@ def log_record(stamp_ns: int, level: str, message: str, name: str = "exoctld") -
     }
 
 
-TOPIC_CYCLE = "/exo/cycle"
-TOPIC_JOINTS = "/exo/joint_states"
-TOPIC_EVENTS = "/exo/events"
-TOPIC_STATUS = "/exo/status"
-TOPIC_PARAMS = "/exo/params"
-TOPIC_TF = "/tf"
-TOPIC_ROBOT = "/robot_description"
-TOPIC_SESSION = "/exo/session"  # a session begins (its patient, operator, parameters) and ends (its summary)
-TOPIC_STRIDE = "/exo/stride"  # every completed stride (strides.py)
-
-
 # -- exo-motorsim's ground truth (its --truth file, exo/<robot>/sim/truth) ------------------------
-TRUTH_TOPIC = "/sim/truth"
-
-
 def truth_record(
     t_s: float,
     x: tuple[float, float, float, float],

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+from exoctl.core.feeds import feed_of_key
+from exoctl.core.vocabulary import JOINTS
 from exoctl.record.records import FIELDS, MODES, PER_JOINT, PHASES, SCHEMA_VERSION, STOP_PHASES, TIMING, RowLayout
 
 JSON_SAFE_INT = 2**53  # beyond this a JavaScript reader loses digits
@@ -462,30 +464,38 @@ def loadable_problems(schema: dict[str, Any], path: str = "") -> list[str]:
     return out
 
 
+def schema_named(name: str, layout: RowLayout, legs: Sequence[str] = ()) -> dict[str, Any]:
+    """The schema a feed names (core/feeds.py), for a robot of this row layout and these legs."""
+    if name == "exoctl.Cycle":
+        return cycle_schema(layout)
+    if name == "exoctl.Status":
+        return status_schema(layout.joints, legs)
+    fixed = {
+        "foxglove.JointStates": JOINT_STATES_SCHEMA,
+        "foxglove.Log": LOG_SCHEMA,
+        "exoctl.Stride": STRIDE_SCHEMA,
+        "exoctl.Params": params_schema(),
+        "exoctl.Session": session_schema(),
+        "exoctl.SimTruth": TRUTH_SCHEMA,
+        "foxglove.FrameTransforms": FRAME_TRANSFORMS_SCHEMA,
+        "std_msgs/String": ROBOT_DESCRIPTION_SCHEMA,
+    }
+    return fixed[name]
+
+
 def for_sample(key: str, payload: Any) -> tuple[str, dict[str, Any]]:
     """(schema name, schema) of a sample published under key (exo/<robot>/...), from its
     decoded payload where the schema depends on the robot (its joints, its legs)."""
     from exoctl.record.records import row_joints, row_layout
 
+    feed = feed_of_key(key)
+    if feed is None:
+        return "json", obj({}, description="a sample exoctl has no schema for")
     body = payload if isinstance(payload, dict) else {}
-    if key.endswith("/telemetry"):
-        return "exoctl.Cycle", cycle_schema(row_layout(tuple(row_joints(body))))
-    if key.endswith("/joint_states"):
-        return "foxglove.JointStates", JOINT_STATES_SCHEMA
-    if key.endswith("/status"):
-        joints = [j for j in body.get("joints") or ("hip", "knee") if isinstance(j, str)]
+    if feed.schema == "exoctl.Status":
+        joints = tuple(j for j in body.get("joints") or JOINTS if isinstance(j, str))
         legs = body.get("legs")
-        return "exoctl.Status", status_schema(joints, [str(name) for name in legs] if isinstance(legs, dict) else [])
-    if key.endswith("/events"):
-        return "foxglove.Log", LOG_SCHEMA
-    if key.endswith("/strides"):
-        return "exoctl.Stride", STRIDE_SCHEMA
-    if key.endswith("/params/changed"):
-        return "exoctl.Params", params_schema()
-    if key.endswith("/sim/truth"):
-        return "exoctl.SimTruth", TRUTH_SCHEMA
-    if key.endswith("/tf"):
-        return "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA
-    if key.endswith("robot_description"):
-        return "std_msgs/String", ROBOT_DESCRIPTION_SCHEMA
-    return "json", obj({}, description="a sample exoctl has no schema for")
+        return feed.schema, schema_named(
+            feed.schema, row_layout(joints), [str(n) for n in legs] if isinstance(legs, dict) else []
+        )
+    return feed.schema, schema_named(feed.schema, row_layout(tuple(row_joints(body))))

@@ -17,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from exoctl.core.feeds import feed_of_topic
 from exoctl.core.metrics import max_abs, rmse
 from exoctl.core.modes import TORQUE_MODES
 from exoctl.record.mcaplog import read_messages
-from exoctl.record.records import TOPIC_CYCLE, TOPIC_EVENTS, TOPIC_SESSION, row_joints
+from exoctl.record.records import row_joints
 
 TRACKING_MODES = frozenset(m.value for m in TORQUE_MODES)  # the controller tracks a reference
 
@@ -82,7 +83,9 @@ def load_session(paths: Iterable[str | Path]) -> Session:
     for path in paths:
         for topic, log_ns, msg in read_messages(path):
             # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
-            if topic == TOPIC_CYCLE or topic.endswith("/telemetry"):
+            feed = feed_of_topic(topic)
+            name = feed.name if feed is not None else None
+            if name == "telemetry":
                 n_joints = _cycle_width(msg)
                 if n_joints is None or (width is not None and n_joints != width):
                     rejected += 1
@@ -92,10 +95,10 @@ def load_session(paths: Iterable[str | Path]) -> Session:
                     width = n_joints
                     seen.add(msg["seq"])
                     rows.append(msg)
-            elif topic == TOPIC_EVENTS or topic.endswith("/events"):
+            elif name == "events":
                 if isinstance(msg, dict) and isinstance(msg.get("message", ""), str):
                     events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
-            elif topic == TOPIC_SESSION and isinstance(msg, dict):
+            elif name == "session" and isinstance(msg, dict):
                 sessions.append(msg)
     if not rows:
         refused = f" ({rejected} messages were not cycle records)" if rejected else ""
@@ -187,9 +190,14 @@ class Truth:
     tau_motor: np.ndarray
 
 
+def _is_truth(topic: str) -> bool:
+    feed = feed_of_topic(topic)
+    return feed is not None and feed.name == "truth"
+
+
 def load_truth(path: str | Path) -> Truth:
     """exo-motorsim's --truth file, or the sim/truth channel of an `exoctl record` file."""
-    rows = [(m.get("stamp_ns", log_ns), m) for topic, log_ns, m in read_messages(path) if topic.endswith("/sim/truth")]
+    rows = [(m.get("stamp_ns", log_ns), m) for topic, log_ns, m in read_messages(path) if _is_truth(topic)]
     if not rows:
         raise ValueError(f"no ground truth in {path}")
     return Truth(

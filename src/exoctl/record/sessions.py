@@ -17,11 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from exoctl.core.feeds import topic
 from exoctl.core.strides import SessionMeter
 from exoctl.record.index import SessionIndex
 from exoctl.record.mcaplog import read_messages
 from exoctl.record.outputs import write_file
-from exoctl.record.records import TOPIC_SESSION, foxglove_time
+from exoctl.record.records import foxglove_time
 from exoctl.record.score import TRACKING_MODES, Session, Truth, truth_at, truth_velocity_at, truth_window
 
 SUMMARY_VERSION = 1
@@ -192,7 +193,7 @@ def open_sessions(path: Path) -> set[str]:
     """The ids of the sessions a record begins and never ends (its daemon was killed)."""
     begun: set[str] = set()
     ended: set[str] = set()
-    for _, _, m in read_messages(path, {TOPIC_SESSION}):
+    for _, _, m in read_messages(path, {topic("session")}):
         if isinstance(m, dict) and isinstance(m.get("id"), str):
             (begun if m.get("event") == "begin" else ended).add(m["id"])
     return begun - ended

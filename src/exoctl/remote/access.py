@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl.config.settings import ExoConfig
+from exoctl.core.feeds import ALIVE, ROOT, base, identity_space, key, remote_keys
 from exoctl.remote.certs import ROLES, CertError, read_revoked, valid_identities
 
 #: what each role may ask of the daemon (status and telemetry are everyone's; anyone who
@@ -32,7 +33,6 @@ WHAT = {
     "status": "read the status",
     "estop": "e-stop",
 }
-FEEDS = ("telemetry", "joint_states", "status", "events", "strides")  # what a remote client may subscribe to
 log = logging.getLogger("exoctld")
 
 
@@ -45,26 +45,17 @@ def refusal(role: str, name: str, action: str) -> str | None:
     return f"{role} '{name}' may not {WHAT.get(action, action)}"
 
 
-def identity_of(key: str, robot: str) -> str | None:
-    """The CN in exo/<robot>/as/<CN>/..., or None for any other key."""
-    prefix = f"exo/{robot}/as/"
-    if not key.startswith(prefix):
-        return None
-    name = key[len(prefix) :].split("/", 1)[0]
-    return name or None
-
-
 def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ...] = ()) -> dict[str, Any]:
     """The access_control section: default deny; loopback TCP as before (but never the
     `as/` space); each client its own identity space, the feeds, nothing else; a revoked
     identity its own space only, where the daemon refuses it in one line, and no feed."""
-    base = f"exo/{robot}"
+    feeds, space = remote_keys(robot), identity_space(robot)
     rules: list[dict[str, Any]] = [
         {
             "id": "local-all",
             "permission": "allow",
             "flows": ["ingress", "egress"],
-            "key_exprs": ["exo/**"],
+            "key_exprs": [f"{ROOT}/**"],
             "messages": [
                 "put",
                 "delete",
@@ -82,7 +73,7 @@ def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ..
             "permission": "deny",
             "flows": ["ingress"],
             "messages": ["query"],
-            "key_exprs": [f"{base}/as/**"],
+            "key_exprs": [f"{space}/**"],
         },
         # peers route a query only to queryables declared to them: the daemon's go out to all
         {
@@ -90,21 +81,21 @@ def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ..
             "permission": "allow",
             "flows": ["egress"],
             "messages": ["declare_queryable"],
-            "key_exprs": [f"{base}/**"],
+            "key_exprs": [f"{base(robot)}/**"],
         },
         {
             "id": "feeds-subscribe",
             "permission": "allow",
             "flows": ["ingress"],
             "messages": ["declare_subscriber"],
-            "key_exprs": [f"{base}/{f}" for f in FEEDS],
+            "key_exprs": feeds,
         },
         {
             "id": "feeds-put",
             "permission": "allow",
             "flows": ["egress"],
             "messages": ["put"],
-            "key_exprs": [f"{base}/{f}" for f in FEEDS],
+            "key_exprs": feeds,
         },
     ]
     subjects: list[dict[str, Any]] = []
@@ -119,7 +110,7 @@ def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ..
                 "permission": "allow",
                 "flows": ["ingress"],
                 "messages": ["query"],
-                "key_exprs": [f"{base}/as/{name}/**"],
+                "key_exprs": [f"{identity_space(robot, name)}/**"],
             }
         )
         rules.append(
@@ -128,7 +119,7 @@ def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ..
                 "permission": "allow",
                 "flows": ["egress"],
                 "messages": ["reply"],
-                "key_exprs": [f"{base}/as/{name}/**"],
+                "key_exprs": [f"{identity_space(robot, name)}/**"],
             }
         )
         subjects.append({"id": f"cn-{name}", "cert_common_names": [name], "link_protocols": ["tls"]})
@@ -140,13 +131,10 @@ def acl(robot: str, clients: dict[str, str], local: bool, revoked: tuple[str, ..
         )
     for name in sorted(set(revoked) - set(clients)):
         for what, flow in (("query", "ingress"), ("reply", "egress")):
-            rules.append(_rule(f"revoked-{name}-{what}", flow, [what], [f"{base}/as/{name}/**"]))
+            rules.append(_rule(f"revoked-{name}-{what}", flow, [what], [f"{identity_space(robot, name)}/**"]))
         subjects.append({"id": f"revoked-{name}", "cert_common_names": [name], "link_protocols": ["tls"]})
         policies.append({"rules": [f"revoked-{name}-query", f"revoked-{name}-reply"], "subjects": [f"revoked-{name}"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
-
-
-ALIVE = "alive"  # exo/<robot>/alive: a robot's liveliness token at the clinic's router, while its interface is up
 
 
 def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict[str, Any]:
@@ -156,14 +144,14 @@ def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict[str
 def daemon_fleet_rules(robot: str, router_cn: str) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
     """(rules, subject, policy) of the robot's own ACL for its link to the router: the
     identity space (as/) from the router alone, the feeds out, its liveliness token."""
-    base = f"exo/{robot}"
+    space, feeds = identity_space(robot), remote_keys(robot)
     rules = [
-        _rule("router-asks", "ingress", ["query"], [f"{base}/as/**"]),
-        _rule("router-answers", "egress", ["reply"], [f"{base}/as/**"]),
-        _rule("router-queryables", "egress", ["declare_queryable"], [f"{base}/**"]),
-        _rule("router-watch", "ingress", ["declare_subscriber"], [f"{base}/{f}" for f in FEEDS]),
-        _rule("router-feeds", "egress", ["put"], [f"{base}/{f}" for f in FEEDS]),
-        _rule("router-alive", "egress", ["liveliness_token"], [f"{base}/{ALIVE}"]),
+        _rule("router-asks", "ingress", ["query"], [f"{space}/**"]),
+        _rule("router-answers", "egress", ["reply"], [f"{space}/**"]),
+        _rule("router-queryables", "egress", ["declare_queryable"], [f"{base(robot)}/**"]),
+        _rule("router-watch", "ingress", ["declare_subscriber"], feeds),
+        _rule("router-feeds", "egress", ["put"], feeds),
+        _rule("router-alive", "egress", ["liveliness_token"], [key(robot, ALIVE)]),
     ]
     subject = {"id": "router", "cert_common_names": [router_cn], "link_protocols": ["tls"]}
     policy = {"rules": [r["id"] for r in rules], "subjects": ["router"]}
@@ -278,4 +266,4 @@ def client_settings(cert: Path, endpoints: list[str]) -> tuple[dict[str, str], s
     return {"transport/link/tls": json.dumps(tls), "scouting/gossip/enabled": "false"}, common_name(pem)
 
 
-__all__ = ["ALLOWED", "FEEDS", "ROLES", "acl", "client_settings", "daemon_settings", "identity_of", "refusal"]
+__all__ = ["ALLOWED", "ROLES", "acl", "client_settings", "daemon_settings", "refusal"]

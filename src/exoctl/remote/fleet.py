@@ -18,12 +18,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from exoctl.remote.access import ALIVE, FEEDS, _rule
+from exoctl.core.feeds import ALIVE, FLEET_REGISTRY, QUERIES, base, identity_space, key, remote_keys
+from exoctl.remote.access import _rule
 from exoctl.remote.certs import ROLES, CertError, Client, valid_clients
 
-REGISTRY = "exo/fleet/robots"  # the router's own queryable: every robot it has seen
 # What a viewer may ask of a robot through the router (the daemon checks again, per request).
-VIEWER_KEYS = ("status", "robot_description", "params", "cmd/estop")
+VIEWER_ASKS = (*QUERIES, "cmd/estop")
 
 
 def router_acl(clients: list[Client]) -> dict[str, Any]:
@@ -36,11 +36,11 @@ def router_acl(clients: list[Client]) -> dict[str, Any]:
         sid = f"cn-{c.identity}"
         mine: list[dict[str, Any]] = []
         if c.role == "robot":
-            own = f"exo/{c.name}"
+            own = base(c.name)
             mine += [
                 _rule(f"{sid}-out", "ingress", ["put", "delete", "declare_queryable", "reply"], [f"{own}/**"]),
-                _rule(f"{sid}-alive", "ingress", ["liveliness_token"], [f"{own}/{ALIVE}"]),
-                _rule(f"{sid}-asked", "egress", ["query"], [f"{own}/as/**"]),
+                _rule(f"{sid}-alive", "ingress", ["liveliness_token"], [key(c.name, ALIVE)]),
+                _rule(f"{sid}-asked", "egress", ["query"], [f"{identity_space(c.name)}/**"]),
                 _rule(f"{sid}-interest", "egress", ["declare_subscriber"], [f"{own}/**"]),
             ]
         elif c.role in ROLES:
@@ -48,9 +48,9 @@ def router_acl(clients: list[Client]) -> dict[str, Any]:
                 role = c.role_on(robot)
                 if role is None:
                     continue
-                space = f"exo/{robot}/as/{c.identity}"
-                asks = [f"{space}/**"] if role == "operator" else [f"{space}/{k}" for k in VIEWER_KEYS]
-                feeds = [f"exo/{robot}/{f}" for f in FEEDS]
+                space = identity_space(robot, c.identity)
+                asks = [f"{space}/**"] if role == "operator" else [f"{space}/{k}" for k in VIEWER_ASKS]
+                feeds = remote_keys(robot)
                 mine += [
                     _rule(f"{sid}-{robot}-ask", "ingress", ["query"], asks),
                     _rule(f"{sid}-{robot}-answers", "egress", ["reply", "declare_queryable"], asks),
@@ -60,14 +60,14 @@ def router_acl(clients: list[Client]) -> dict[str, Any]:
                         f"{sid}-{robot}-alive-ask",
                         "ingress",
                         ["liveliness_query", "declare_liveliness_subscriber"],
-                        [f"exo/{robot}/{ALIVE}", f"exo/*/{ALIVE}"],
+                        [key(robot, ALIVE), key("*", ALIVE)],
                     ),
-                    _rule(f"{sid}-{robot}-alive", "egress", ["liveliness_token"], [f"exo/{robot}/{ALIVE}"]),
+                    _rule(f"{sid}-{robot}-alive", "egress", ["liveliness_token"], [key(robot, ALIVE)]),
                 ]
             if mine:  # who may see a robot may see the list of robots
                 mine += [
-                    _rule(f"{sid}-registry", "ingress", ["query"], [REGISTRY]),
-                    _rule(f"{sid}-registry-answer", "egress", ["reply"], [REGISTRY]),
+                    _rule(f"{sid}-registry", "ingress", ["query"], [FLEET_REGISTRY]),
+                    _rule(f"{sid}-registry-answer", "egress", ["reply"], [FLEET_REGISTRY]),
                 ]
         if not mine:
             continue
@@ -116,4 +116,4 @@ def router_identity(certs_dir: Path) -> str:
     return common_name(certificate_files(certs_dir, "router")[0])
 
 
-__all__ = ["REGISTRY", "certificate_files", "router_acl", "router_identity", "router_settings"]
+__all__ = ["certificate_files", "router_acl", "router_identity", "router_settings"]

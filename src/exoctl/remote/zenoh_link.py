@@ -1,19 +1,9 @@
 """Eclipse Zenoh: the daemon's outside interface, and the clients' side of it.
 
-Key space, under a robot name (`[robot] name`):
-  exo/<robot>/telemetry      every cycle (or every Nth): exoctl.Cycle JSON (records.py)
-  exo/<robot>/joint_states   ~100 Hz of those samples as foxglove.JointStates JSON
-  exo/<robot>/status         a few Hz, and queryable: exoctl.Status JSON
-  exo/<robot>/robot_description  queryable: the URDF as std_msgs/String JSON {"data": ...}
-  exo/<robot>/events         mode changes, faults, parameter changes: foxglove.Log JSON
-  exo/<robot>/params         queryable: no payload → all; ?key=K → one; payload
-                             {"set": {K: V, ...}, "by": "who"} → set (all or nothing)
-  exo/<robot>/params/changed an accepted set: exoctl.Params JSON (signed)
-  exo/<robot>/cmd/<start|stop|estop|reset>   queryable; replies {"ok": bool, ...}
-  exo/<robot>/sim/truth      exo-motorsim's ground truth (exoctl.SimTruth JSON)
-  exo/<robot>/as/<CN>/{params,status,robot_description,cmd/*}   the same for a remote client
-                             over mTLS, whose certificate's CN the ACL binds to <CN>
-                             (remote/access.py; only with [remote] enabled)
+The key space, under a robot name (`[robot] name`), is core/feeds.py's table: each
+feed's key, who publishes it and how a client knows it is the daemon's, the queries
+(params, status, robot_description, cmd/<command>) and a remote certificate's own space
+(as/<CN>/, bound by the ACL: remote/access.py). The payloads: docs/operations.md.
 
 Sessions are peers with multicast scouting off; the daemon listens on
 `tcp/127.0.0.1:7447` (config/zenoh.json5), clients connect to it and listen on an
@@ -40,13 +30,13 @@ from typing import Any
 
 import zenoh
 
+from exoctl.core.feeds import FEEDS, QUERIES, Vouch, base, identity_space, keys, remote_keys, split
 from exoctl.remote.identity import DEFAULT_DIR as DEFAULT_IDENTITY_DIR
 from exoctl.remote.identity import NONCE_BYTES, TrustedKey
 from exoctl.remote.provenance import Provenance
 
 log = logging.getLogger("exoctl.zenoh")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-COMMANDS = ("start", "stop", "estop", "reset")
 URGENT = ("estop", "stop")  # never refused as busy: what makes the exoskeleton safe must get through
 
 
@@ -54,25 +44,8 @@ class ZenohError(RuntimeError):
     pass
 
 
-SIGNED_FEEDS = frozenset({"status", "events", "strides", "params/changed"})  # sealed by the daemon's key
-TAGGED_FEEDS = frozenset({"telemetry", "joint_states"})  # the loop's rate: a source tag (provenance.py)
-
-
-def keys(robot: str) -> dict[str, str]:
-    base = f"exo/{robot}"
-    return {
-        "telemetry": f"{base}/telemetry",
-        "joint_states": f"{base}/joint_states",
-        "status": f"{base}/status",
-        "robot_description": f"{base}/robot_description",
-        "events": f"{base}/events",
-        "strides": f"{base}/strides",
-        "alive": f"{base}/alive",
-        "params": f"{base}/params",
-        "params_changed": f"{base}/params/changed",
-        "cmd": f"{base}/cmd",
-        "truth": f"{base}/sim/truth",
-    }
+SIGNED_FEEDS = frozenset(f.key for f in FEEDS if f.vouch is Vouch.SEALED)  # sealed by the daemon's key
+TAGGED_FEEDS = frozenset(f.key for f in FEEDS if f.vouch is Vouch.TAGGED)  # the loop's rate: a source tag
 
 
 LOCAL_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
@@ -212,15 +185,8 @@ class Client:
             inserts.update({"connect/timeout_ms": str(int(timeout_s * 1000) + 2000), "connect/exit_on_failure": "true"})
             for path, value in inserts.items():
                 cfg.insert_json5(path, value)
-            base = f"exo/{robot}/as/{self.identity}"  # the ACL lets this certificate ask here only
-            self.k.update(
-                {
-                    "params": f"{base}/params",
-                    "status": f"{base}/status",
-                    "cmd": f"{base}/cmd",
-                    "robot_description": f"{base}/robot_description",
-                }
-            )
+            space = identity_space(robot, self.identity)  # the ACL lets this certificate ask here only
+            self.k.update({name: f"{space}/{name}" for name in (*QUERIES, "cmd")})
         try:
             self.session = open_session(cfg)
         except ZenohError as exc:
@@ -236,8 +202,8 @@ class Client:
         """The keys that carry everything published: exo/<robot>/** locally; a remote
         client may subscribe to the daemon's feeds by their exact keys only."""
         if self.identity is None:
-            return [f"exo/{self.robot}/**"]
-        return [self.k["telemetry"], self.k["joint_states"], self.k["status"], self.k["events"]]
+            return [f"{base(self.robot)}/**"]
+        return remote_keys(self.robot)
 
     def close(self) -> None:
         self.session.close()
@@ -353,10 +319,10 @@ class Client:
         return self.session.declare_subscriber(key, on_sample)
 
     def _from_daemon(self, key: str, attachment: Any, payload: bytes) -> bool:
-        parts = key.split("/")
-        if len(parts) < 3 or parts[0] != "exo":
+        where = split(key)
+        if where is None:
             return True
-        robot, feed = parts[1], "/".join(parts[2:])
+        robot, feed = where
         att = attachment.to_bytes() if attachment is not None else None
         if feed in SIGNED_FEEDS:
             if self.trusted is not None and (

@@ -34,36 +34,18 @@ from exoctl import __version__
 from exoctl.config.params import LiveParams
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.errors import EXIT_USAGE, ExoError
+from exoctl.core.feeds import FEEDS, topic
 from exoctl.core.spec import ConfigError
 from exoctl.core.untrusted import patient_arg
 from exoctl.record.mcaplog import ChannelSpec, McapLogger
 from exoctl.record.records import (
     PHASES,
-    TOPIC_CYCLE,
-    TOPIC_EVENTS,
-    TOPIC_JOINTS,
-    TOPIC_PARAMS,
-    TOPIC_ROBOT,
-    TOPIC_SESSION,
-    TOPIC_STATUS,
-    TOPIC_STRIDE,
-    TOPIC_TF,
     RowLayout,
     foxglove_time,
     log_record,
     row_layout,
 )
-from exoctl.record.schemas import (
-    FRAME_TRANSFORMS_SCHEMA,
-    JOINT_STATES_SCHEMA,
-    LOG_SCHEMA,
-    ROBOT_DESCRIPTION_SCHEMA,
-    STRIDE_SCHEMA,
-    cycle_schema,
-    params_schema,
-    session_schema,
-    status_schema,
-)
+from exoctl.record.schemas import schema_named
 from exoctl.record.strict_json import dumps
 from exoctl.record.urdf import frame_transforms, legs_of, urdf
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
@@ -81,17 +63,12 @@ POLL_S = 0.005
 
 
 def channels(layout: RowLayout, legs: tuple[str, ...] = ()) -> dict[str, ChannelSpec]:
-    """The record's channels; the cycle's and the status's schemas are the robot's (its joints, legs)."""
+    """The record's channels: every feed with a topic (core/feeds.py); the cycle's and the
+    status's schemas are the robot's (its joints, legs)."""
     return {
-        TOPIC_CYCLE: ChannelSpec(TOPIC_CYCLE, "exoctl.Cycle", cycle_schema(layout)),
-        TOPIC_JOINTS: ChannelSpec(TOPIC_JOINTS, "foxglove.JointStates", JOINT_STATES_SCHEMA),
-        TOPIC_EVENTS: ChannelSpec(TOPIC_EVENTS, "foxglove.Log", LOG_SCHEMA),
-        TOPIC_STATUS: ChannelSpec(TOPIC_STATUS, "exoctl.Status", status_schema(layout.joints, legs)),
-        TOPIC_PARAMS: ChannelSpec(TOPIC_PARAMS, "exoctl.Params", params_schema()),
-        TOPIC_TF: ChannelSpec(TOPIC_TF, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-        TOPIC_ROBOT: ChannelSpec(TOPIC_ROBOT, "std_msgs/String", ROBOT_DESCRIPTION_SCHEMA),
-        TOPIC_SESSION: ChannelSpec(TOPIC_SESSION, "exoctl.Session", session_schema()),
-        TOPIC_STRIDE: ChannelSpec(TOPIC_STRIDE, "exoctl.Stride", STRIDE_SCHEMA),
+        f.topic: ChannelSpec(f.topic, f.schema, schema_named(f.schema, layout, legs))
+        for f in FEEDS
+        if f.topic is not None and f.publisher == "exoctld"
     }
 
 
@@ -194,7 +171,7 @@ class Interface:
             self.args.log_dir or t.log_dir,
             f"exoctld-{self.cfg.robot.name}",
             channels(self.layout, robot_legs_named(self.cfg)),
-            latched={TOPIC_ROBOT: self.robot_description_json},
+            latched={topic("robot_description"): self.robot_description_json},
             attachments={"robot.urdf": ("application/xml", self.urdf.encode())},
             chunk_kib=t.chunk_kib,
             flush_s=t.flush_s,
@@ -304,9 +281,9 @@ class Interface:
         getattr(log, level if level != "fatal" else "critical")("%s", message)
         payload = dumps(log_record(stamp, level, message))
         if self.mcap is not None:
-            self.mcap.log(TOPIC_EVENTS, payload, stamp)
+            self.mcap.log(topic("events"), payload, stamp)
         if self.zenoh is not None:
-            self.zenoh.publish("event", payload)
+            self.zenoh.publish("events", payload)
 
     def _publish_status(self, now: float, final: bool = False) -> None:
         self._status_dirty = False
@@ -315,7 +292,7 @@ class Interface:
         payload = dumps(st)
         self._status_json = payload
         if self.mcap is not None:
-            self.mcap.log(TOPIC_STATUS, payload, st["stamp_ns"])
+            self.mcap.log(topic("status"), payload, st["stamp_ns"])
         if self.zenoh is not None:
             self.zenoh.publish("status", payload)
 
@@ -432,9 +409,9 @@ class Interface:
         """An applied set: into the record and onto the events feed."""
         payload = dumps(record)
         if self.mcap is not None:
-            self.mcap.log(TOPIC_PARAMS, payload, record["stamp_ns"])
+            self.mcap.log(topic("params_changed"), payload, record["stamp_ns"])
         if self.zenoh is not None:
-            self.zenoh.publish("params", payload)
+            self.zenoh.publish("params_changed", payload)
 
     def reload_roles(self) -> None:
         if self.zenoh is not None and (self.cfg.remote.enabled or self.cfg.fleet.router):

@@ -8,11 +8,13 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from exoctl.config.settings import TelemetryConfig
+from exoctl.core.feeds import topic
 from exoctl.record.mcaplog import McapLogger
-from exoctl.record.records import ONE_LEG, TOPIC_CYCLE, TOPIC_JOINTS, TOPIC_TF, RowLayout
+from exoctl.record.records import ONE_LEG, RowLayout
 from exoctl.runtime.ipc import H, RowRing
 from exoctl.runtime.loop import Counters, Histogram
 
+CYCLE_TOPIC, JOINTS_TOPIC, TF_TOPIC = topic("telemetry"), topic("joint_states"), topic("tf")
 # Rows go to the MCAP writer in batches at most this old (a wake-up per record is dear); a kill loses as much.
 HANDOVER_S = 0.05
 HANDOVER_RECORDS = 512  # or this many (two per row)
@@ -113,10 +115,10 @@ class RowPump:
                 joints = None
                 if mcap is not None:
                     joints = joint_states_json(v)
-                    add((TOPIC_CYCLE, stamp, payload))
-                    add((TOPIC_JOINTS, stamp, joints))
+                    add((CYCLE_TOPIC, stamp, payload))
+                    add((JOINTS_TOPIC, stamp, joints))
                     if transforms is not None and seq % tf_every == 0:  # encoded by the writer's thread
-                        add((TOPIC_TF, stamp, transforms(list(v[q_i : q_i + n_joints]), stamp)))
+                        add((TF_TOPIC, stamp, transforms(list(v[q_i : q_i + n_joints]), stamp)))
                 if z is not None and seq % decim == 0:
                     if stamp >= stale_before_ns:
                         z.publish("telemetry", payload, seq)

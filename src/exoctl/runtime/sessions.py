@@ -27,11 +27,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from exoctl.core.feeds import topic
 from exoctl.core.modes import TORQUE_MODES
 from exoctl.core.strides import SessionMeter
 from exoctl.record.index import INDEX_FILE, SessionIndexError, SqliteIndex
 from exoctl.record.mcaplog import McapLogger
-from exoctl.record.records import MODES, TOPIC_SESSION, TOPIC_STRIDE, RowLayout, foxglove_time
+from exoctl.record.records import MODES, RowLayout, foxglove_time
 from exoctl.record.sessions import begin_record, end_record, new_session_id, store_summary, summary_of
 from exoctl.record.strict_json import dumps
 
@@ -157,7 +158,7 @@ class SessionKeeper:
             return
         self._named = True
         if self.mcap is not None:
-            self.mcap.log(TOPIC_SESSION, dumps(b), b["stamp_ns"])
+            self.mcap.log(topic("session"), dumps(b), b["stamp_ns"])
             self.mcap.add_metadata(
                 f"session {b['id']}",
                 {k: str(b[k]) for k in ("id", "patient", "operator", "robot", "stamp_ns", "config")}
@@ -170,9 +171,9 @@ class SessionKeeper:
         record = {"session": b["id"] if b else None, "stamp": foxglove_time(stamp_ns), **stride}
         payload = dumps(record)
         if self.mcap is not None:
-            self.mcap.log(TOPIC_STRIDE, payload, stamp_ns)
+            self.mcap.log(topic("strides"), payload, stamp_ns)
         if self.publish is not None:
-            self.publish("stride", payload)
+            self.publish("strides", payload)
 
     def _end_session(self, stamp_ns: int) -> None:
         self._write_begin()
@@ -181,7 +182,7 @@ class SessionKeeper:
         summary = summary_of(self._meter, b, stamp_ns, str(self.mcap.path) if self.mcap and self.mcap.path else None)
         summary["complete"] = True
         if self.mcap is not None:
-            self.mcap.log(TOPIC_SESSION, dumps(end_record(summary)), stamp_ns)
+            self.mcap.log(topic("session"), dumps(end_record(summary)), stamp_ns)
         self.last = summary
         log.info(
             "session %s ended: %.0f s walked, %d steps, participation %s J",

@@ -17,12 +17,13 @@ import zenoh
 
 from exoctl.config.params import KEYS, MAX_SET_BYTES
 from exoctl.config.settings import ExoConfig
+from exoctl.core.feeds import COMMANDS, FEEDS, IDENTITY_SPACE, Vouch, base, identity_of, keys
 from exoctl.core.untrusted import BadInput, clean_text, parse_object, patient_id
 from exoctl.record.strict_json import dumps
-from exoctl.remote.access import daemon_settings, identity_of, refusal
+from exoctl.remote.access import daemon_settings, refusal
 from exoctl.remote.identity import NONCE_BYTES, DaemonKey
 from exoctl.remote.provenance import source_tag, zid_bytes
-from exoctl.remote.zenoh_link import COMMANDS, URGENT, keys, listen_endpoints, make_config, open_session
+from exoctl.remote.zenoh_link import URGENT, listen_endpoints, make_config, open_session
 
 log = logging.getLogger("exoctl.zenoh")
 
@@ -34,10 +35,11 @@ BODY_KEYS = {
     "reset": {"cmd", "by"},
 }
 WILDCARD_CHARS = ("*", "$")  # Zenoh's wildcards: `*`, `**`, `$*`
-
-
-# the interface's kinds -> their keys
-PUBLISHED_AS = {"event": "events", "params": "params_changed", "stride": "strides"}
+# what the interface publishes (a feed of its own, on Zenoh): sealed, or tagged at the loop's rate
+PUBLISHED = tuple(
+    f.name for f in FEEDS if f.publisher == "exoctld" and f.key is not None and f.vouch in (Vouch.SEALED, Vouch.TAGGED)
+)
+TAGGED = frozenset(f.name for f in FEEDS if f.vouch is Vouch.TAGGED)
 
 
 class Host(Protocol):
@@ -80,7 +82,7 @@ class DaemonZenoh:
         self._open()
         log.info(
             "zenoh: %s/** (listening on %s)%s",
-            f"exo/{cfg.robot.name}",
+            base(cfg.robot.name),
             ", ".join(self.listen),
             f"; remote: mTLS, {len(self.roles)} certificates in roles.toml" if cfg.remote.enabled else "",
         )
@@ -108,7 +110,7 @@ class DaemonZenoh:
             name: self.session.declare_publisher(
                 self.k[name], encoding=js, congestion_control=zenoh.CongestionControl.DROP
             )
-            for name in ("telemetry", "joint_states", "status", "events", "params_changed", "strides")
+            for name in PUBLISHED
         }
         reads = {"params": self._on_params, "status": self._on_status, "robot_description": self._on_robot_description}
         # each queryable answers on its own concrete key, also a wildcard's read of it
@@ -122,13 +124,13 @@ class DaemonZenoh:
         if (
             self.cfg.remote.enabled or self.cfg.fleet.router
         ):  # each certificate speaks under its own name (the ACLs see to it)
-            base = f"exo/{self.robot}/as/*"
+            space = f"{base(self.robot)}/{IDENTITY_SPACE}/*"
             self.queryables += [
-                self.session.declare_queryable(f"{base}/{name}", self._read_handler(handler, None))
+                self.session.declare_queryable(f"{space}/{name}", self._read_handler(handler, None))
                 for name, handler in reads.items()
             ]
             for c in COMMANDS:
-                own = f"{base}/cmd/{c}"
+                own = f"{space}/cmd/{c}"
                 self.queryables.append(self.session.declare_queryable(own, self._cmd_handler(c, own)))
 
     def reopen(self) -> None:
@@ -192,13 +194,12 @@ class DaemonZenoh:
 
         return run
 
-    def publish(self, kind: str, payload: bytes, seq: int = 0) -> None:
+    def publish(self, name: str, payload: bytes, seq: int = 0) -> None:
         """Put a sample; status and events are signed (a few a second: a local peer must not
         show the console a mode of its own making), telemetry at the loop's rate is not: it
         carries this session's id and its cycle (`seq`), which the signed status vouches for."""
-        name = PUBLISHED_AS.get(kind, kind)
         try:
-            if name in ("telemetry", "joint_states"):
+            if name in TAGGED:
                 self.pub[name].put(payload, attachment=source_tag(self.source, seq))
             else:
                 self.pub[name].put(payload, attachment=self.iface.key.seal(self.k[name], payload))
