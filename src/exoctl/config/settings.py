@@ -259,21 +259,21 @@ class FleetConfig:
 class ExoConfig:
     robot: RobotConfig = spec(factory=RobotConfig)
     model: ModelConfig = spec(factory=ModelConfig)
-    gait: GaitConfig = spec(factory=GaitConfig)
+    gait: GaitConfig = spec(factory=GaitConfig, on_reload="live")
     observer: ObserverConfig = spec(factory=ObserverConfig)
     sheso: ShesoGains = spec(factory=ShesoGains)
     eso: EsoGains = spec(factory=EsoGains)
-    admittance: AdmittanceParams = spec(factory=AdmittanceParams)
+    admittance: AdmittanceParams = spec(factory=AdmittanceParams, on_reload="live")
     controller: ControllerConfig = spec(factory=ControllerConfig)
-    asmc: AsmcParams = spec(factory=AsmcParams)
+    asmc: AsmcParams = spec(factory=AsmcParams, on_reload="live")
     smc: SmcParams = spec(factory=SmcParams)
-    sim: SimConfig = spec(factory=SimConfig)
+    sim: SimConfig = spec(factory=SimConfig, on_reload="unread")  # the offline simulator's, not exoctld's
     loop: LoopConfig = spec(factory=LoopConfig)
     bus: BusConfig = spec(factory=BusConfig)
     motor_models: str = spec("motor_models.toml", doc="table of motor models (relative: to this file)")
     motors: tuple[MotorConfig, ...] = spec((MotorConfig("hip", 1), MotorConfig("knee", 2)))
     legs: tuple[LegConfig, ...] = spec((), doc="two or more legs, each with its motors and bus (none: one leg)")
-    safety: SafetyConfig = spec(factory=SafetyConfig)
+    safety: SafetyConfig = spec(factory=SafetyConfig, on_reload="live")  # the new envelope of live sets
     stop: StopConfig = spec(factory=StopConfig)
     interface: InterfaceConfig = spec(factory=InterfaceConfig)
     telemetry: TelemetryConfig = spec(factory=TelemetryConfig)
@@ -281,8 +281,8 @@ class ExoConfig:
     fleet: FleetConfig = spec(factory=FleetConfig)
     friction: Friction = spec(factory=Friction)
     # Filled by load_config, not read from the file:
-    path: str = spec("", doc="(set on load)")
-    paths: tuple[str, ...] = spec((), doc="(set on load: every file read, in order)")
+    path: str = spec("", doc="(set on load)", on_reload="unread")
+    paths: tuple[str, ...] = spec((), doc="(set on load: every file read, in order)", on_reload="unread")
     motor_limits: dict[str, MotorLimits] = spec(factory=dict, doc="(set on load)")
 
     def __post_init__(self) -> None:

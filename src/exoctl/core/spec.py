@@ -42,6 +42,10 @@ class Spec:
     choices: tuple[Any, ...] | None = None
     length: int | None = None
     doc: str = ""
+    on_reload: str = "restart"  # a config section on SIGHUP: "restart" (needs one), "live", "unread"
+
+
+ON_RELOAD = ("restart", "live", "unread")
 
 
 def spec(
@@ -55,8 +59,12 @@ def spec(
     length: int | None = None,
     doc: str = "",
     factory: Any = None,
+    on_reload: str = "restart",
 ) -> Any:
-    """A dataclass field with validation metadata (gt/lt: open bounds, lo/hi: closed)."""
+    """A dataclass field with validation metadata (gt/lt: open bounds, lo/hi: closed) and, for a
+    section of the daemon's config, what a SIGHUP does with a change to it (`on_reload`)."""
+    if on_reload not in ON_RELOAD:
+        raise ValueError(f"on_reload must be one of {ON_RELOAD}, got {on_reload!r}")
     meta = {
         "spec": Spec(
             lo=gt if gt is not None else lo,
@@ -66,6 +74,7 @@ def spec(
             choices=choices,
             length=length,
             doc=doc,
+            on_reload=on_reload,
         )
     }
     if factory is not None:

@@ -8,6 +8,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import fields
 from typing import Any, Protocol
 
 from exoctl.config.params import LiveParams, ParamError, apply_changes
@@ -16,24 +17,10 @@ from exoctl.core.spec import ConfigError
 
 log = logging.getLogger("exoctld")
 Reply = Callable[[dict[str, Any]], None]
-RESTART_NEEDED = (
-    "bus",
-    "motors",
-    "loop",
-    "model",
-    "observer",
-    "controller",
-    "robot",
-    "motor_limits",
-    "sheso",
-    "eso",
-    "smc",
-    "telemetry",
-    "interface",
-    "stop",
-    "friction",
-    "remote",  # its endpoints and ACL; roles.toml and revoked.toml are re-read on SIGHUP
-)
+# The daemon's config sections a SIGHUP cannot apply: every one not marked live or unread
+# (settings.py), so a new section is never missed. remote's and fleet's roles.toml and
+# revoked.toml are re-read on SIGHUP; their endpoints and ACL are not.
+RESTART_NEEDED = tuple(f.name for f in fields(ExoConfig) if f.metadata["spec"].on_reload == "restart")
 
 
 class Host(Protocol):
