@@ -27,7 +27,7 @@ sys.path.insert(0, str(HERE))
 from common import write  # noqa: E402
 
 from exoctl.config.settings import load_config  # noqa: E402
-from exoctl.record.records import ROW, ROW_STRUCT  # noqa: E402
+from exoctl.record.records import ONE_LEG  # noqa: E402
 from exoctl.runtime.interface import Interface  # noqa: E402
 from exoctl.runtime.ipc import Region  # noqa: E402
 from exoctl.runtime.shared import shared_layout  # noqa: E402
@@ -36,7 +36,7 @@ from exoctl.runtime.shared import shared_layout  # noqa: E402
 def sample_row(seq: int, stamp_ns: int) -> tuple:
     """A walking cycle's row: plausible numbers in every field (encoding cost depends on them)."""
     values: list = []
-    for f in ROW:
+    for f in ONE_LEG.fields:
         if f.name == "seq":
             values.append(seq)
         elif f.name == "gait_cycles":  # walking: the gait's phase, one cycle in 28.9 s at 1 kHz
@@ -70,7 +70,7 @@ def run_once(n_rows: int, tmp: Path, sessions: bool = True) -> dict:
         if not sessions:
             iface.pump.on_row = None
         ring = region.rows()
-        raw = [ROW_STRUCT.pack(*sample_row(k, time.time_ns())) for k in range(n_rows)]
+        raw = [ONE_LEG.struct.pack(*sample_row(k, time.time_ns())) for k in range(n_rows)]
         cpu0, wall0 = time.process_time(), time.perf_counter()
         written = 0
         while written < n_rows:
@@ -78,7 +78,7 @@ def run_once(n_rows: int, tmp: Path, sessions: bool = True) -> dict:
             for k in range(chunk):
                 off = ring.reserve()
                 assert off >= 0, "ring full"
-                region.buf[off : off + ROW_STRUCT.size] = raw[written + k]
+                region.buf[off : off + ONE_LEG.struct.size] = raw[written + k]
                 ring.commit(off)
             while ring.backlog > 0:
                 if not iface.pump.pump(512):

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from exoctl.core.modes import Request
-from exoctl.record.records import ROW, ROW_BYTES, pack_row, row_to_dict
+from exoctl.record.records import ONE_LEG
 from exoctl.runtime.ipc import ByteRing, Layout, Region, RowRing, pack, unpack
 
 
@@ -20,7 +20,7 @@ def region(row_slots: int = 8, out_bytes: int = 256, in_bytes: int = 256) -> Reg
             counters_n=4,
             hist_n=2,
             hist_buckets=16,
-            row_bytes=ROW_BYTES,
+            row_bytes=ONE_LEG.size,
             row_slots=row_slots,
             out_bytes=out_bytes,
             in_bytes=in_bytes,
@@ -29,7 +29,7 @@ def region(row_slots: int = 8, out_bytes: int = 256, in_bytes: int = 256) -> Reg
 
 
 def row(seq: int) -> dict:
-    kw = {f.name: (0 if f.count == 1 else (0,) * f.count) for f in ROW}
+    kw = {f.name: (0 if f.count == 1 else (0,) * f.count) for f in ONE_LEG.fields}
     kw.update(seq=seq, t_s=seq * 1e-3, q_rad=(0.1 * seq, -0.2))
     return kw
 
@@ -40,16 +40,16 @@ def test_rows_round_trip_in_order_and_a_full_ring_drops_new_rows_and_counts() ->
     for k in range(8):
         off = rows.reserve()
         assert off >= 0
-        pack_row(rows.buf, off, **row(k))
+        ONE_LEG.pack_row(rows.buf, off, **row(k))
         rows.commit(off)
     assert rows.reserve() == -1 and rows.dropped == 1  # full: the loop moves on
-    got = [row_to_dict(b) for b in rows.read(100)]
+    got = [ONE_LEG.to_dict(ONE_LEG.struct.unpack(b)) for b in rows.read(100)]
     assert [g["seq"] for g in got] == list(range(8)) and got[3]["q_rad"] == [pytest.approx(0.3), -0.2]
     for k in range(8, 20):  # wraps around
         off = rows.reserve()
-        pack_row(rows.buf, off, **row(k))
+        ONE_LEG.pack_row(rows.buf, off, **row(k))
         rows.commit(off)
-        assert [row_to_dict(b)["seq"] for b in rows.read(5)] == [k]
+        assert [ONE_LEG.to_dict(ONE_LEG.struct.unpack(b))["seq"] for b in rows.read(5)] == [k]
     assert rows.dropped == 1 and rows.backlog == 0
 
 
@@ -57,13 +57,13 @@ def test_a_torn_row_is_left_for_the_next_poll() -> None:
     r = region()
     rows = r.rows()
     off = rows.reserve()
-    pack_row(rows.buf, off, **row(1))
+    ONE_LEG.pack_row(rows.buf, off, **row(1))
     rows.commit(off)
     saved = bytes(rows.buf[off : off + 8])
     rows.buf[off : off + 8] = b"\xff" * 8  # bytes not yet visible to the reader
     assert rows.read(10) == [] and rows.backlog == 1
     rows.buf[off : off + 8] = saved
-    assert [row_to_dict(b)["seq"] for b in rows.read(10)] == [1]
+    assert [ONE_LEG.to_dict(ONE_LEG.struct.unpack(b))["seq"] for b in rows.read(10)] == [1]
 
 
 def test_messages_wrap_and_a_full_ring_refuses_without_blocking() -> None:

@@ -21,15 +21,8 @@ from exoctl.record.records import (
     MODE_CODE,
     ONE_LEG,
     PHASES,
-    ROW,
-    ROW_BYTES,
-    ROW_STRUCT,
     SequenceGaps,
-    cycle_json,
     joint_states,
-    joint_states_json,
-    pack_row,
-    row_to_dict,
 )
 from exoctl.record.schemas import cycle_schema
 from exoctl.runtime.ipc import Region
@@ -114,7 +107,7 @@ def test_a_refused_set_changes_nothing_and_names_the_key() -> None:
 # -- the cycle row --------------------------------------------------------------------------
 def _row_values() -> dict:
     vals: dict = {}
-    for i, f in enumerate(ROW):
+    for i, f in enumerate(ONE_LEG.fields):
         base = {"d": 0.25 * i, "f": 1.5 * i, "q": 1000 + i, "h": i, "B": 1, "?": True}[f.code]
         vals[f.name] = base if f.count == 1 else [base] * f.count
     vals["mode"], vals["stop_phase"] = MODE_CODE["passive"], 0
@@ -123,15 +116,15 @@ def _row_values() -> dict:
 
 def test_a_packed_row_decodes_to_the_values_sent_under_their_names() -> None:
     vals = _row_values()
-    buf = bytearray(ROW_BYTES)
-    pack_row(buf, 0, **vals)
-    d = row_to_dict(bytes(buf))
+    buf = bytearray(ONE_LEG.size)
+    ONE_LEG.pack_row(buf, 0, **vals)
+    d = ONE_LEG.to_dict(ONE_LEG.struct.unpack(bytes(buf)))
     assert d["seq"] == vals["seq"] and d["t_s"] == vals["t_s"] and d["q_rad"] == vals["q_rad"]
     assert d["mode"] == "passive" and d["stop_phase"] is None
     assert d["timing"]["phase_us"] == dict(zip(PHASES, vals["phase_us"]))
     assert set(cycle_schema(ONE_LEG)["required"]) <= set(d)
     with pytest.raises(TypeError):
-        pack_row(buf, 0, **{k: v for k, v in vals.items() if k != "q_rad"})  # every field, by name
+        ONE_LEG.pack_row(buf, 0, **{k: v for k, v in vals.items() if k != "q_rad"})  # every field, by name
 
 
 @pytest.mark.slow
@@ -154,17 +147,17 @@ def test_the_fast_payload_encoders_give_strict_json_of_any_row_non_finite_as_nul
     non_finite_rows = 0
     for _ in range(3000):
         vals = []
-        for f in ROW:
+        for f in ONE_LEG.fields:
             if f.name == "mode":
                 vals.append(rng.randrange(len(MODE_CODE)))
             elif f.name == "stop_phase":
                 vals.append(rng.randrange(4))
             else:
                 vals += [pick[f.code]() for _ in range(f.count)]
-        raw = ROW_STRUCT.pack(*vals)
-        v = ROW_STRUCT.unpack(raw)
-        d = row_to_dict(raw)
-        fast, js = cycle_json(v), joint_states_json(v)
+        raw = ONE_LEG.struct.pack(*vals)
+        v = ONE_LEG.struct.unpack(raw)
+        d = ONE_LEG.to_dict(ONE_LEG.struct.unpack(raw))
+        fast, js = ONE_LEG.cycle_json(v), ONE_LEG.joint_states_json(v)
         assert loads(fast) == loads(dumps(d))  # strict JSON: loads refuses NaN / Infinity
         assert loads(js) == loads(dumps(joint_states(d)))
         got = loads(fast)

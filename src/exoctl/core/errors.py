@@ -24,9 +24,3 @@ class UsageError(ExoError, ValueError):
     """Bad input: an argument, a value, a file the user named."""
 
     default_code = EXIT_USAGE
-
-
-class UnreachableError(ExoError):
-    """Nobody answers: no daemon on the endpoint, no bus."""
-
-    default_code = EXIT_UNREACHABLE

@@ -73,7 +73,6 @@ class ControlPipeline:
         friction: Friction | None = None,
         watchers: Sequence[Sheso | Eso] = (),
     ) -> None:
-        self.reseats = 0
         self.period_s = period_s
         self.model = model
         self.gait = gait
@@ -211,7 +210,6 @@ class ControlPipeline:
             self._reseat_pending = False
             for o in self._observers:
                 o.reseat(q, dq)
-            self.reseats += 1
             self.observer_since_s = t_meas
         else:
             if self.friction is not None:

@@ -27,7 +27,6 @@ class SafetySupervisor:
         self.set_config(cfg)
         self.period_s = period_s
         self._saturated_s = [0.0, 0.0]
-        self.saturated_cycles = 0
         self.saturated = [False, False]  # this cycle's command was clamped, per joint
 
     def set_config(self, cfg: SafetyConfig) -> None:
@@ -122,7 +121,6 @@ class SafetySupervisor:
             if not math.isfinite(t):
                 return (0.0, 0.0), Verdict(f"non-finite torque command on {name}", "torque")
             if t > lim or t < -lim:
-                self.saturated_cycles += 1
                 self._saturated_s[j] += self.period_s
                 if self._saturated_s[j] >= self.SATURATION_FAULT_S and verdict is None:
                     verdict = Verdict(

@@ -1,8 +1,8 @@
 """What the daemon publishes and logs: one schema for Zenoh telemetry and MCAP alike.
 
-The loop packs one fixed-size row per cycle into shared memory (`ROW`, `pack_row`);
+The loop packs one fixed-size row per cycle into shared memory (`RowLayout.pack_row`);
 the interface process turns it into the versioned JSON payload below
-(`row_to_dict`), for Zenoh and MCAP alike. Schema version: `v`.
+(`RowLayout.cycle_json`), for Zenoh and MCAP alike. Schema version: `v`.
 """
 
 from __future__ import annotations
@@ -236,29 +236,6 @@ def row_layout(joints: tuple[str, ...]) -> RowLayout:
     if key not in _LAYOUTS:
         _LAYOUTS[key] = RowLayout(key)
     return _LAYOUTS[key]
-
-
-# The one-leg row, by the names the modules used before there were legs.
-ROW = ONE_LEG.fields
-ROW_STRUCT = ONE_LEG.struct
-ROW_BYTES = ONE_LEG.size
-ROW_INDEX = ONE_LEG.index
-pack_row = ONE_LEG.pack_row
-cycle_json = ONE_LEG.cycle_json
-joint_states_json = ONE_LEG.joint_states_json
-
-
-def unpack_row(raw: bytes) -> tuple[Any, ...]:
-    return ROW_STRUCT.unpack(raw)
-
-
-def row_to_dict(raw: bytes) -> dict[str, Any]:
-    """The telemetry / MCAP payload of one one-leg cycle (exoctl.Cycle)."""
-    return ONE_LEG.to_dict(ROW_STRUCT.unpack(raw))
-
-
-def row_tuple_to_dict(v: tuple[Any, ...]) -> dict[str, Any]:
-    return ONE_LEG.to_dict(v)
 
 
 def row_joints(row: dict[str, Any]) -> list[str]:

@@ -61,8 +61,6 @@ HEADER_FIELDS = (
     "interface_pid",
     "loop_heartbeat_ns",
     "interface_heartbeat_ns",
-    "interface_generation",
-    "shutdown",
 )
 H = {name: i for i, name in enumerate(HEADER_FIELDS)}
 

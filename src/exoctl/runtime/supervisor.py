@@ -116,7 +116,6 @@ class InterfaceSupervisor:
         """Start the interface process on the shared memory (it inherits the fd)."""
         r = self.region
         self.generation += 1
-        r.header[H["interface_generation"]] = self.generation
         r.header[H["interface_heartbeat_ns"]] = 0  # it beats once it is up
         self._spawned_ns = time.monotonic_ns()
         self._beat_seen, self._probe, self._starved_said, self._killed = 0, None, False, False
