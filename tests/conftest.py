@@ -29,7 +29,20 @@ INCONCLUSIVE: list[tuple[str, str]] = []  # (test, the host's figures): overload
 def pytest_collection_modifyitems(config, items) -> None:
     """Tiers by marker: `hil` (the real processes on a real bus, from their fixtures), `unit`
     (everything else: in-process, milliseconds to seconds); `slow` and `socketcan` as marked.
-    The fast tier: pytest -m "not hil and not slow"."""
+    The fast tier: pytest -m "not hil and not slow".
+
+    A test on the `bus` fixture runs on SocketCAN too only where it judges what SocketCAN
+    changes (`bus_layer`: the frames, the bus layer, one short walk, bus errors): everything
+    else about the processes is the same on either bus, and a SocketCAN kernel here is
+    vcan-vm's, one CPU with slow system calls, where a judgement of timing says nothing."""
+    kept, dropped = [], []
+    for item in items:
+        spec = getattr(item, "callspec", None)
+        on_socketcan = spec is not None and spec.params.get("bus") == "socketcan"
+        (dropped if on_socketcan and not item.get_closest_marker("bus_layer") else kept).append(item)
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = kept
     for item in items:
         if HIL_FIXTURES & set(getattr(item, "fixturenames", ())) or item.get_closest_marker("hil"):
             item.add_marker(pytest.mark.hil)

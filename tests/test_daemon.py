@@ -43,6 +43,7 @@ def reference(rig):
     return _REFERENCES[key]
 
 
+@pytest.mark.bus_layer
 def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     rig.require_steady_loop()
     # the patient stops pushing before the session ends (see demo.py: a pure torque
@@ -267,6 +268,7 @@ def test_bad_config_exits_2_naming_the_key_and_sends_nothing(rig) -> None:
     assert frames == []
 
 
+@pytest.mark.bus_layer
 def test_no_motors_exits_1_naming_bus_and_ids_without_torque(rig) -> None:
     short = rig.overlay("short.toml", "[safety]\nstart_timeout_s = 1.0\n")
     r, frames = run_daemon_listening(rig, [rig.daemon_overlay, short])

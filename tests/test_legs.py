@@ -302,6 +302,7 @@ def recorded(rig: Any) -> tuple[list[dict[str, Any]], list[tuple[int, str]]]:
 
 
 @pytest.mark.slow
+@pytest.mark.bus_layer
 def test_two_legs_on_two_buses_walk_and_track_within_twice_the_offline_simulator(legs_rig: Any) -> None:
     from exoctl.app.demo import reference_run
     from exoctl.record.score import joined_truth, load_session, load_truth, score

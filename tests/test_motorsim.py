@@ -25,6 +25,7 @@ def client(bus):
     c.close()
 
 
+@pytest.mark.bus_layer
 def test_handshake_and_one_reply_per_frame(bus, procs, client, tmp_path) -> None:
     stats = tmp_path / "stats.json"
     procs.append(start_motorsim(bus, "plant.q0_rad=[0.3,0.2]", stats=stats))
@@ -189,6 +190,7 @@ def test_watchdog_zeroes_torque_within_timeout_and_one_frame(bus, procs, client)
     assert r.torque_nm == pytest.approx(2.0, abs=T_LSB)
 
 
+@pytest.mark.bus_layer
 def test_bad_frames_are_ignored_and_counted(bus, procs, client, tmp_path) -> None:
     import can
 
@@ -216,6 +218,7 @@ def test_bad_frames_are_ignored_and_counted(bus, procs, client, tmp_path) -> Non
     assert c["ignored_unknown_id"] == 6 and c["ignored_bad_dlc"] == 6 and c["ignored_other"] == 3
 
 
+@pytest.mark.bus_layer
 def test_zero_position_frame_sets_the_present_position_to_zero(bus, procs, client) -> None:
     procs.append(
         start_motorsim(

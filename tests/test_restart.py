@@ -19,6 +19,7 @@ from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, TorqueEncoder
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.bus_layer
 def test_the_emulator_restarted_while_walking_faults_then_reset_and_start_walk_again(rig) -> None:
     rig.require_steady_loop()
     sim = rig.start_motorsim("patient.scenario=none")
