@@ -42,6 +42,17 @@ def test_each_feed_has_one_name_one_key_one_topic_and_a_schema_foxglove_loads() 
     assert {"status", "events", "strides", "params_changed"} <= {f.name for f in FEEDS if f.vouch is Vouch.SEALED}
 
 
+def test_a_sample_as_published_is_given_its_feeds_schema() -> None:
+    # a joint-states sample's "joints" are readings (dicts), not a joint list: a recorder
+    # once died on them (unhashable) and the record had no channels
+    readings = {"joints": [{"name": "hip", "position": 0.1, "velocity": 0.0, "effort": 1.0}], "timestamp": {}}
+    assert for_sample("exo/leg1/joint_states", readings)[0] == "foxglove.JointStates"
+    two_legs = {"joints": ["left_hip", "left_knee", "right_hip", "right_knee"]}
+    name, schema = for_sample("exo/leg1/telemetry", two_legs)
+    assert name == "exoctl.Cycle" and "left_knee" in str(schema) and "right_hip" in str(schema)
+    assert for_sample("exo/leg1/events", [1, 2])[0] == "foxglove.Log"
+
+
 def test_keys_are_split_and_named_back_and_nothing_else_passes_for_one() -> None:
     k = keys("leg1")
     assert k["telemetry"] == "exo/leg1/telemetry" and k["params_changed"] == "exo/leg1/params/changed"

@@ -318,8 +318,8 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
     recorder.wait(60)
     bridge.terminate()
     out, _ = bridge.communicate(timeout=30)
-    dropped = int(out.rsplit("shown, ", 1)[1].split()[0])
-    assert dropped > 100, out  # the impostor's samples, counted and dropped
+    refused = int(out.rsplit("dropped (", 1)[1].split()[0])
+    assert refused > 100, out  # the impostor's samples: not the daemon's session, counted and dropped
     rig.close()
     # the daemon's record and `exoctl record`'s: every message valid, the URDF and /tf in both
     from mcap.reader import make_reader

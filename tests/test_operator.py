@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import CONFIG, exe
+from conftest import exe
 from support.procs import Proc
 from support.rig import wait_mode as wait_client_mode
 
@@ -89,21 +89,8 @@ def test_live_set_changes_the_walk_without_a_jump(rig, tmp_path) -> None:
     tap = TelemetryTap(rig)
     wait_mode(rig, "active")
     time.sleep(7.5)  # the start blend (3 s), steady walking, the patient pushing from 4 s
-    recorder = Proc(
-        [
-            exe("exoctl"),
-            "--config",
-            str(CONFIG),
-            "record",
-            "--connect",
-            rig.endpoint,
-            "--out",
-            str(tmp_path / "rec.mcap"),
-            "--duration",
-            "4",
-        ],
-        rig.bus.child_env(),
-    )
+    # the daemon's own config, as its operator has it: it names the folder of the daemon's key
+    recorder = Proc(rig.cli_args("record", "--out", str(tmp_path / "rec.mcap"), "--duration", "4"), rig.bus.child_env())
     rig.procs.append(recorder)  # stopped by the rig, also when the test fails
     time.sleep(1.5)
     r = rig.cli("set", "admittance.kd=50,50", "gait.speed=1.2")

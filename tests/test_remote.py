@@ -154,7 +154,10 @@ def test_operator_acts_viewer_watches_and_strangers_get_nothing(rig, remote) -> 
 
         # strangers: a revoked certificate of our CA is let in by TLS and then refused everything
         with Client("leg1", [remote["endpoint"]], timeout_s=1.5, cert=remote["kept"] / "zed") as revoked:
-            assert revoked.status() is None and revoked.command("stop", {}) is None
+            # answered with a one-line refusal that says why, and nothing else: no status, no URDF
+            for answer in (revoked.status(), revoked.command("stop", {})):
+                assert answer is not None and answer.get("denied") is True and "revoked" in answer["error"]
+                assert set(answer) == {"ok", "denied", "error"} and answer["ok"] is False
             assert revoked.robot_description() is None
         for cert in (d / "old", remote["rogue"] / "eve"):  # expired; another CA: no session at all
             with pytest.raises(ZenohError):

@@ -45,21 +45,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 f"--params: no parameter set {args.params!r} (have: {', '.join(sorted(model_cfg.sets))})", EXIT_USAGE
             )
         model_cfg = replace(model_cfg, params=args.params)
-    sim = cfg.sim
+    given = {"duration_s": args.duration, "control_dt_s": args.control_dt, "seed": args.seed}
     try:
-        settings = SimSettings(
-            link=model_cfg.link,
-            duration_s=args.duration if args.duration is not None else sim.duration_s,
-            control_dt_s=args.control_dt if args.control_dt is not None else sim.control_dt_s,
-            plant_dt_s=min(sim.plant_dt_s, args.control_dt) if args.control_dt is not None else sim.plant_dt_s,
-            seed=args.seed if args.seed is not None else sim.seed,
-            sheso=cfg.sheso,
-            eso=cfg.eso,
-            admittance=cfg.admittance,
-            asmc=cfg.asmc,
-            smc=cfg.smc,
-            pd_kp=sim.pd_kp,
-            pd_kv=sim.pd_kv,
+        settings = SimSettings.from_config(
+            cfg, link=model_cfg.link, **{k: v for k, v in given.items() if v is not None}
         )
     except ValueError as exc:
         raise ExoError(str(exc), EXIT_USAGE) from None
@@ -320,21 +309,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     unknown = [a for a in axes if a not in AXES]
     if unknown:
         raise ExoError(f"--axes: unknown axis {unknown[0]!r} (known: {', '.join(AXES)})", EXIT_USAGE)
-    sim = cfg.sim
-    base = SimSettings(
-        link=cfg.model.link,
-        duration_s=args.duration or sim.duration_s,
-        control_dt_s=sim.control_dt_s,
-        plant_dt_s=sim.plant_dt_s,
-        seed=sim.seed,
-        sheso=cfg.sheso,
-        eso=cfg.eso,
-        admittance=cfg.admittance,
-        asmc=cfg.asmc,
-        smc=cfg.smc,
-        pd_kp=sim.pd_kp,
-        pd_kv=sim.pd_kv,
-    )
+    base = SimSettings.from_config(cfg, duration_s=args.duration or cfg.sim.duration_s)
     out = Path(args.out)
     bar = ProgressLine(f"study: {', '.join(axes)}")
     t0 = time.monotonic()

@@ -107,20 +107,8 @@ def _reference_leg(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) 
 
     lim = cfg.motor_limits.get("hip", AK80_9)
     lag = cfg.gait.phase_offset
-    settings = SimSettings(
-        link=cfg.model.link,
-        duration_s=duration_s,
-        control_dt_s=cfg.loop.period_us * 1e-6,
-        plant_dt_s=min(cfg.sim.plant_dt_s, cfg.loop.period_us * 1e-6),
-        seed=seed,
-        sheso=cfg.sheso,
-        eso=cfg.eso,
-        admittance=cfg.admittance,
-        asmc=cfg.asmc,
-        smc=cfg.smc,
-        bus_delay_s=2e-4,
-        quantize=lim,
-        phase_offset=lag,
+    settings = SimSettings.from_config(
+        cfg, at_loop_rate=True, duration_s=duration_s, seed=seed, bus_delay_s=2e-4, quantize=lim, phase_offset=lag
     )
     patient = make_patient(scenario, seed, {"lag": lag} if lag and scenario == "paper-eq33" else None)
     rec = simulate(settings, patient, cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0))

@@ -184,5 +184,9 @@ def serve(client: Client, host: str, port: int, rate_hz: float, duration_s: floa
         for sub in subs:
             sub.undeclare()
         server.stop()
-    say(f"foxglove: {bridge.forwarded} samples shown, {bridge.bad_samples} malformed dropped")
+    refused = client.bad_samples + client.foreign_samples + client.duplicate_samples
+    say(
+        f"foxglove: {bridge.forwarded} samples shown, {refused + bridge.bad_samples} dropped "
+        f"({refused} not the daemon's or not new, {bridge.bad_samples} malformed)"
+    )
     return 0

@@ -175,17 +175,7 @@ def offline_twin(cfg: Any, axis: str, value: float, duration_s: float) -> dict[s
     from exoctl.sim.offline import SimSettings, simulate
     from exoctl.sim.study import settings_for
 
-    base = SimSettings(
-        link=cfg.model.link,
-        duration_s=duration_s,
-        control_dt_s=cfg.loop.period_us * 1e-6,
-        plant_dt_s=min(cfg.sim.plant_dt_s, cfg.loop.period_us * 1e-6),
-        sheso=cfg.sheso,
-        eso=cfg.eso,
-        admittance=cfg.admittance,
-        asmc=cfg.asmc,
-        smc=cfg.smc,
-    )
+    base = SimSettings.from_config(cfg, at_loop_rate=True, duration_s=duration_s, seed=0)
     s = settings_for(base, axis, value, None)
     from dataclasses import replace
 

@@ -229,6 +229,9 @@ def status_schema(joints: Sequence[str], legs: Sequence[str] = ()) -> dict[str, 
             "stamp_ns": STAMP_NS,
             "stamp": STAMP,
             "robot": scalar("string"),
+            "source": scalar(
+                "string", "the Zenoh id whose telemetry is the daemon's (provenance); null: no Zenoh", nullable=True
+            ),
             "joints": arr(scalar("string")),
             "legs": obj({name: leg for name in legs}, nullable=True, description="per leg; null: a one-leg robot"),
             "mode": scalar("string", enum=list(MODES)),
@@ -498,4 +501,8 @@ def for_sample(key: str, payload: Any) -> tuple[str, dict[str, Any]]:
         return feed.schema, schema_named(
             feed.schema, row_layout(joints), [str(n) for n in legs] if isinstance(legs, dict) else []
         )
-    return feed.schema, schema_named(feed.schema, row_layout(tuple(row_joints(body))))
+    if feed.schema == "exoctl.Cycle":
+        return feed.schema, schema_named(feed.schema, row_layout(tuple(row_joints(body))))
+    # The other feeds' schemas do not depend on the robot (a joint-states sample's
+    # "joints" are its readings, not a joint list).
+    return feed.schema, schema_named(feed.schema, row_layout(JOINTS))

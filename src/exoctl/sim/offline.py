@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from exoctl.config.settings import ExoConfig
 from exoctl.core.admittance import Admittance, AdmittanceParams
 from exoctl.core.control import Asmc, AsmcParams, SmcParams, make_controller
 from exoctl.core.friction import Friction
@@ -67,6 +68,29 @@ class SimSettings:
                 raise ValueError(f"{name} must be finite and positive, got {v!r}")
         if self.plant_dt_s > self.control_dt_s * (1 + 1e-9):
             raise ValueError("plant_dt_s must not exceed control_dt_s")
+
+    @classmethod
+    def from_config(cls, cfg: ExoConfig, at_loop_rate: bool = False, **overrides: Any) -> SimSettings:
+        """The offline run of a config: its leg, gains and [sim] section; `at_loop_rate`: at
+        the daemon's period instead (the demo's references, the study's twins of a HIL run),
+        the plant's step no coarser. Overrides are fields of this class."""
+        sim = cfg.sim
+        control_dt_s = overrides.pop("control_dt_s", cfg.loop.period_us * 1e-6 if at_loop_rate else sim.control_dt_s)
+        fields: dict[str, Any] = {
+            "link": cfg.model.link,
+            "duration_s": sim.duration_s,
+            "control_dt_s": control_dt_s,
+            "plant_dt_s": min(sim.plant_dt_s, control_dt_s),
+            "seed": sim.seed,
+            "sheso": cfg.sheso,
+            "eso": cfg.eso,
+            "admittance": cfg.admittance,
+            "asmc": cfg.asmc,
+            "smc": cfg.smc,
+            "pd_kp": sim.pd_kp,
+            "pd_kv": sim.pd_kv,
+        }
+        return cls(**(fields | overrides))
 
 
 @dataclass
