@@ -11,7 +11,6 @@ the same every time, in milliseconds per simulated second.
 from __future__ import annotations
 
 import collections
-import heapq
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from exoctl.config.settings import ExoConfig
 from exoctl.core.modes import Request
 from exoctl.engine.cycle import Output
 from exoctl.engine.robot import Robot, RobotDecision
+from exoctl.sim.wire_delay import DelayLine
 from exoctl.wire.motors import MotorClient
 
 from .config import MotorsimConfig, load_motorsim_config
@@ -48,7 +48,7 @@ class _End:
     def __init__(self, bus: InProcessBus, name: str) -> None:
         self.bus = bus
         self.name = name
-        self.inbox: collections.deque[tuple[int, can.Message]] = collections.deque()
+        self.inbox: DelayLine[can.Message] = DelayLine()
         self.sent = self.received = self.echoes_dropped = self.undecodable = self.send_errors = 0
 
     def send(self, arbitration_id: int, data: bytes) -> bool:
@@ -65,10 +65,10 @@ class _End:
         return True
 
     def recv(self, timeout_s: float | None = 0.0) -> can.Message | None:
-        if self.inbox and self.inbox[0][0] <= self.bus.clock.ns:
+        msg = self.inbox.take(self.bus.clock.ns)
+        if msg is not None:
             self.received += 1
-            return self.inbox.popleft()[1]
-        return None
+        return msg
 
     def describe(self) -> str:
         return f"in-process bus ({self.bus.latency_ns / 1e3:.0f} µs latency)"
@@ -89,21 +89,17 @@ class InProcessBus:
         self.reply_delay: Callable[[], float] | None = None  # extra latency of each reply (s): a host that pauses
         self.host = _End(self, "host")
         self.drivers = _End(self, "drivers")
-        self.to_drivers: list[tuple[int, int, can.Message]] = []  # heap of (delivery ns, seq, frame)
-        self._seq = 0
+        self.to_drivers: DelayLine[can.Message] = DelayLine()
 
     def post(self, sender: _End, msg: can.Message) -> None:
         at = self.clock.ns + self.latency_ns
         if sender is self.host:
-            self._seq += 1
-            heapq.heappush(self.to_drivers, (at, self._seq, msg))
+            self.to_drivers.send(msg, at)
         else:
             if self.reply_delay is not None:
                 at += int(self.reply_delay() * 1e9)
                 msg.timestamp = at * 1e-9
-                if self.host.inbox and at < self.host.inbox[-1][0]:
-                    at = self.host.inbox[-1][0]  # one socket: replies keep their order
-            self.host.inbox.append((at, msg))
+            self.host.inbox.send(msg, at)  # one socket: replies keep their order
 
 
 @dataclass
@@ -179,9 +175,8 @@ class RigLeg:
     def advance(self, t_ns: int) -> None:
         """The drivers and the leg up to t_ns: frames delivered at their arrival times."""
         emu = self.emulator
-        q = self.bus.to_drivers
-        while q and q[0][0] <= t_ns:
-            at, _, msg = heapq.heappop(q)
+        for at_f, msg in self.bus.to_drivers.arrived(t_ns):
+            at = int(at_f)
             self.clock.ns = at
             emu.advance(at * 1e-9)
             emu.handle(msg, emu.plant.t_s)

@@ -145,3 +145,15 @@ def test_cli_broken_config_is_refused(tmp_path) -> None:
     r = run_cli("--config", str(bad), "sim", "--scenario", "paper-observer", "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     assert "admittance.kd[1]: must be > 0" in r.stderr
+
+
+def test_the_wire_keeps_the_sending_order_whatever_each_frames_delay() -> None:
+    from exoctl.sim.wire_delay import DelayLine
+
+    wire: DelayLine[str] = DelayLine()
+    assert wire.send("a", 5.0) == 5.0
+    assert wire.send("b", 3.0) == 5.0  # sent later with a shorter delay: it waits behind "a"
+    assert wire.send("c", 9.0) == 9.0
+    assert wire.take(4.9) is None and len(wire) == 3
+    assert list(wire.arrived(9.0, inclusive=False)) == [(5.0, "a"), (5.0, "b")]
+    assert wire.take(9.0) == "c" and len(wire) == 0

@@ -35,6 +35,11 @@ def layer(phi: float, gain_nm: float, max_gain: float) -> float:
     return phi if gain_nm <= phi * max_gain else gain_nm / max_gain
 
 
+def surfaces(ref: JointTrajectory, q: Pair, dq: Pair, lam: Pair) -> Pair:
+    """s2 = ė + Λe per joint (eq. 18), e = q_d − q: the sliding surface both SMCs switch on."""
+    return (ref[2] - dq[0]) + lam[0] * (ref[0] - q[0]), (ref[3] - dq[1]) + lam[1] * (ref[1] - q[1])
+
+
 def _positive_pair(name: str, values: Pair, allow_zero: bool = False) -> None:
     for v in values:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)):
@@ -111,10 +116,10 @@ class Asmc:
         gain_scale < 1 lowers the ceiling of k̂/φ (a loop running slower than its period)."""
         p = self.params
         eq = self.model.reference_torque(q[0], q[1], dq[0], dq[1], ref[2], ref[3], ref[4], ref[5])
+        self.s2 = list(surfaces(ref, q, dq, p.lam))
         out = [0.0, 0.0]
         for j in (0, 1):
-            s = (ref[j + 2] - dq[j]) + p.lam[j] * (ref[j] - q[j])
-            self.s2[j] = s
+            s = self.s2[j]
             k = self.k_hat_nm[j]
             out[j] = (
                 eq[j] + k * switch(p.switching, s, layer(p.phi[j], k, p.max_gain[j] * gain_scale)) - tau_ext_hat_nm[j]
@@ -165,11 +170,11 @@ class Smc:
     ) -> Pair:
         p = self.params
         eq = self.model.reference_torque(q[0], q[1], dq[0], dq[1], ref[2], ref[3], ref[4], ref[5])
-        out = [0.0, 0.0]
-        for j in (0, 1):
-            s = (ref[j + 2] - dq[j]) + p.lam[j] * (ref[j] - q[j])
-            self.s2[j] = s
-            out[j] = eq[j] + p.k_nm[j] * switch(p.switching, s, layer(p.phi[j], p.k_nm[j], p.max_gain[j] * gain_scale))
+        self.s2 = list(surfaces(ref, q, dq, p.lam))
+        out = [
+            eq[j] + p.k_nm[j] * switch(p.switching, self.s2[j], layer(p.phi[j], p.k_nm[j], p.max_gain[j] * gain_scale))
+            for j in (0, 1)
+        ]
         return out[0], out[1]
 
 

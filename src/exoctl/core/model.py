@@ -134,36 +134,32 @@ class LegModel:
         return kinetic + potential
 
     # -- hot path ---------------------------------------------------------------------
-    def terms(
-        self, q1: float, q2: float, dq1: float, dq2: float
-    ) -> tuple[float, float, float, float, float, float, float]:
-        """(M11, M12, M22, n1, n2, G1, G2): M, n = C(q, q̇)·q̇ and G at one state."""
-        sin2 = math.sin(q2)
+    def _mhg(self, q1: float, q2: float) -> tuple[float, float, float, float, float, float]:
+        """(M11, M12, M22, h, G1, G2) at one pose: M, G, and h = b·sin q2, of which
+        C(q, q̇) = h·[[−q̇2, q̇2 − q̇1], [q̇1, 0]] (the one expansion the hot path shares)."""
         cos2 = math.cos(q2)
-        h = self._b * sin2
         shank = self._g2 * math.sin(q1 - q2)
         return (
             self._a + 2.0 * self._b * cos2,
             -(self._b * cos2 + self._c),
             self._c,
-            -h * dq2 * dq1 + h * (dq2 - dq1) * dq2,
-            h * dq1 * dq1,
+            self._b * math.sin(q2),
             self._g1 * math.sin(q1) + shank,
             -shank,
         )
+
+    def terms(
+        self, q1: float, q2: float, dq1: float, dq2: float
+    ) -> tuple[float, float, float, float, float, float, float]:
+        """(M11, M12, M22, n1, n2, G1, G2): M, n = C(q, q̇)·q̇ and G at one state."""
+        m11, m12, m22, h, g1, g2 = self._mhg(q1, q2)
+        return m11, m12, m22, -h * dq2 * dq1 + h * (dq2 - dq1) * dq2, h * dq1 * dq1, g1, g2
 
     def observer_terms(
         self, q1: float, q2: float, dq1: float, dq2: float
     ) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float, float, float, float]:
         """(q1, q2, q̇1, q̇2, M⁻¹11, M⁻¹12, M⁻¹22, C11, C12, C21, G1, G2, M11, M12, M22)."""
-        sin2 = math.sin(q2)
-        cos2 = math.cos(q2)
-        b = self._b
-        h = b * sin2
-        m11 = self._a + 2.0 * b * cos2
-        m12 = -(b * cos2 + self._c)
-        m22 = self._c
-        shank = self._g2 * math.sin(q1 - q2)
+        m11, m12, m22, h, g1, g2 = self._mhg(q1, q2)
         inv = 1.0 / (m11 * m22 - m12 * m12)
         return (
             q1,
@@ -176,8 +172,8 @@ class LegModel:
             -h * dq2,
             h * (dq2 - dq1),
             h * dq1,
-            self._g1 * math.sin(q1) + shank,
-            -shank,
+            g1,
+            g2,
             m11,
             m12,
             m22,
@@ -187,30 +183,17 @@ class LegModel:
         self, q1: float, q2: float, dq1: float, dq2: float, v1: float, v2: float, a1: float, a2: float
     ) -> tuple[float, float]:
         """M(q)·a + C(q, q̇)·v + G(q) (N·m): the equivalent control of eq. 20 for v = q̇_r, a = q̈_r."""
-        sin2 = math.sin(q2)
-        cos2 = math.cos(q2)
-        b = self._b
-        h = b * sin2
-        m11 = self._a + 2.0 * b * cos2
-        m12 = -(b * cos2 + self._c)
-        shank = self._g2 * math.sin(q1 - q2)
+        m11, m12, m22, h, g1, g2 = self._mhg(q1, q2)
         return (
-            m11 * a1 + m12 * a2 - h * dq2 * v1 + h * (dq2 - dq1) * v2 + self._g1 * math.sin(q1) + shank,
-            m12 * a1 + self._c * a2 + h * dq1 * v1 - shank,
+            m11 * a1 + m12 * a2 - h * dq2 * v1 + h * (dq2 - dq1) * v2 + g1,
+            m12 * a1 + m22 * a2 + h * dq1 * v1 + g2,
         )
 
     def accel(self, q1: float, q2: float, dq1: float, dq2: float, tau1: float, tau2: float) -> tuple[float, float]:
         """Joint accelerations (rad/s²) under total joint torques τ + τ_ext (N·m)."""
-        sin2 = math.sin(q2)
-        cos2 = math.cos(q2)
-        b = self._b
-        h = b * sin2
-        m11 = self._a + 2.0 * b * cos2
-        m12 = -(b * cos2 + self._c)
-        m22 = self._c
-        shank = self._g2 * math.sin(q1 - q2)
-        r1 = tau1 + h * dq2 * dq1 - h * (dq2 - dq1) * dq2 - self._g1 * math.sin(q1) - shank
-        r2 = tau2 - h * dq1 * dq1 + shank
+        m11, m12, m22, h, g1, g2 = self._mhg(q1, q2)
+        r1 = tau1 + h * dq2 * dq1 - h * (dq2 - dq1) * dq2 - g1
+        r2 = tau2 - h * dq1 * dq1 - g2
         inv_det = 1.0 / (m11 * m22 - m12 * m12)
         return (m22 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
 

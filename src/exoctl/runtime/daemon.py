@@ -54,7 +54,7 @@ from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, S
 from exoctl.runtime.loop import Counters, FixedRateLoop, Histogram, apply_realtime  # noqa: E402
 from exoctl.runtime.recorder import CycleRecorder  # noqa: E402
 from exoctl.runtime.sdnotify import Notifier, watchdog_interval_s  # noqa: E402
-from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, shared_layout  # noqa: E402
+from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, loop_summary, shared_layout  # noqa: E402
 from exoctl.runtime.supervisor import InterfaceSupervisor  # noqa: E402
 from exoctl.wire.bus import BusError, CanLink, open_bus  # noqa: E402
 from exoctl.wire.motors import HandshakeError, MotorClient  # noqa: E402
@@ -418,17 +418,13 @@ class LoopProcess:
         self.notifier.close()
 
     def summary(self) -> dict[str, Any]:
+        self.counters.stale_cycles = self.core.stale_cycles  # (housekeeping's copy may be a second old)
         c = self.counters.as_dict()
-        out = self.loop.summary()
+        out = loop_summary(self.counters, self.hist, self.cfg.loop.period_us, self.rows.dropped, self.out.dropped)
         out.update(
             {
-                "phase_us": {p: self.hist[f"{p}_us"].summary() for p in PHASES},
-                "stale_cycles": self.core.stale_cycles,
                 "exit_code": self.exit_code,
                 "realtime": self.realtime,
-                "rows_dropped": self.rows.dropped,
-                "messages_dropped": self.out.dropped,
-                "interface_restarts": c["interface_restarts"],
                 "faults": list(self.core.machine.faults),
                 "interface": {k[6:]: v for k, v in c.items() if k.startswith("iface_")},
             }

@@ -55,7 +55,7 @@ from exoctl.runtime.loop import Counters, Histogram
 from exoctl.runtime.rowpump import RowPump
 from exoctl.runtime.sessions import SessionKeeper
 from exoctl.runtime.setter import ParamSetter
-from exoctl.runtime.shared import COUNTERS, HISTOGRAMS
+from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, loop_summary
 
 log = logging.getLogger("exoctld")
 # The pump's sleep when the rings are empty: rows wait in shared memory, so it only delays answers.
@@ -301,21 +301,7 @@ class Interface:
         return self._status_json
 
     def loop_summary(self) -> dict[str, Any]:
-        c = self.counters.as_dict()
-        return {
-            "cycles": c["cycles"],
-            "overruns": c["overruns"],
-            "skipped": c["skipped"],
-            "late_starts": c["late_starts"],
-            "period_us": float(self.cfg.loop.period_us),
-            "lateness_us": self.hist["lateness_us"].summary(),
-            "work_us": self.hist["work_us"].summary(),
-            "phase_us": {p: self.hist[f"{p}_us"].summary() for p in PHASES},
-            "stale_cycles": c["stale_cycles"],
-            "rows_dropped": self.rows.dropped,
-            "messages_dropped": self.out.dropped,
-            "interface_restarts": c["interface_restarts"],
-        }
+        return loop_summary(self.counters, self.hist, self.cfg.loop.period_us, self.rows.dropped, self.out.dropped)
 
     def status(self, final: bool = False) -> dict[str, Any]:
         st = self.state

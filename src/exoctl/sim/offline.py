@@ -29,6 +29,7 @@ from exoctl.core.observer import EsoGains, ShesoGains, make_observer
 from exoctl.core.patient import PaperEq32, PaperEq33, PatientTorque
 from exoctl.core.pipeline import ControlPipeline
 from exoctl.core.vocabulary import JOINTS
+from exoctl.sim.wire_delay import DelayLine
 from exoctl.wire.protocol import MotorLimits, float_to_uint, uint_to_float
 
 Progress = Callable[[float], None]  # fraction done, 0..1
@@ -214,9 +215,8 @@ def simulate(
 
     # the bus: commands in flight (arrival time, torque), replies in flight (arrival, state, the
     # torque that acted before the command, the instant sampled); each in its sending order
-    in_flight: list[tuple[float, tuple[float, float]]] = []
-    replies: list[tuple[float, tuple[float, float, float, float], tuple[float, float], float]] = []
-    last_arrival = last_reply = 0.0
+    in_flight: DelayLine[tuple[float, float]] = DelayLine()
+    replies: DelayLine[tuple[tuple[float, float, float, float], tuple[float, float], float]] = DelayLine()
     sampled_s = settings.bus_delay_s - dt  # when the measurement in hand was taken (the first interval: dt)
 
     def sample(state: tuple[float, float, float, float], t_s: float, acted: tuple[float, float]):
@@ -229,8 +229,7 @@ def simulate(
             came = [sample(x, sampled_s if bus else t, (0.0, 0.0))]
         elif bus:  # every reply that came since the last cycle, in order (as exoctld's cycle)
             came = []
-            while replies and replies[0][0] <= t + 1e-12:
-                _, measured, tau_acted, t_sample = replies.pop(0)
+            for _, (measured, tau_acted, t_sample) in replies.arrived(t + 1e-12):
                 came.append(sample(measured, t_sample, tau_acted))
         else:
             came = [sample(x, t, tau)]
@@ -251,17 +250,13 @@ def simulate(
         if record_k:
             k_rows.append(out.k_hat_nm)
         if bus:
-            arrival = max(t + settings.bus_delay_s + (rng.uniform(0.0, jitter) if jitter else 0.0), last_arrival)
-            last_arrival = arrival
-            in_flight.append((arrival, cmd))
+            in_flight.send(cmd, t + settings.bus_delay_s + (rng.uniform(0.0, jitter) if jitter else 0.0))
             now = t
-            while in_flight and in_flight[0][0] < t + dt:
-                arrival, c = in_flight.pop(0)
+            for arrival, c in in_flight.arrived(t + dt, inclusive=False):
                 x = integrate(x, now, arrival - now, tau)
                 now = max(now, arrival)
                 back = arrival + settings.reply_delay_s + (rng.uniform(0.0, jitter) if jitter else 0.0)
-                last_reply = max(back, last_reply)
-                replies.append((last_reply, x, tau, arrival))  # the reply, packed as the command arrives
+                replies.send((x, tau, arrival), back)  # the reply, packed as the command arrives
                 tau = c
             x = integrate(x, now, t + dt - now, tau)
         else:
