@@ -31,7 +31,7 @@ from bench_remote import Feed, bench_env, half_run, loop_figures, print_loop  # 
 from bench_stress import CFG, Session, exe  # noqa: E402
 from common import write  # noqa: E402
 
-from exoctl.app.demo import host_pauses_ms, is_shared_host  # noqa: E402
+from exoctl.app.rig import host_pauses_ms, is_shared_host  # noqa: E402
 from exoctl.remote.zenoh_link import Client  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")

@@ -31,7 +31,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from common import write  # noqa: E402
 
-from exoctl.app.demo import host_pauses_ms, is_shared_host  # noqa: E402
+from exoctl.app.rig import host_pauses_ms, is_shared_host  # noqa: E402
 from exoctl.remote.zenoh_link import free_loopback_port, write_loopback_config  # noqa: E402
 
 BIN = Path(sys.executable).parent

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 from bench_stress import Session  # noqa: E402
 from common import write  # noqa: E402
 
-from exoctl.app.demo import host_pauses_ms, is_shared_host  # noqa: E402
+from exoctl.app.rig import host_pauses_ms, is_shared_host  # noqa: E402
 from exoctl.remote import certs  # noqa: E402
 from exoctl.remote.zenoh_link import Client, free_loopback_port  # noqa: E402
 

@@ -53,20 +53,16 @@ sys.path.insert(0, str(HERE))
 import numpy as np  # noqa: E402
 from common import write  # noqa: E402
 
-from exoctl.app.demo import host_pauses_ms, is_shared_host, placement_overlays, steady_mask  # noqa: E402
+from exoctl.app.demo import steady_mask  # noqa: E402
+from exoctl.app.rig import Child, Rig, host_pauses_ms, is_shared_host, program, rig_configs, with_files  # noqa: E402
 from exoctl.remote.zenoh_link import Client, free_loopback_port, write_loopback_config  # noqa: E402
 
-BIN = Path(sys.executable).parent
 CFG = ROOT / "config"
-
-
-def exe(name: str) -> str:
-    path = BIN / name
-    return str(path) if path.exists() else name
+exe = program
 
 
 class Session:
-    """exo-motorsim + exoctld for one run (own bus port, own Zenoh port, own files)."""
+    """exo-motorsim + exoctld for one run (own bus port, own Zenoh port, own files), on the rig."""
 
     def __init__(
         self,
@@ -79,58 +75,44 @@ class Session:
         shared_sim: bool | None = None,
         period_us: int = 1000,
     ) -> None:
+        del period_us  # the same placement at any rate
         self.dir = tmp / name
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.env = dict(env)
-        if self.env.get("CAN_INTERFACE") == "udp_multicast":
-            self.env["CAN_CONFIG"] = json.dumps({"port": 40000 + (os.getpid() + hash(name)) % 20000})
+        env = dict(env)
+        if env.get("CAN_INTERFACE") == "udp_multicast":
+            env["CAN_CONFIG"] = json.dumps({"port": 40000 + (os.getpid() + hash(name)) % 20000})
         self.zport = free_loopback_port()
         zenoh = write_loopback_config(self.dir / "zenoh.json5", self.zport)
-        placed, placed_sets = placement_overlays(self.dir, period_us)
         ov = self.dir / "bench.toml"
         ov.write_text(f'[telemetry]\nzenoh_config = "{zenoh}"\nlog_dir = "{self.dir}"\n{overlay}')
         self.mcap = self.dir / "exoctld.mcap"
         self.stats = self.dir / "stats.json"
         self.sim_stats = self.dir / "motorsim-stats.json"
-        self.daemon_cfgs = [CFG / "exo.toml"] + ([CFG / "shared-host.toml"] if shared else []) + placed + [ov]
-        shared_sim = shared if shared_sim is None else shared_sim
-        self.sim_cfgs = [CFG / "motorsim.toml"] + ([CFG / "shared-host-motorsim.toml"] if shared_sim else [])
+        self.sim_cfgs, self.daemon_cfgs, placed_sets = rig_configs(
+            CFG, [CFG / "exo.toml"], shared, self.dir, [ov], shared_host_sim=shared_sim
+        )
         self.sim_sets = ("patient.scenario=paper-eq33", *placed_sets, *sim_sets)
-        self.sim: subprocess.Popen | None = None
-        self.daemon: subprocess.Popen | None = None
+        self.rig = Rig(env)
+        self.sim: Child | None = None
+        self.daemon: Child | None = None
 
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.zport}"
 
     def start(self, duration_s: float) -> None:
-        args = [
-            exe("exo-motorsim"),
-            *sum((["--config", str(c)] for c in self.sim_cfgs), []),
-            *sum((["--set", s] for s in self.sim_sets), []),
-            "--stats",
-            str(self.sim_stats),
-        ]
-        self.sim_log = open(self.dir / "motorsim.log", "w")
-        self.sim = subprocess.Popen(args, env=self.env, stdout=subprocess.DEVNULL, stderr=self.sim_log)
-        deadline = time.monotonic() + 20
-        while "ready on" not in (self.dir / "motorsim.log").read_text():
-            if self.sim.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"exo-motorsim: {(self.dir / 'motorsim.log').read_text()[-500:]}")
-            time.sleep(0.05)
-        dargs = [
-            exe("exoctld"),
-            *sum((["--config", str(c)] for c in self.daemon_cfgs), []),
-            "--autostart",
-            "--duration",
-            f"{duration_s:g}",
-            "--mcap",
-            str(self.mcap),
-            "--stats",
-            str(self.stats),
-        ]
-        self.daemon_log = open(self.dir / "exoctld.log", "w")
-        self.daemon = subprocess.Popen(dargs, env=self.env, stdout=subprocess.DEVNULL, stderr=self.daemon_log)
+        self.sim = self.rig.start_emulator(
+            [
+                *with_files("--config", self.sim_cfgs),
+                *with_files("--set", self.sim_sets),
+                "--stats",
+                str(self.sim_stats),
+            ],
+            self.dir / "motorsim.log",
+        )
+        dargs = [*with_files("--config", self.daemon_cfgs), "--autostart", "--duration", f"{duration_s:g}"]
+        dargs += ["--mcap", str(self.mcap), "--stats", str(self.stats)]
+        self.daemon = self.rig.start_daemon(dargs, self.dir / "exoctld.log")
 
     def wait_walking(self, timeout_s: float = 30.0) -> None:
         with Client("leg1", [self.endpoint], 2.0) as c:
@@ -145,18 +127,11 @@ class Session:
     def finish(self, timeout_s: float) -> dict[str, Any]:
         assert self.daemon is not None and self.sim is not None
         try:
-            rc = self.daemon.wait(timeout_s)
+            rc = self.daemon.wait_exit(timeout_s)
         except subprocess.TimeoutExpired:
-            self.daemon.send_signal(signal.SIGTERM)
-            rc = self.daemon.wait(30)
+            rc = self.daemon.stop(30)
         finally:
-            self.sim.send_signal(signal.SIGTERM)
-            try:
-                self.sim.wait(15)
-            except subprocess.TimeoutExpired:
-                self.sim.kill()
-            self.sim_log.close()
-            self.daemon_log.close()
+            self.rig.close()
         log = (self.dir / "exoctld.log").read_text()
         stats = json.loads(self.stats.read_text()) if self.stats.exists() else {}
         stats["exit_code"] = rc
@@ -165,9 +140,9 @@ class Session:
         return stats
 
     def stop_all(self) -> None:
-        for p in (self.daemon, self.sim):
-            if p is not None and p.poll() is None:
-                p.kill()
+        for child in (self.daemon, self.sim):
+            if child is not None:
+                child.kill()
 
 
 def tracking(mcap: Path) -> dict[str, Any]:
@@ -254,7 +229,7 @@ def during_hogs(seconds: float):
         procs = hogs(2)
         try:
             assert s.daemon is not None
-            s.daemon.wait(seconds + 60)
+            s.daemon.wait_exit(seconds + 60)
         finally:
             for p in procs:
                 p.kill()

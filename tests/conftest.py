@@ -5,21 +5,16 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import pytest
 
+from exoctl.app.rig import program
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "exo.toml"
-BIN = Path(sys.executable).parent
-
-
-def exe(name: str) -> str:
-    """A console script of this project, from the interpreter's own environment."""
-    path = BIN / name
-    return str(path) if path.exists() else name
+exe = program  # a console script of this project, from the interpreter's own environment
 
 
 HIL_FIXTURES = {"rig", "bus", "procs", "remote"}  # the real processes on a real bus

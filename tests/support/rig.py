@@ -9,7 +9,7 @@ from pathlib import Path
 
 from conftest import CONFIG, ROOT, exe
 
-from exoctl.app.demo import rig_cpu
+from exoctl.app.rig import rig_cpu
 from exoctl.config.settings import load_config
 from exoctl.remote.zenoh_link import free_loopback_port, write_loopback_config
 from support.bus import BusUnderTest

@@ -7,86 +7,21 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
-from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from exoctl.app.rig import Child, Rig, host_pauses_ms, is_shared_host, realtime_kernel, rig_configs, with_files
 from exoctl.config.legs import Leg
 from exoctl.config.settings import ExoConfig
 from exoctl.record.score import joined_truth, load_truth
 from exoctl.wire.protocol import AK80_9
 
 Say = Callable[[str], None]
-
-
-def host_pauses_ms(seconds: float = 1.0) -> float:
-    """The longest time this process was not scheduled while sleeping 0.5 ms steps."""
-    worst = 0.0
-    t0 = last = time.monotonic()
-    while last - t0 < seconds:
-        time.sleep(0.0005)
-        now = time.monotonic()
-        worst = max(worst, (now - last) * 1e3)
-        last = now
-    return worst
-
-
-SHARED_HOST_PAUSE_MS = 2.0  # a real-time host wakes a 0.5 ms sleeper within well under 1 ms
-
-
-def realtime_kernel() -> bool:
-    """A PREEMPT_RT kernel (what the shipped 10 ms feedback timeout assumes)."""
-    try:
-        return Path("/sys/kernel/realtime").read_text().strip() == "1"
-    except OSError:
-        return False
-
-
-def is_shared_host(worst_pause_ms: float) -> bool:
-    """Whether this host calls for config/shared-host*.toml: no real-time kernel, or
-    pauses seen. A 1 s probe alone is not enough: measured here, one saw 0.9 ms and the
-    demo that followed a 180 ms pause (a feedback-timeout fault)."""
-    return not realtime_kernel() or worst_pause_ms > SHARED_HOST_PAUSE_MS
-
-
-def rig_cpu() -> int | None:
-    """The CPU the demo, the test rigs and the benchmarks give the loop: the last of
-    several, so that the interface, the clients and everything else run on the others;
-    None with one CPU."""
-    cpus = sorted(os.sched_getaffinity(0))
-    return cpus[-1] if len(cpus) >= 2 else None
-
-
-def placement_overlays(folder: Path, period_us: int = 1000) -> tuple[list[str], list[str]]:
-    """(exoctld --config files, exo-motorsim --set items): the loop alone on rig_cpu(), the
-    emulated drivers on another CPU (sharing one, a pause of it silenced them for the loop),
-    and the interface allowed what the loop leaves of its CPU (kept off it, it starved beside
-    the real-time emulator). Why, measured: docs/shared-hosts.md."""
-    del period_us  # the same placement at any rate
-    cpu = rig_cpu()
-    if cpu is None:
-        return [], []
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / "placement.toml"
-    path.write_text(
-        f"# written by exoctl: the loop alone on CPU {cpu} at SCHED_FIFO, the emulated drivers elsewhere;\n"
-        "# the interface may use what the loop leaves of its CPU\n"
-        f"[loop]\ncpu_affinity = [{cpu}]\n[interface]\nshare_loop_cpu = true\n"
-    )
-    others = sorted(set(os.sched_getaffinity(0)) - {cpu})
-    return [str(path)], [f"realtime.cpu_affinity={others[-1:]}"]
-
-
-def _bin(name: str) -> str:
-    path = Path(sys.executable).parent / name
-    return str(path) if path.exists() else name
 
 
 def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> dict[str, Any]:
@@ -163,7 +98,7 @@ def run_demo(
     out = out.resolve()  # the processes run from the project's folder, not the caller's
     _fresh_outputs(out)
     worst, shared_host = _check_host(shared_host, say)
-    sim_cfgs, daemon_cfgs, placed_sets = _configs(root, cfg_paths, shared_host, out, daemon_overlays)
+    sim_cfgs, daemon_cfgs, placed_sets = rig_configs(root, cfg_paths, shared_host, out, daemon_overlays)
     legs = cfg.robot_legs()
     sims = [
         _motorsim_command(
@@ -251,19 +186,6 @@ def _check_host(shared_host: bool | None, say: Say) -> tuple[float, bool]:
     return worst, shared_host
 
 
-def _configs(
-    root: Path, cfg_paths: list[str], shared_host: bool, out: Path, daemon_overlays: tuple[str, ...]
-) -> tuple[list[str], list[str], list[str]]:
-    """(the emulator's config files, the daemon's, the emulator's placement --set items)."""
-    sim_cfgs = [str(root / "motorsim.toml")]
-    daemon_cfgs = list(cfg_paths)
-    if shared_host:
-        sim_cfgs.append(str(root / "shared-host-motorsim.toml"))
-        daemon_cfgs.append(str(root / "shared-host.toml"))
-    placed_cfgs, placed_sets = placement_overlays(out)
-    return sim_cfgs, daemon_cfgs + placed_cfgs + list(daemon_overlays), placed_sets
-
-
 def _motorsim_command(
     sim_cfgs: list[str], sim_sets: tuple[str, ...], out: Path, scenario: str, seed: int, leg_name: str = ""
 ) -> list[str]:
@@ -274,17 +196,15 @@ def _motorsim_command(
     zenoh_truth = "false" if leg_name else "true"  # one robot's truth key: one emulator's
     sets = [f"patient.scenario={scenario}", f"patient.seed={seed}", f"truth.zenoh={zenoh_truth}", *sim_sets]
     return [
-        _bin("exo-motorsim"),
-        *sum((["--config", c] for c in sim_cfgs), []),
-        *sum((["--set", x] for x in sets), []),
+        *with_files("--config", sim_cfgs),
+        *with_files("--set", sets),
         *("--truth", str(out / f"truth{tag}.mcap"), "--stats", str(out / f"motorsim{tag}-stats.json")),
     ]
 
 
 def _daemon_command(daemon_cfgs: list[str], out: Path, duration_s: float) -> list[str]:
     return [
-        _bin("exoctld"),
-        *sum((["--config", c] for c in daemon_cfgs), []),
+        *with_files("--config", daemon_cfgs),
         *("--autostart", "--duration", f"{duration_s:g}", "--mcap", str(out / "exoctld.mcap")),
     ]
 
@@ -300,52 +220,29 @@ def _session(
 ) -> tuple[int | None, list[int | None]]:
     """Run the emulators (one per leg), then the daemon until it ends its session (SIGTERM
     after budget_s); all stopped safely whatever happens. Their exit codes."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    daemon: subprocess.Popen | None = None
-    procs: list[subprocess.Popen] = []
     logs = [out / ("motorsim.log" if len(sims) == 1 else f"motorsim-{k}.log") for k in range(len(sims))]
-    with ExitStack() as files:
-        dlog = files.enter_context(open(out / "exoctld.log", "w"))
-        try:
-            for args, log_path in zip(sims, logs):
-                say("starting exo-motorsim: " + " ".join(args[1:]))
-                sim_log = files.enter_context(open(log_path, "w"))
-                procs.append(subprocess.Popen(args, stderr=sim_log, stdout=subprocess.DEVNULL, env=env, cwd=cwd))
-            time.sleep(0.5)
-            for proc, log_path in zip(procs, logs):
-                if proc.poll() is not None:
-                    raise RuntimeError(f"exo-motorsim exited {proc.returncode}: " + log_path.read_text().strip())
-            say("starting exoctld: " + " ".join(daemon_args[1:]))
-            t0 = time.monotonic()
-            daemon = subprocess.Popen(daemon_args, stderr=dlog, stdout=subprocess.DEVNULL, env=env, cwd=cwd)
-            while daemon.poll() is None:
-                if time.monotonic() - t0 > budget_s:
-                    _stop(daemon)
-                    break
-                if sys.stderr.isatty():
-                    sys.stderr.write(f"\r  session {time.monotonic() - t0:5.1f} s / {duration_s:g} s")
-                    sys.stderr.flush()
-                time.sleep(0.2)
+    daemon: Child | None = None
+    with Rig(dict(os.environ, PYTHONUNBUFFERED="1"), cwd) as rig:
+        for args, log_path in zip(sims, logs):
+            say("starting exo-motorsim: " + " ".join(args))
+            try:
+                rig.start_emulator(args, log_path)
+            except AssertionError as exc:
+                raise RuntimeError(str(exc).replace("\n", " ")[-2000:]) from None
+        say("starting exoctld: " + " ".join(daemon_args))
+        t0 = time.monotonic()
+        daemon = rig.start_daemon(daemon_args, out / "exoctld.log")
+        while daemon.returncode is None:
+            if time.monotonic() - t0 > budget_s:
+                daemon.stop()
+                break
             if sys.stderr.isatty():
-                sys.stderr.write("\n")
-        finally:
-            if daemon is not None:  # interrupted: a safe stop first
-                _stop(daemon)
-            for proc in procs:
-                _stop(proc)
-    return (daemon.returncode if daemon is not None else None), [p.returncode for p in procs]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGTERM (a safe stop), then SIGKILL after 15 s."""
-    if proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+                sys.stderr.write(f"\r  session {time.monotonic() - t0:5.1f} s / {duration_s:g} s")
+                sys.stderr.flush()
+            time.sleep(0.2)
+        if sys.stderr.isatty():
+            sys.stderr.write("\n")
+    return daemon.p.returncode, [e.p.returncode for e in rig.emulators]
 
 
 def _final_status(path: Path) -> dict[str, Any] | None:
