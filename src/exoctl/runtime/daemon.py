@@ -74,7 +74,7 @@ class LoopProcess:
         self.cfg = cfg
         self.args = args
         self.period_s = cfg.loop.period_us * 1e-6
-        self.core = Robot(cfg, self.period_s)
+        self.robot = Robot(cfg, self.period_s)
         self.notifier = Notifier()
         self.watchdog_s = watchdog_interval_s()
         # set by open_bus(), before any cycle; empty until then (the shutdown paths check)
@@ -84,7 +84,7 @@ class LoopProcess:
         self.recorder: CycleRecorder = None  # type: ignore[assignment]
         self.exit_code = 0
         self.region: Region = None  # type: ignore[assignment]
-        self.iface: InterfaceSupervisor = None  # type: ignore[assignment]
+        self.interface: InterfaceSupervisor = None  # type: ignore[assignment]
         self.iface_wanted = cfg.telemetry.zenoh or cfg.telemetry.mcap
         self.realtime: dict[str, Any] = {}
         self.shutdown_by: str | None = None
@@ -101,7 +101,7 @@ class LoopProcess:
     def open_bus(self, ends: ExitStack) -> None:
         """Every bus (closed with `ends`), a client per leg, the handshake on each; raises
         BusError / HandshakeError / OSError."""
-        legs = self.core.legs
+        legs = self.robot.legs
         settings = resolve_buses([leg.bus for leg in legs])
         on_bus: dict[str, list[int]] = {}  # bus -> its legs
         for k, leg in enumerate(legs):
@@ -116,21 +116,21 @@ class LoopProcess:
                 [link] if len(ks) == 1 else SharedBus(link, [[m.id for m in legs[k].motors] for k in ks]).views
             )
             for k, view in zip(ks, views):
-                leg_cfg = self.core.cores[k].cfg
+                leg_cfg = self.robot.cores[k].cfg
                 ports[k] = MotorClient(view, leg_cfg.motors, leg_cfg.motor_limits)
         self.ports = [ports[k] for k in range(len(legs))]
         self._fds = sorted({port.fd for port in self.ports if port.fd is not None})  # the idle wait's sockets
         self.notifier.notify(f"STATUS=handshake with {self.describe_motors()}")
         for port in self.ports:
             port.handshake(self.cfg.safety.start_timeout_s)
-        self.core.handshake_done()
+        self.robot.handshake_done()
         log.info("motors answered: %s", self.describe_motors())
-        self.recorder = CycleRecorder(self.rows, self.core, self.ports, self.loop, self.counters, self._phase_hists)
+        self.recorder = CycleRecorder(self.rows, self.robot, self.ports, self.loop, self.counters, self._phase_hists)
 
     def describe_motors(self) -> str:
         if len(self.ports) == 1:
             return self.ports[0].describe()
-        return "; ".join(f"{leg.name}: {port.describe()}" for leg, port in zip(self.core.legs, self.ports))
+        return "; ".join(f"{leg.name}: {port.describe()}" for leg, port in zip(self.robot.legs, self.ports))
 
     def describe_buses(self) -> str:
         return ", ".join(link.describe() for link in self.links)
@@ -153,7 +153,7 @@ class LoopProcess:
             lateness=self.hist["lateness_us"],
             work=self.hist["work_us"],
         )
-        self.iface = InterfaceSupervisor(
+        self.interface = InterfaceSupervisor(
             self.cfg, self.args, r, self.out, self.rows, self.counters, self.notifier, self._greeting
         )
 
@@ -166,11 +166,11 @@ class LoopProcess:
             "bus": self.describe_buses(),
             "period_us": self.cfg.loop.period_us,
             "realtime": self.realtime,
-            "joints": list(self.core.joint_names),
-            "legs": [leg.name for leg in self.core.legs if leg.name],
+            "joints": list(self.robot.joint_names),
+            "legs": [leg.name for leg in self.robot.legs if leg.name],
             "motors": {
                 name: {"id": ch.cfg.id, "model": ch.cfg.model}
-                for leg, port in zip(self.core.legs, self.ports)
+                for leg, port in zip(self.robot.legs, self.ports)
                 for name, ch in zip(leg.joints, port.ordered)
             },
             "config": list(self.cfg.paths),
@@ -179,7 +179,7 @@ class LoopProcess:
 
     def _greeting(self) -> list[Message]:
         """What a new interface is told first: who we are, and the state now."""
-        return [Hello(self.hello()), State(self.core.state(), self.core.params)]
+        return [Hello(self.hello()), State(self.robot.state(), self.robot.params)]
 
     def run(self) -> int:
         """configure → activate → run → deactivate → clean up (ros2_control's names); what
@@ -191,9 +191,9 @@ class LoopProcess:
                 # Up before any motor is in motor mode: its start (imports, Zenoh, the record)
                 # takes seconds on a small or loaded computer, and once the loop runs it gets
                 # only what the loop leaves of the CPU.
-                self.iface.spawn()
-                self.iface.wait_up(lambda: self.shutdown_by is not None)
-                if self.iface.refused_to_start:  # its one line is on stderr already
+                self.interface.spawn()
+                self.interface.wait_up(lambda: self.shutdown_by is not None)
+                if self.interface.refused_to_start:  # its one line is on stderr already
                     log.error("the interface process could not open the command channel: not starting")
                     self.notifier.notify("STATUS=no command channel")
                     return EXIT_USAGE
@@ -234,9 +234,9 @@ class LoopProcess:
             self.notifier.notify(f"STATUS=no motors: {exc}")
             self._event("error", f"no motors: {exc}")
             return 1
-        self.iface.greet_on_spawn = True  # a restarted interface is greeted at once from now on
-        if self.iface.proc is not None:
-            self.iface.greet()
+        self.interface.greet_on_spawn = True  # a restarted interface is greeted at once from now on
+        if self.interface.proc is not None:
+            self.interface.greet()
         for w in warnings:
             self._event("warning", w)
         self._event(
@@ -261,12 +261,12 @@ class LoopProcess:
     def _cycle(self, k: int, t_s: float) -> bool:
         now = time.monotonic_ns()
         requests = self._requests(t_s)
-        robot, ports = self.core, self.ports
+        robot, ports = self.robot, self.ports
         self._drain(ports)  # read every bus, update every leg, write every bus
         outs = robot.update(ports, t_s, now, requests, self.counters.consecutive_overruns)
         robot.write(ports, outs)
         t0 = time.perf_counter_ns()
-        self.recorder.record(t_s, outs, self._handoff_ns, fill_histograms=self.iface.proc is None)
+        self.recorder.record(t_s, outs, self._handoff_ns, fill_histograms=self.interface.proc is None)
         d = robot.decision
         for level, message in d.events:
             self._event(level, message)
@@ -356,35 +356,35 @@ class LoopProcess:
             return
         self._next_housekeeping = t_s + HOUSEKEEPING_S
         c = self.counters
-        c.stale_cycles = self.core.stale_cycles
+        c.stale_cycles = self.robot.stale_cycles
         links = self.links
         c.bus_sent, c.bus_received = sum(x.sent for x in links), sum(x.received for x in links)
         c.bus_echoes_dropped = sum(x.echoes_dropped for x in links)
         c.bus_undecodable, c.bus_send_errors = sum(x.undecodable for x in links), sum(x.send_errors for x in links)
         c.replies = sum(port.counts["replies"] for port in self.ports)
         if self.iface_wanted:
-            stop = self.iface.supervise(time.monotonic(), self.core.machine.mode, self._shutdown_sent)
+            stop = self.interface.supervise(time.monotonic(), self.robot.machine.mode, self._shutdown_sent)
             if stop is not None:
                 self._pending.append(stop)
         if t_s >= self._next_status and self.notifier.enabled:
             self._next_status = t_s + 1.0
-            m = self.core.machine
+            m = self.robot.machine
             fault = f" ({m.fault.cause})" if m.fault else ""
             self.notifier.notify(f"STATUS={m.mode.value}{fault}; cycles {c.cycles}, overruns {c.overruns}")
 
     def _send(self, msg: Message) -> bool:
-        return self.iface is not None and self.iface.send(msg)
+        return self.interface is not None and self.interface.send(msg)
 
     def _event(self, level: str, message: str) -> None:
-        if self.iface is not None:
-            self.iface.event(level, message)
+        if self.interface is not None:
+            self.interface.event(level, message)
         else:  # before the shared memory exists
             getattr(log, level if level != "fatal" else "critical")("%s", message)
 
     def _end_interface(self, summary: dict[str, Any] | None = None) -> None:
         """Tell the interface the session ended (it closes the record) and wait for it."""
-        if self.iface is not None:
-            self.iface.end(lambda: Bye(summary if summary is not None else self.summary(), self.core.state()))
+        if self.interface is not None:
+            self.interface.end(lambda: Bye(summary if summary is not None else self.summary(), self.robot.state()))
 
     # -- shutdown ------------------------------------------------------------------------------
     def _deactivate(self) -> dict[str, Any]:
@@ -418,14 +418,14 @@ class LoopProcess:
         self.notifier.close()
 
     def summary(self) -> dict[str, Any]:
-        self.counters.stale_cycles = self.core.stale_cycles  # (housekeeping's copy may be a second old)
+        self.counters.stale_cycles = self.robot.stale_cycles  # (housekeeping's copy may be a second old)
         c = self.counters.as_dict()
         out = loop_summary(self.counters, self.hist, self.cfg.loop.period_us, self.rows.dropped, self.out.dropped)
         out.update(
             {
                 "exit_code": self.exit_code,
                 "realtime": self.realtime,
-                "faults": list(self.core.machine.faults),
+                "faults": list(self.robot.machine.faults),
                 "interface": {k[6:]: v for k, v in c.items() if k.startswith("iface_")},
             }
         )

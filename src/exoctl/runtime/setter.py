@@ -23,7 +23,7 @@ Reply = Callable[[dict[str, Any]], None]
 RESTART_NEEDED = tuple(f.name for f in fields(ExoConfig) if f.metadata["spec"].on_reload == "restart")
 
 
-class Host(Protocol):
+class SetterHost(Protocol):
     """What the setter needs of the interface process."""
 
     params: LiveParams
@@ -42,7 +42,7 @@ class ParamSetter:
     """Live parameter sets and reloads, queued (bounded) and applied one at a time on a
     thread of their own: none is lost between two, and no input ends the thread."""
 
-    def __init__(self, cfg: ExoConfig, host: Host) -> None:
+    def __init__(self, cfg: ExoConfig, host: SetterHost) -> None:
         self.cfg = cfg
         self.host = host
         self.envelope = cfg.safety  # the config file's limits: a set may tighten them, loosen back to them

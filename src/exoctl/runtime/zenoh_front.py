@@ -42,7 +42,7 @@ PUBLISHED = tuple(
 TAGGED = frozenset(f.name for f in FEEDS if f.vouch is Vouch.TAGGED)
 
 
-class Host(Protocol):
+class FrontHost(Protocol):
     """What the front needs of the interface process that serves it."""
 
     cfg: ExoConfig
@@ -72,8 +72,8 @@ class DaemonZenoh:
     queries) is bounded; an e-stop is never refused as busy.
     """
 
-    def __init__(self, iface: Host, cfg: ExoConfig) -> None:
-        self.iface = iface
+    def __init__(self, interface: FrontHost, cfg: ExoConfig) -> None:
+        self.interface = interface
         self.cfg = cfg
         self.robot = cfg.robot.name
         self.k = keys(cfg.robot.name)
@@ -177,7 +177,7 @@ class DaemonZenoh:
         key = str(query.key_expr)
         if not any(c in key for c in WILDCARD_CHARS):
             return False
-        self.iface.counters.iface_refused += 1
+        self.interface.counters.iface_refused += 1
         why = f"{what}: a command is asked on its own key ({own_key}), never by a wildcard ({clean_text(key, 60)})"
         self._reply(query, {"ok": False, "error": why}, on=own_key)
         return True
@@ -202,7 +202,7 @@ class DaemonZenoh:
             if name in TAGGED:
                 self.pub[name].put(payload, attachment=source_tag(self.source, seq))
             else:
-                self.pub[name].put(payload, attachment=self.iface.key.seal(self.k[name], payload))
+                self.pub[name].put(payload, attachment=self.interface.key.seal(self.k[name], payload))
             self.published += 1
         except Exception as exc:  # a network hiccup must not stop the record
             self.publish_errors += 1
@@ -218,7 +218,7 @@ class DaemonZenoh:
             nonce = att.to_bytes()[:NONCE_BYTES] if att is not None else b""
             asked = query.payload.to_bytes() if query.payload is not None else b""
             key = str(query.key_expr)
-            signature = self.iface.key.sign(nonce, key, asked, payload)
+            signature = self.interface.key.sign(nonce, key, asked, payload)
             query.reply(on or key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=signature)
         except Exception as exc:
             log.warning("zenoh reply failed: %s", exc)
@@ -241,18 +241,16 @@ class DaemonZenoh:
 
     def _admit(self, query: Any, client: str) -> bool:
         self.queries += 1
-        self.iface.counters.iface_queries += 1
-        if self.iface.admit(client):
+        self.interface.counters.iface_queries += 1
+        if self.interface.admit(client):
             return True
-        self._busy(
-            query,
-            f"busy: client {client} is over {self.iface.cfg.interface.client_rate_hz:g} queries/s; retry in a moment",
-        )
+        rate_hz = self.interface.cfg.interface.client_rate_hz
+        self._busy(query, f"busy: client {client} is over {rate_hz:g} queries/s; retry in a moment")
         return False
 
     def _busy(self, query: Any, why: str) -> None:
         self.busy += 1
-        self.iface.counters.iface_busy += 1
+        self.interface.counters.iface_busy += 1
         self._reply(query, {"ok": False, "busy": True, "error": why})
 
     def identity(self, query: Any) -> tuple[str, str] | None:
@@ -270,7 +268,7 @@ class DaemonZenoh:
         why = refusal(ident[1], ident[0], action)
         if why is None:
             return False
-        self.iface.counters.iface_refused += 1
+        self.interface.counters.iface_refused += 1
         self._reply(query, {"ok": False, "denied": True, "error": why})
         return True
 
@@ -301,12 +299,12 @@ class DaemonZenoh:
 
     def _on_status(self, query: Any, own_key: str | None) -> None:
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
-            self._reply(query, self.iface.status_json, on=own_key)
+            self._reply(query, self.interface.status_json, on=own_key)
 
     def _on_robot_description(self, query: Any, own_key: str | None) -> None:
         """The URDF (std_msgs/String), to whoever may read the status."""
         if self._admit(query, self._client(query)) and not self._denied(query, "status"):
-            self._reply(query, self.iface.robot_description_json, on=own_key)
+            self._reply(query, self.interface.robot_description_json, on=own_key)
 
     def _on_params(self, query: Any, own_key: str | None) -> None:
         client = self._client(query)
@@ -319,7 +317,7 @@ class DaemonZenoh:
             return
         if not body:
             key = query.parameters.get("key") if query.parameters is not None else None
-            params = self.iface.params.as_dict()
+            params = self.interface.params.as_dict()
             if key:
                 if key not in params:
                     why = f"{clean_text(key, 60)!r}: unknown parameter (known: {', '.join(KEYS)})"
@@ -330,7 +328,7 @@ class DaemonZenoh:
             return
         if not isinstance(body.get("set"), dict) or set(body) - {"set", "by"}:
             return self._reply(query, {"ok": False, "error": 'expected {"set": {key: value, ...}, "by": "who"}'})
-        busy = self.iface.submit_set(body["set"], self._who(body.get("by"), query), lambda r: self._reply(query, r))
+        busy = self.interface.submit_set(body["set"], self._who(body.get("by"), query), lambda r: self._reply(query, r))
         if busy:
             self._busy(query, busy)
 
@@ -367,14 +365,14 @@ class DaemonZenoh:
             who = self._who(body.get("by"), query)
 
             def started(answer: dict[str, Any]) -> None:  # the walk is this patient's once the loop says so
-                self.iface.on_started(answer, patient, who)
+                self.interface.on_started(answer, patient, who)
                 self._reply(query, answer)
 
-            busy = self.iface.forward(cmd, arg, who, started)
+            busy = self.interface.forward(cmd, arg, who, started)
             return self._busy(query, busy) if busy else None
         elif cmd == "stop" and body.get("release"):
             arg = {"release": True}
-        busy = self.iface.forward(cmd, arg, self._who(body.get("by"), query), lambda r: self._reply(query, r))
+        busy = self.interface.forward(cmd, arg, self._who(body.get("by"), query), lambda r: self._reply(query, r))
         if busy:
             self._busy(query, busy)
 
