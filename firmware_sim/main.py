@@ -33,14 +33,14 @@ from exoctl.wire.protocol import HOST_ID
 from .config import MotorsimConfig, default_motorsim_config, load_motorsim_config
 from .driver import EmulatedDriver
 from .faults import Faults
+from .host_pauses import IDLE_S, HostPauses
 from .plant import Friction, Plant
 from .truth import TruthOutput
 
 log = logging.getLogger("exo-motorsim")
-IDLE_S = 1e-3
 
 
-class Emulator:
+class Emulator(HostPauses):
     """exo-motorsim: the drivers, the leg's plant and the patient, answering the bus in real time."""
 
     def __init__(self, cfg: MotorsimConfig, link: CanLink, truth_path: str | None = None) -> None:
@@ -86,11 +86,7 @@ class Emulator:
             "max_step_ms": 0.0,
         }
         self.stop_requested = False
-        self._last_host_frame: tuple[float, float] | None = None  # the host's last frame: (our clock, real)
-        self._holding = False
-        self._backlog_before_s: float | None = None  # after a frozen pause: frames that arrived before this
-        self.t0 = time.monotonic()
-        self._t0_initial = self.t0
+        self.init_host_pauses()
         self.wall_t0_ns = time.time_ns()
         self._wall_minus_mono_s = 0.0
         self._offset_until_mono = -1.0
@@ -143,7 +139,7 @@ class Emulator:
         if self.truth is None:
             return
         # plant time → wall clock (skipped host pauses moved t0: they count as wall time)
-        t_ns = self.wall_t0_ns + int((plant.t_s + self.t0 - self._t0_initial) * 1e9)
+        t_ns = self.wall_t0_ns + int((plant.t_s + self.taken_out_s) * 1e9)
         self.truth.put(t_ns, plant.t_s - self.session_t0_s, plant.x, plant.tau_ext_nm, plant.tau_motor_nm, plant.stuck)
 
     def advance(self, t_s: float) -> None:
@@ -190,8 +186,7 @@ class Emulator:
         if driver is None:
             self.counts["ignored_unknown_id"] += 1
             return
-        self._last_host_frame = (t_s, mono)
-        self._holding = False
+        self.saw_host_frame(t_s, mono)
         data = bytes(msg.data)
         if len(data) != 8:
             self.counts["ignored_bad_dlc"] += 1
@@ -244,7 +239,7 @@ class Emulator:
                 if held is not None:
                     self.advance(min(max(self.arrival_s(held, mono), self.plant.t_s), t_s))
                     mono = time.monotonic()
-                    self.handle(held, self.plant.t_s, mono, backlog=self._backlog_before_s is not None)
+                    self.handle(held, self.plant.t_s, mono, backlog=self.in_backlog)
                     self.send_due(mono - self.t0)
                     continue
             if duration_s is not None and t_s >= duration_s:
@@ -261,7 +256,7 @@ class Emulator:
             if waited_ms > self.counts["max_wake_late_ms"]:
                 self.counts["max_wake_late_ms"] = round(waited_ms, 3)
             if msg is None:
-                self._backlog_before_s = None
+                self.backlog_read_through()
                 now = self._hold_through_host_gap(now, woke)
                 self.advance(now)
             else:
@@ -270,18 +265,8 @@ class Emulator:
                 # still move the leg when they really arrived, as a driver's would.
                 t_arrival = self.arrival_s(msg, woke)
                 t_frame = min(max(t_arrival, self.plant.t_s), now)
-                # A frame from before a frozen pause's end, still queued: reading that backlog
-                # takes tens of ms, and the host, given no replies to those frames, stays blind
-                # meanwhile. That time is frozen too: measured (tests/test_isolation.py), the
-                # leg ran 37 ms under the held 3.3 N·m after a 150 ms pause, the knee to 4 rad/s.
-                backlog = self._backlog_before_s is not None and t_arrival < self._backlog_before_s
-                if not backlog:
-                    self._backlog_before_s = None  # read through: the host's frames are current again
-                else:
-                    self.t0 += now - self.plant.t_s
-                    self.counts["backlog_frames_frozen"] += 1
-                    self.counts["backlog_s_frozen"] = round(self.counts["backlog_s_frozen"] + now - self.plant.t_s, 4)
-                    now = self.plant.t_s
+                # (a frame from before a frozen pause's end: host_pauses.py)
+                backlog, now = self._freeze_backlog(t_arrival, now)
                 self.advance(t_frame)
             mono = time.monotonic()
             step_ms = (mono - woke) * 1e3  # integrating the leg
@@ -296,50 +281,6 @@ class Emulator:
                 self.handle(msg, self.plant.t_s, mono, backlog=backlog)
             self.send_due(mono - self.t0)
         return 0
-
-    def _hold_through_host_gap(self, now_s: float, mono: float) -> float:
-        """The host sent nothing for a while with a driver enabled: on a shared host
-        that is the daemon paused, not silent, and the leg waits for it (the gap is
-        taken out of the plant's clock) until timeout_ms of real time says it is gone."""
-        hold_s = self.cfg.driver.hold_through_host_gaps_ms * 1e-3
-        last = self._last_host_frame
-        if not hold_s or last is None or not any(d.enabled for d in self.drivers.values()):
-            return now_s
-        last_s, last_mono = last
-        if mono - last_mono > self.cfg.driver.timeout_ms * 1e-3:
-            return now_s
-        held_at_s = max(self.plant.t_s, last_s + hold_s)
-        excess = now_s - held_at_s
-        if excess <= 0.0:
-            return now_s
-        self.t0 += excess
-        self.counts["host_gap_s_held"] = round(self.counts["host_gap_s_held"] + excess, 4)
-        if not self._holding:
-            self.counts["host_gaps_held"] += 1
-            self._holding = True
-        return mono - self.t0
-
-    def _skip_pause(self, gap_s: float, threshold_s: float, asked_s: float = IDLE_S):
-        """This process was not scheduled for gap_s. If no frame arrived meanwhile, the
-        whole host was paused (the daemon too): take the gap out of the plant's clock,
-        so that the leg does not fall through a pause no real hardware would see.
-        Returns a frame it had to read to find out, for the caller to handle."""
-        msg = self.link.recv(0.0)
-        gap_start = self.now_s() - gap_s
-        with_frames = msg is not None and self.arrival_s(msg) < gap_start + gap_s - threshold_s
-        if with_frames:
-            replay_s = self.cfg.driver.replay_own_pauses_max_ms * 1e-3
-            if not replay_s or gap_s <= replay_s:
-                return msg  # frames came in the pause: the host ran, only we did not (replayed)
-            # A long pause with frames in it: replaying them would move the leg for the whole
-            # pause under commands the host held blind (it had no replies); frozen instead.
-            self.counts["pauses_frozen_with_frames"] += 1
-        self.t0 += gap_s - asked_s
-        self.counts["pauses_skipped"] += 1
-        self.counts["paused_s_skipped"] = round(self.counts["paused_s_skipped"] + gap_s - asked_s, 4)
-        if with_frames:
-            self._backlog_before_s = self.now_s()  # what arrived before this is that pause's backlog
-        return msg
 
     def stats(self) -> dict[str, Any]:
         return {
