@@ -610,3 +610,33 @@ def test_the_recorder_joins_two_legs_values_in_joint_order_each_cycle(tmp_path: 
             assert row["stale"] == (outs[0].stale or outs[1].stale)
             checked += row["estimate_valid"]
         assert checked > 500  # the walk's estimate became valid: the and of two true flags was seen
+
+
+def test_a_set_that_tightens_the_range_reaches_a_leg_with_limits_of_its_own(tmp_path: Path) -> None:
+    from exoctl.config.params import LiveParams, apply_changes
+    from exoctl.core.modes import RequestKind
+    from exoctl.engine.robot import Robot
+
+    own = "position_min_rad = [-0.3, -0.2]\nposition_max_rad = [0.5, 1.2]"
+    cfg = load_config(
+        overlay(
+            tmp_path, leg("left", 1, 2, own) + leg("right", 3, 4, '[legs.bus]\nchannel = "vcan1"\nudp_port = 43114')
+        )
+    )
+    robot = Robot(cfg, cfg.loop.period_us * 1e-6)
+    live = LiveParams.from_config(cfg)
+
+    def applied(changes: dict[str, Any], k: int) -> tuple[Any, Any]:
+        new = apply_changes(live, changes, cfg.safety)  # what the interface checked
+        got = robot._for_leg(k, Request(RequestKind.SET, new, "t", 1)).payload
+        return got.safety.position_min_rad, got.safety.position_max_rad
+
+    # an unrelated set: each leg keeps its own range (left's own, right's the robot's)
+    assert applied({"admittance.kd": [50.0, 40.0]}, 0) == ((-0.3, -0.2), (0.5, 1.2))
+    assert applied({"admittance.kd": [50.0, 40.0]}, 1) == (cfg.safety.position_min_rad, cfg.safety.position_max_rad)
+    # tightened robot-wide below the left leg's own: both legs take it (it was answered ok
+    # and the left leg kept its own 0.5 / 1.2 before)
+    assert applied({"safety.position_max_rad": [0.4, 1.0]}, 0) == ((-0.3, -0.2), (0.4, 1.0))
+    assert applied({"safety.position_max_rad": [0.4, 1.0]}, 1)[1] == (0.4, 1.0)
+    # tightened, but not as far as the left leg's own: the left keeps its tighter own
+    assert applied({"safety.position_min_rad": [-0.5, -0.1]}, 0)[0] == (-0.3, -0.1)

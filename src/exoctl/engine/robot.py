@@ -128,16 +128,32 @@ class Robot:
         return None
 
     def _for_leg(self, k: int, req: Request) -> Request:
-        """The request as leg k takes it: a parameter set keeps the leg's own limits and gait phase."""
+        """The request as leg k takes it: a parameter set keeps the leg's gait phase and its own
+        position limits, and a set that tightens the robot's limits tightens the leg's to at
+        most that (before, the leg's own limits replaced the set's: a tightened range was
+        answered ok and not applied to a leg with limits of its own)."""
         if req.kind != RequestKind.SET or not isinstance(req.payload, LiveParams):
             return req
         own, configured = self.cores[k].cfg, self.cfg.legs[k]  # more than one leg: [[legs]] names each
         p: LiveParams = req.payload
+        robot = self.cfg.safety  # the robot's configured range, which a set may only tighten
         safety = p.safety
         if configured.position_min_rad is not None:
-            safety = replace(safety, position_min_rad=own.safety.position_min_rad)
+            lo = tuple(
+                max(mine, asked) if asked > configured_lo else mine
+                for mine, asked, configured_lo in zip(
+                    own.safety.position_min_rad, p.safety.position_min_rad, robot.position_min_rad
+                )
+            )
+            safety = replace(safety, position_min_rad=(lo[0], lo[1]))
         if configured.position_max_rad is not None:
-            safety = replace(safety, position_max_rad=own.safety.position_max_rad)
+            hi = tuple(
+                min(mine, asked) if asked < configured_hi else mine
+                for mine, asked, configured_hi in zip(
+                    own.safety.position_max_rad, p.safety.position_max_rad, robot.position_max_rad
+                )
+            )
+            safety = replace(safety, position_max_rad=(hi[0], hi[1]))
         gait = replace(p.gait, phase_offset=own.gait.phase_offset)
         return replace(req, payload=replace(p, safety=safety, gait=gait))
 
