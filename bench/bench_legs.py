@@ -57,7 +57,7 @@ def one_run(config: str, seconds: float) -> dict[str, float]:
         a = clock()
         for port in ports:
             port.drain()
-        outs = rig.robot.update(ports, t_s, wake, reqs)
+        outs = rig.robot.update(rig.robot.read(ports, t_s, wake, reqs))
         b = clock()
         rig.robot.write(ports, outs)
         c = clock()

@@ -254,7 +254,7 @@ class InProcessRig:
         ports = [leg.motors for leg in self.legs]
         for port in ports:
             port.drain()
-        outs = self.robot.update(ports, t_s, wake, requests)
+        outs = self.robot.update(self.robot.read(ports, t_s, wake, requests))
         self.robot.write(ports, outs)
         d = self.robot.decision
         for k, (leg, out) in enumerate(zip(self.legs, outs)):

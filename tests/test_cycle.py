@@ -14,6 +14,7 @@ from conftest import CONFIG
 
 from exoctl.config.settings import load_config
 from exoctl.core.modes import Request
+from exoctl.engine.cycle import Reading
 from exoctl.wire.protocol import AK80_9, TorqueEncoder, lsb
 from firmware_sim.inproc import InProcessRig
 
@@ -358,13 +359,14 @@ def test_overruns_in_a_row_fault_the_walk(tmp_path) -> None:
     rig = rig_for(tmp_path, "patient.scenario=none")
     rig.run(3.0, start())
     out = rig.core.update(
-        rig.k * rig.period_s,
-        rig.clock.ns,
-        [c.feedback for c in rig.motors.ordered],
-        [0.0, 0.0],
-        [0.5, 0.5],
-        [],
-        overrun_streak=rig.cfg.loop.max_consecutive_overruns,
+        Reading(
+            rig.k * rig.period_s,
+            rig.clock.ns,
+            [c.feedback for c in rig.motors.ordered],
+            [0.0, 0.0],
+            [0.5, 0.5],
+            overrun_streak=rig.cfg.loop.max_consecutive_overruns,
+        )
     )
     assert out.mode.value == "fault" and "loop overrun" in rig.core.machine.fault.cause
 

@@ -597,8 +597,8 @@ def test_the_recorder_joins_two_legs_values_in_joint_order_each_cycle(tmp_path: 
             rig.advance(rig.t0_ns + k * period_ns)
             for port in ports:
                 port.drain()
-            outs = rig.robot.update(ports, k * rig.period_s, rig.t0_ns + k * period_ns,
-                                    [Request("start", None, "test", 1)] if k == 0 else [])  # fmt: skip
+            start = [Request("start", None, "test", 1)] if k == 0 else []
+            outs = rig.robot.update(rig.robot.read(ports, k * rig.period_s, rig.t0_ns + k * period_ns, start))
             rig.robot.write(ports, outs)
             recorder.record(k * rig.period_s, outs, 0, fill_histograms=False)
             (raw,) = rows.read(1)

@@ -5,7 +5,7 @@ requests of the cycle, and says what to send and what to record. It holds the
 pipeline (gait, observer, admittance, controller), the safety checks, the limp
 detector, what is known of each driver's state, and the mode machine. The daemon's
 loop process and the in-process tests (firmware_sim/inproc.py: the emulator on a
-virtual clock) run it through the same `update_from` / `write_to`, by way of
+virtual clock) run it through the same `read_from` / `update` / `write_to`, by way of
 engine/robot.py (one core per leg).
 
 What the drivers' replies can tell (MIT mode has no mode bit): a motor that answers
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -86,6 +86,22 @@ def stop_rules(cfg: ExoConfig) -> StopRules:
     )
 
 
+@dataclass(slots=True)
+class Reading:
+    """One cycle's input: the clock, what the port has read of the drivers (their latest
+    replies, their silence and ages, every round both answered since the last cycle,
+    oldest first) and the requests of the cycle."""
+
+    t_s: float
+    now_ns: int
+    feedback: Sequence[JointFeedback]
+    silence_ms: Sequence[float]
+    ages_ms: Sequence[float]
+    measurements: Sequence[Measurement] = ()
+    requests: Sequence[Request] = ()
+    overrun_streak: int = 0
+
+
 @dataclass
 class Output:
     """What a cycle sends and what it records (one instance, refilled every cycle)."""
@@ -116,6 +132,7 @@ class _Cycle:
     """What one cycle's phases hand each other (one instance, reused: no allocation per cycle)."""
 
     __slots__ = (
+        "r",
         "t_s",
         "now_ns",
         "q",
@@ -133,6 +150,7 @@ class _Cycle:
     )
 
     def __init__(self, stale_ms: float) -> None:
+        self.r: Reading | None = None
         self.t_s = self.t_ctrl = self.gain_scale = 0.0
         self.now_ns = 0
         self.q = self.dq = self.reported = self.acted = (0.0, 0.0)
@@ -214,50 +232,39 @@ class ControlCore:
         self._out_of_motor_mode_text = None
 
     # -- the cycle -----------------------------------------------------------------------------
-    def update(
-        self,
-        t_s: float,
-        now_ns: int,
-        fb: Sequence[JointFeedback],
-        silence_ms: Sequence[float],
-        ages_ms: Sequence[float],
-        requests: Iterable[Request],
-        overrun_streak: int = 0,
-        measurements: Sequence[Measurement] = (),
-    ) -> Output:
-        """One cycle at loop time t_s (s) with the drivers' latest replies `fb` and every
-        round both answered since the last cycle (`measurements`, oldest first):
-        read → requests → limits → estimate validity → models → safety → mode → command."""
+    def update(self, r: Reading) -> Output:
+        """One cycle on its reading: read → requests → limits → estimate validity → models →
+        safety → mode → command; what to send and what to record."""
         t_begin = self.clock_ns()
-        c = self._read(t_s, now_ns, fb, ages_ms, measurements)
+        c = self._read(r)
         d = self.machine.begin()
-        jump = self._track_drivers(fb, silence_ms, d)
-        self._requests(c, fb, silence_ms, requests, d)
-        verdict = self._limits(c, jump, fb, silence_ms, ages_ms, overrun_streak, d)
-        self._validity(c, fb, measurements)
+        jump = self._track_drivers(r, d)
+        self._requests(c, d)
+        verdict = self._limits(c, jump, d)
+        self._validity(c)
         t_b = self.clock_ns()
-        res = self._models(c, measurements)
+        res = self._models(c)
         t_c = self.clock_ns()
         tau, verdict = self._safety_on(c, res, verdict)
         self._mode(c, res, verdict, d)
         self._command(c, tau, d)
-        out = self._row(c, res, fb, ages_ms, silence_ms, d)
+        out = self._row(c, res, d)
         out.models_ns = t_c - t_b
         out.safety_ns = self.clock_ns() - t_begin - out.models_ns  # checks, drivers' states, modes
         return out
 
     # -- the cycle's phases, in their order ------------------------------------------------------
-    def _read(
-        self, t_s: float, now_ns: int, fb: Sequence[JointFeedback], ages_ms: Sequence[float], ms: Sequence[Measurement]
-    ) -> _Cycle:
+    def _read(self, r: Reading) -> _Cycle:
         """The measured state, whether it is stale, and the control time it is for."""
         c = self._c
-        f0, f1 = fb[0], fb[1]
+        c.r = r
+        t_s, now_ns, ages_ms = r.t_s, r.now_ns, r.ages_ms
+        f0, f1 = r.feedback[0], r.feedback[1]
         c.t_s, c.now_ns = t_s, now_ns
         c.q = (f0.position_rad, f1.position_rad)
         c.dq = (f0.velocity_radps, f1.velocity_radps)
         c.reported = (f0.torque_nm, f1.torque_nm)
-        c.measured = bool(ms)
+        c.measured = bool(r.measurements)
         stale_ms = c.stale_ms
         c.stale = (not f0.fresh and ages_ms[0] > stale_ms) or (not f1.fresh and ages_ms[1] > stale_ms)
         # Control time advances with the cycles run (at most MAX_CATCH_UP periods at once,
@@ -271,22 +278,18 @@ class ControlCore:
         c.gain_scale = self._gain_scale(now_ns, max(ages_ms[0], ages_ms[1]) * 1e-3)
         return c
 
-    def _requests(
-        self,
-        c: _Cycle,
-        fb: Sequence[JointFeedback],
-        silence_ms: Sequence[float],
-        requests: Iterable[Request],
-        d: Decision,
-    ) -> None:
+    def _requests(self, c: _Cycle, d: Decision) -> None:
         """Parameter sets applied; starts, stops, resets and e-stops to the mode machine."""
         m, facts = self.machine, self._facts
+        r = c.r
+        assert r is not None
+        requests = r.requests
         facts.t_s = c.t_s
         facts.verdict = None
         facts.out_of_motor_mode = self._out_of_motor_mode_text
         if requests or m.reset_pending:  # what only a start or a reset needs
             facts.walk_mode = self._walk_mode
-            facts.reset_blocker = self._reset_blocker(fb, silence_ms)
+            facts.reset_blocker = self._reset_blocker(r.feedback, r.silence_ms)
             facts.motors_entered = self._enter_sent_ns is not None and self.motor_mode[0] and self.motor_mode[1]
         self.out.params_changed = False
         for req in requests:
@@ -303,23 +306,17 @@ class ControlCore:
         elif not torque_on:
             self._torque_on_since_s = None
 
-    def _limits(
-        self,
-        c: _Cycle,
-        jump: Verdict | None,
-        fb: Sequence[JointFeedback],
-        silence_ms: Sequence[float],
-        ages_ms: Sequence[float],
-        overrun_streak: int,
-        d: Decision,
-    ) -> Verdict | None:
+    def _limits(self, c: _Cycle, jump: Verdict | None, d: Decision) -> Verdict | None:
         """While torque is on: position, velocity, silence, driver errors, overruns, limp drivers."""
         coupled, self.coupled = self.coupled, None
         if not c.torque_on:
             self.limp.clear()
             return None
-        f0, f1 = fb[0], fb[1]
-        verdict = coupled or jump or self.safety.check(c.q, c.dq, silence_ms, [f0.error, f1.error])
+        r = c.r
+        assert r is not None
+        f0, f1 = r.feedback[0], r.feedback[1]
+        ages_ms, overrun_streak = r.ages_ms, r.overrun_streak
+        verdict = coupled or jump or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
         if overrun_streak >= self.cfg.loop.max_consecutive_overruns:
             verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
         before, last = self._sent
@@ -333,9 +330,12 @@ class ControlCore:
                     self._mark_out_of_motor_mode(j, "applied no torque when commanded (limp)", d)
         return verdict
 
-    def _validity(self, c: _Cycle, fb: Sequence[JointFeedback], ms: Sequence[Measurement]) -> None:
+    def _validity(self, c: _Cycle) -> None:
         """Which joints' torque acts as commanded, and whether the estimate may reshape the gait."""
         cfg = self.cfg
+        r = c.r
+        assert r is not None
+        fb, ms = r.feedback, r.measurements
         torque_on = c.torque_on
         releasing_prev = self.machine.stop_phase == "release"
         limp_count = self.limp.count  # under suspicion (a reply that skipped the check keeps it)
@@ -356,8 +356,10 @@ class ControlCore:
             and self._within_encoder(c.q)
         )
 
-    def _models(self, c: _Cycle, ms: Sequence[Measurement]) -> StepResult:
+    def _models(self, c: _Cycle) -> StepResult:
         """The pipeline's step on what was measured (it waits on stale feedback)."""
+        assert c.r is not None
+        ms = c.r.measurements
         if self.cfg.observer.torque_source == "reported":
             seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, m.torque_nm) for m in ms]
         else:  # the torque sent in the round before: it acted until this round's frames arrived
@@ -421,17 +423,11 @@ class ControlCore:
         self.out.tau_nm = send_tau
         self.out.kd_nms = send_kd
 
-    def _row(
-        self,
-        c: _Cycle,
-        res: StepResult,
-        fb: Sequence[JointFeedback],
-        ages_ms: Sequence[float],
-        silence_ms: Sequence[float],
-        d: Decision,
-    ) -> Output:
+    def _row(self, c: _Cycle, res: StepResult, d: Decision) -> Output:
         """The cycle's output: the command above, and what the row records of it."""
         out, m = self.out, self.machine
+        assert c.r is not None
+        ages_ms, silence_ms = c.r.ages_ms, c.r.silence_ms
         out.live = (self.motor_mode[0], self.motor_mode[1])
         out.mode = m.mode
         out.result = res
@@ -530,8 +526,9 @@ class ControlCore:
         return enter
 
     # -- the drivers -----------------------------------------------------------------------------
-    def _track_drivers(self, fb: Sequence[JointFeedback], silence_ms: Sequence[float], d: Decision) -> Verdict | None:
+    def _track_drivers(self, r: Reading, d: Decision) -> Verdict | None:
         """Update what is known of each driver's motor mode; a position jump's verdict."""
+        fb, silence_ms = r.feedback, r.silence_ms
         timeout = self.cfg.safety.feedback_timeout_ms
         jump: Verdict | None = None
         for j, f in enumerate(fb):
@@ -633,20 +630,28 @@ class ControlCore:
         }
 
 
-def update_from(
-    core: ControlCore, port: MotorPort, t_s: float, now_ns: int, requests: Iterable[Request], overrun_streak: int
-) -> Output:
-    """The core's update on what its port has read (drained already)."""
-    ages = port.feedback_age_ms(now_ns)
-    silence = port.silence_ms(now_ns)
-    fb = [ch.feedback for ch in port.ordered]
-    out = core.update(t_s, now_ns, fb, silence, ages, requests, overrun_streak, port.take_measurements())
-    port.clear_fresh()
-    return out
+def read_from(
+    port: MotorPort, t_s: float, now_ns: int, requests: Sequence[Request] = (), overrun_streak: int = 0
+) -> Reading:
+    """The cycle's reading of what the port has taken off its bus (drained already): the
+    replies' state, silence and ages, the rounds measured since the last cycle. The
+    feedback is the port's own (not copied): write_to marks it spent once the cycle used it."""
+    return Reading(
+        t_s,
+        now_ns,
+        [ch.feedback for ch in port.ordered],
+        port.silence_ms(now_ns),
+        port.feedback_age_ms(now_ns),
+        port.take_measurements(),
+        requests,
+        overrun_streak,
+    )
 
 
 def write_to(core: ControlCore, port: MotorPort, out: Output) -> None:
-    """The cycle's frames to the port's drivers, and what they will decode of them to the core."""
+    """The cycle's frames to the port's drivers, and what they will decode of them to the
+    core; the replies this cycle read are spent (none is fresh for the next)."""
+    port.clear_fresh()
     if out.enter:
         port.enter_motor_mode()
         core.after_send((0.0, 0.0), port.seq)

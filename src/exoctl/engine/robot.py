@@ -21,7 +21,7 @@ from typing import Any
 from exoctl.config.params import LiveParams
 from exoctl.config.settings import ExoConfig
 from exoctl.core.modes import LATCHED, TORQUE_MODES, Mode, Request, RequestKind, Verdict
-from exoctl.engine.cycle import ControlCore, MotorPort, Output, update_from, write_to
+from exoctl.engine.cycle import ControlCore, MotorPort, Output, Reading, read_from, write_to
 
 # Legs see each other's estimates a cycle late, so a stop's release may end a cycle apart;
 # one walking and another not for longer than this is a fault.
@@ -76,25 +76,29 @@ class Robot:
             core.handshake_done()
 
     # -- the cycle -------------------------------------------------------------------------------
-    def update(
+    def read(
         self,
         ports: Sequence[MotorPort],
         t_s: float,
         now_ns: int,
         requests: Iterable[Request],
         overrun_streak: int = 0,
-    ) -> list[Output]:
-        """Each leg's update on what its port read (drained already): the requests shared out,
-        the estimates and the faults shared after."""
+    ) -> list[Reading]:
+        """Each leg's reading of what its port took off its bus (drained already), with the
+        cycle's requests shared out: a start some leg would refuse is refused for all, a set
+        as each leg takes it. The robot's decision of this cycle begins here."""
         d = self.decision = RobotDecision()
         reqs = list(requests)
-        if len(self.cores) > 1:
+        several = len(self.cores) > 1
+        if several:
             reqs = self._admit(reqs, ports, d)
-        outs: list[Output] = []
-        for k, (core, port) in enumerate(zip(self.cores, ports)):
-            leg_reqs = [self._for_leg(k, r) for r in reqs] if reqs and len(self.cores) > 1 else reqs
-            outs.append(update_from(core, port, t_s, now_ns, leg_reqs, overrun_streak))
-        self._gather(outs, d)
+        legs_reqs = [[self._for_leg(k, r) for r in reqs] if several else reqs for k in range(len(ports))]
+        return [read_from(port, t_s, now_ns, lr, overrun_streak) for port, lr in zip(ports, legs_reqs)]
+
+    def update(self, readings: Sequence[Reading]) -> list[Output]:
+        """Each leg's update on its reading; the estimates and the faults shared after."""
+        outs = [core.update(r) for core, r in zip(self.cores, readings)]
+        self._gather(outs, self.decision)
         if len(self.cores) > 1:
             self._couple(outs)
         return outs

@@ -263,7 +263,8 @@ class LoopProcess:
         requests = self._requests(t_s)
         robot, ports = self.robot, self.ports
         self._drain(ports)  # read every bus, update every leg, write every bus
-        outs = robot.update(ports, t_s, now, requests, self.counters.consecutive_overruns)
+        readings = robot.read(ports, t_s, now, requests, self.counters.consecutive_overruns)
+        outs = robot.update(readings)
         robot.write(ports, outs)
         t0 = time.perf_counter_ns()
         self.recorder.record(t_s, outs, self._handoff_ns, fill_histograms=self.interface.proc is None)
