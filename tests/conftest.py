@@ -23,8 +23,8 @@ INCONCLUSIVE: list[tuple[str, str]] = []  # (test, the host's figures): overload
 
 def pytest_collection_modifyitems(config, items) -> None:
     """Tiers by marker: `hil` (the real processes on a real bus, from their fixtures), `unit`
-    (everything else: in-process, milliseconds to seconds); `slow` and `socketcan` as marked.
-    The fast tier: pytest -m "not hil and not slow".
+    (in-process and fast: the rest, less what is marked `slow`); `socketcan` as marked.
+    The fast tier: pytest -m unit (the same as -m "not hil and not slow").
 
     A test on the `bus` fixture runs on SocketCAN too only where it judges what SocketCAN
     changes (`bus_layer`: the frames, the bus layer, one short walk, bus errors): everything
@@ -41,8 +41,8 @@ def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if HIL_FIXTURES & set(getattr(item, "fixturenames", ())) or item.get_closest_marker("hil"):
             item.add_marker(pytest.mark.hil)
-        else:
-            item.add_marker(pytest.mark.unit)
+        elif not item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.unit)  # in-process and fast: the fast tier is `-m unit`
 
 
 @pytest.hookimpl(hookwrapper=True)

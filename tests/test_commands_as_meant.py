@@ -400,6 +400,8 @@ def test_telemetry_not_the_daemons_is_neither_shown_recorded_nor_reported(rig, t
     assert m["modes"] == ["idle"] and m["duplicate_rows"] == 0 and m["rejected_rows"] == 0, m
 
 
+@pytest.mark.slow  # seconds: beyond the fast tier
+@pytest.mark.every_python
 def test_a_report_of_a_record_with_a_peers_rows_is_bounded_and_counts_what_it_refused(tmp_path: Path) -> None:
     """Row 8's report: 60 "walks" (the mode flipping active/fault every 20 cycles, as a peer's
     rows among the daemon's did), each cycle twice, and rows that are no cycle record (a wrong

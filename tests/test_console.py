@@ -155,8 +155,10 @@ def test_the_console_starts_a_patients_session_and_shows_participation_per_strid
     fast = rig.overlay("fast-gait.toml", "[gait]\nspeed = 2.0\n")  # a stride in 14.5 s, not 28.9 s
     console = ConsoleProc(rig)
     page.goto(console.url)
-    # the patient pushes through the first stride, and has stopped by the time the test stops the walk
-    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 0.0, "end_s": 18.0}')
+    # The patient pushes through most of the first stride, and has stopped by the time the test
+    # stops the walk; not from motor mode on (the handshake): pushed while idle, the damped leg's
+    # knee reached -0.60 rad before the click and the start was refused (seen in CI).
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 6.0, "end_s": 18.0}')
     daemon = rig.start_daemon(overlays=(fast,))
     wait_for(page, '#mode[data-mode="idle"]', 15000)
     page.fill("#patient", "Anna Smith")

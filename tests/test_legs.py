@@ -479,6 +479,7 @@ def test_a_shutdown_ends_the_session_when_the_legs_release_cycles_apart(tmp_path
     assert all(rig.robot._ended)
 
 
+@pytest.mark.slow  # seconds: beyond the fast tier
 def test_a_report_of_two_legs_takes_each_legs_truth_and_refuses_one_in_a_line(tmp_path: Path) -> None:
     """exoctl report on a four-joint record: each leg's truth joined; one leg's alone is refused."""
     from exoctl.record.mcaplog import ChannelSpec, McapLogger

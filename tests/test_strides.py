@@ -135,11 +135,13 @@ def run_meter(rec: SimRecord) -> SessionMeter:
 
 @pytest.fixture(scope="module")
 def runs() -> dict[str, SessionMeter]:
+    """Three offline walks of a whole gait cycle (seconds: the tests on them are slow)."""
     settings = SimSettings(EXO_PARAMS, duration_s=31.0)  # one whole gait cycle and a little
     patients = {"none": no_torque, "eq33": PaperEq33(start_s=5.0), "resist": Resist(start_s=5.0)}
     return {k: run_meter(simulate(settings, p, "asmc", ("sheso",), True)) for k, p in patients.items()}
 
 
+@pytest.mark.slow
 def test_no_patient_takes_no_part(runs) -> None:
     m = runs["none"]
     assert m.totals()["steps"] == 1
@@ -147,6 +149,7 @@ def test_no_patient_takes_no_part(runs) -> None:
         assert abs(w) < 0.05, m.work_j
 
 
+@pytest.mark.slow
 def test_the_eq33_patients_participation_is_the_truths_within_20_percent(runs) -> None:
     m = runs["eq33"]
     (s,) = m.strides
@@ -156,6 +159,7 @@ def test_the_eq33_patients_participation_is_the_truths_within_20_percent(runs) -
     assert max(abs(w) for w in m.work_truth_j) > 1.0  # a patient who does take part
 
 
+@pytest.mark.slow
 def test_a_resisting_patient_shows_negative_participation(runs) -> None:
     m = runs["resist"]
     for j in (0, 1):

@@ -99,6 +99,7 @@ def test_a_silent_interface_that_is_not_waiting_for_a_cpu_is_killed_as_stuck(tmp
         child.wait()
 
 
+@pytest.mark.slow  # seconds: beyond the fast tier
 def test_a_starved_interface_is_left_to_run_and_the_outage_stops_the_walk(tmp_path: Path) -> None:
     cpu = min(os.sched_getaffinity(0))
     # the "interface" spins at nice 19 beside two spinners at nice 0, all on one CPU: it gets
