@@ -150,7 +150,7 @@ class _Cycle:
     )
 
     def __init__(self, stale_ms: float) -> None:
-        self.r: Reading | None = None
+        self.r = Reading(0.0, 0, (), (), ())  # the cycle's own, from its first _read on
         self.t_s = self.t_ctrl = self.gain_scale = 0.0
         self.now_ns = 0
         self.q = self.dq = self.reported = self.acted = (0.0, 0.0)
@@ -282,7 +282,6 @@ class ControlCore:
         """Parameter sets applied; starts, stops, resets and e-stops to the mode machine."""
         m, facts = self.machine, self._facts
         r = c.r
-        assert r is not None
         requests = r.requests
         facts.t_s = c.t_s
         facts.verdict = None
@@ -313,7 +312,6 @@ class ControlCore:
             self.limp.clear()
             return None
         r = c.r
-        assert r is not None
         f0, f1 = r.feedback[0], r.feedback[1]
         ages_ms, overrun_streak = r.ages_ms, r.overrun_streak
         verdict = coupled or jump or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
@@ -334,7 +332,6 @@ class ControlCore:
         """Which joints' torque acts as commanded, and whether the estimate may reshape the gait."""
         cfg = self.cfg
         r = c.r
-        assert r is not None
         fb, ms = r.feedback, r.measurements
         torque_on = c.torque_on
         releasing_prev = self.machine.stop_phase == "release"
@@ -358,7 +355,6 @@ class ControlCore:
 
     def _models(self, c: _Cycle) -> StepResult:
         """The pipeline's step on what was measured (it waits on stale feedback)."""
-        assert c.r is not None
         ms = c.r.measurements
         if self.cfg.observer.torque_source == "reported":
             seen = [(m.sampled_ns * 1e-9, m.q_rad, m.dq_radps, m.torque_nm) for m in ms]
@@ -426,7 +422,6 @@ class ControlCore:
     def _row(self, c: _Cycle, res: StepResult, d: Decision) -> Output:
         """The cycle's output: the command above, and what the row records of it."""
         out, m = self.out, self.machine
-        assert c.r is not None
         ages_ms, silence_ms = c.r.ages_ms, c.r.silence_ms
         out.live = (self.motor_mode[0], self.motor_mode[1])
         out.mode = m.mode

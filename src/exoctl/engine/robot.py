@@ -89,15 +89,18 @@ class Robot:
         as each leg takes it. The robot's decision of this cycle begins here."""
         d = self.decision = RobotDecision()
         reqs = list(requests)
-        several = len(self.cores) > 1
-        if several:
-            reqs = self._admit(reqs, ports, d)
-        legs_reqs = [[self._for_leg(k, r) for r in reqs] if several else reqs for k in range(len(ports))]
-        return [read_from(port, t_s, now_ns, lr, overrun_streak) for port, lr in zip(ports, legs_reqs)]
+        if len(self.cores) == 1:
+            return [read_from(ports[0], t_s, now_ns, reqs, overrun_streak)]
+        reqs = self._admit(reqs, ports, d)
+        return [
+            read_from(port, t_s, now_ns, [self._for_leg(k, r) for r in reqs], overrun_streak)
+            for k, port in enumerate(ports)
+        ]
 
     def update(self, readings: Sequence[Reading]) -> list[Output]:
         """Each leg's update on its reading; the estimates and the faults shared after."""
-        outs = [core.update(r) for core, r in zip(self.cores, readings)]
+        cores = self.cores
+        outs = [cores[0].update(readings[0])] if len(cores) == 1 else [c.update(r) for c, r in zip(cores, readings)]
         self._gather(outs, self.decision)
         if len(self.cores) > 1:
             self._couple(outs)
