@@ -159,23 +159,8 @@ class LoopProcess:
 
     def hello(self) -> dict[str, Any]:
         assert self.ports and self.links
-        return {
-            "version": __version__,
-            "robot": self.cfg.robot.name,
-            "pid": os.getpid(),
-            "bus": self.describe_buses(),
-            "period_us": self.cfg.loop.period_us,
-            "realtime": self.realtime,
-            "joints": list(self.robot.joint_names),
-            "legs": [leg.name for leg in self.robot.legs if leg.name],
-            "motors": {
-                name: {"id": ch.cfg.id, "model": ch.cfg.model}
-                for leg, port in zip(self.robot.legs, self.ports)
-                for name, ch in zip(leg.joints, port.ordered)
-            },
-            "config": list(self.cfg.paths),
-            "started_ns": time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9),
-        }
+        started_ns = time.time_ns() - int((time.monotonic() - self._t_wall0) * 1e9)
+        return hello_of(self.cfg, self.robot, self.ports, self.describe_buses(), self.realtime, started_ns)
 
     def _greeting(self) -> list[Message]:
         """What a new interface is told first: who we are, and the state now."""
@@ -431,6 +416,29 @@ class LoopProcess:
             }
         )
         return out
+
+
+def hello_of(
+    cfg: ExoConfig, robot: Robot, ports: Sequence[Any], bus: str, realtime: dict[str, Any], started_ns: int
+) -> dict[str, Any]:
+    """What the loop tells a new interface first: who it is and what it drives."""
+    return {
+        "version": __version__,
+        "robot": cfg.robot.name,
+        "pid": os.getpid(),
+        "bus": bus,
+        "period_us": cfg.loop.period_us,
+        "realtime": realtime,
+        "joints": list(robot.joint_names),
+        "legs": [leg.name for leg in robot.legs if leg.name],
+        "motors": {
+            name: {"id": ch.cfg.id, "model": ch.cfg.model}
+            for leg, port in zip(robot.legs, ports)
+            for name, ch in zip(leg.joints, port.ordered)
+        },
+        "config": list(cfg.paths),
+        "started_ns": started_ns,
+    }
 
 
 def check_ways_in(cfg: ExoConfig) -> None:
