@@ -80,6 +80,29 @@ def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     assert after.sum() > 10 and np.abs(truth.tau_motor[after]).max() <= T_LSB
 
 
+@pytest.mark.bus_layer
+def test_a_short_walk_goes_over_the_bus_both_ways_and_ends_out_of_motor_mode(rig) -> None:
+    """What a walk needs of the bus, on any host (vcan-vm's one CPU too, where the test above
+    is skipped): the drivers enter motor mode over it, every walking cycle's frames reach them
+    and their replies come back, and the session ends with both out of motor mode. Neither
+    timing nor tracking is judged here (one CPU may fault the walk on a pause: the host-local
+    bus's tests judge those)."""
+    sim = rig.start_motorsim("patient.scenario=none")
+    d = rig.start_daemon("--autostart", "--duration", "4")
+    assert d.wait_exit(rig.patience_s(40)) == 0, d.stderr
+    assert sim.stop() == 0
+    stats = json.loads(rig.stats.read_text())
+    assert not stats["drivers"]["hip"]["enabled"] and not stats["drivers"]["knee"]["enabled"]
+    session = load_session([rig.mcap])
+    walking = int(session.walking.sum())
+    assert walking >= 100, (walking, sorted(set(session.mode)))
+    # two frames a cycle, each answered: at least the walking cycles' worth came back
+    assert stats["counts"]["replies_sent"] >= 2 * walking * 0.9, (stats["counts"], walking)
+    assert stats["counts"]["frames"] >= stats["counts"]["replies_sent"]
+    fresh = ~session.stale[session.walking] if session.stale is not None else np.ones(walking, bool)
+    assert fresh.mean() > 0.5, fresh.mean()  # the cycles read replies of their own
+
+
 def test_sigterm_while_walking_is_a_safe_stop(rig) -> None:
     sim = rig.start_motorsim("patient.scenario=none")
     d = rig.start_daemon("--autostart")
