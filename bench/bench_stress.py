@@ -73,9 +73,7 @@ class Session:
         overlay: str = "",
         sim_sets: tuple[str, ...] = (),
         shared_sim: bool | None = None,
-        period_us: int = 1000,
     ) -> None:
-        del period_us  # the same placement at any rate
         self.dir = tmp / name
         self.dir.mkdir(parents=True, exist_ok=True)
         env = dict(env)
@@ -195,9 +193,8 @@ def run_walk(
     during=None,
     sim_sets: tuple[str, ...] = (),
     shared_sim: bool | None = None,
-    period_us: int = 1000,
 ) -> dict[str, Any]:
-    s = Session(tmp, name, env, shared, overlay, sim_sets, shared_sim, period_us)
+    s = Session(tmp, name, env, shared, overlay, sim_sets, shared_sim)
     extra: dict[str, Any] = {}
     try:
         s.start(seconds)
@@ -667,7 +664,7 @@ def main() -> int:
         plan = {
             "quiet": lambda: run_walk(tmp, "quiet", env, shared, T),
             # two motors at 2 kHz need 104 % of a 1 Mbit/s CAN bus: a host-local bus only (no bit rate)
-            "2khz": lambda: run_walk(tmp, "2khz", local_env, shared, T, TWO_KHZ, period_us=500),
+            "2khz": lambda: run_walk(tmp, "2khz", local_env, shared, T, TWO_KHZ),
             "hogs": lambda: run_walk(tmp, "hogs", env, shared, T, during=during_hogs(T)),
             "flood": lambda: run_walk(tmp, "flood", env, shared, 20.0, during=during_flood()),
             "subscribers": lambda: run_walk(tmp, "subscribers", env, shared, 40.0, during=during_subscribers()),

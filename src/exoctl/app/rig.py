@@ -117,8 +117,7 @@ class Child:
 
     def __init__(self, args: list[str], env: dict[str, str], cwd: Path | None = None, log: Path | None = None) -> None:
         self.args = args
-        self.log = log
-        self._log_file: IO[str] | None = open(log, "w") if log is not None else None  # noqa: SIM115
+        self._log_file: IO[str] | None = open(log, "w") if log is not None else None
         self.p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.err_lines: list[str] = []
         self.out_lines: list[str] = []
@@ -138,10 +137,6 @@ class Child:
             if log is not None:
                 log.write(line)
                 log.flush()
-
-    @property
-    def name(self) -> str:
-        return Path(self.args[0]).name
 
     @property
     def stderr(self) -> str:

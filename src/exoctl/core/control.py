@@ -91,7 +91,7 @@ class Asmc:
         self.model = model
         self.set_params(params)
         self.k_hat_nm = list(params.k0_nm)
-        self.s2 = [0.0, 0.0]
+        self.s2: Pair = (0.0, 0.0)
 
     def set_params(self, params: AsmcParams) -> None:
         """New gains from the next period on; k̂ keeps its value (clamped to the new kmax)."""
@@ -116,7 +116,7 @@ class Asmc:
         gain_scale < 1 lowers the ceiling of k̂/φ (a loop running slower than its period)."""
         p = self.params
         eq = self.model.reference_torque(q[0], q[1], dq[0], dq[1], ref[2], ref[3], ref[4], ref[5])
-        self.s2 = list(surfaces(ref, q, dq, p.lam))
+        self.s2 = surfaces(ref, q, dq, p.lam)
         out = [0.0, 0.0]
         for j in (0, 1):
             s = self.s2[j]
@@ -156,7 +156,7 @@ class Smc:
     def __init__(self, model: LegModel, params: SmcParams = SmcParams()) -> None:
         self.model = model
         self.params = params
-        self.s2 = [0.0, 0.0]
+        self.s2: Pair = (0.0, 0.0)
 
     def torque(
         self,
@@ -170,7 +170,7 @@ class Smc:
     ) -> Pair:
         p = self.params
         eq = self.model.reference_torque(q[0], q[1], dq[0], dq[1], ref[2], ref[3], ref[4], ref[5])
-        self.s2 = list(surfaces(ref, q, dq, p.lam))
+        self.s2 = surfaces(ref, q, dq, p.lam)
         out = [
             eq[j] + p.k_nm[j] * switch(p.switching, self.s2[j], layer(p.phi[j], p.k_nm[j], p.max_gain[j] * gain_scale))
             for j in (0, 1)

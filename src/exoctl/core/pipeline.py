@@ -192,9 +192,9 @@ class ControlPipeline:
         if self.walking and self.friction is not None:
             tau = self.friction.fed_forward(tau, dq)
         if isinstance(ctl, Asmc):
-            k_hat, s2 = (ctl.k_hat_nm[0], ctl.k_hat_nm[1]), (ctl.s2[0], ctl.s2[1])
+            k_hat, s2 = (ctl.k_hat_nm[0], ctl.k_hat_nm[1]), ctl.s2
         elif isinstance(ctl, Smc):
-            k_hat, s2 = ctl.params.k_nm, (ctl.s2[0], ctl.s2[1])
+            k_hat, s2 = ctl.params.k_nm, ctl.s2
         else:
             k_hat, s2 = (0.0, 0.0), (0.0, 0.0)
         return StepResult(tau, q_d, q_r, est, k_hat, s2, self.gait.cycles())

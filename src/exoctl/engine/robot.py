@@ -99,8 +99,7 @@ class Robot:
 
     def update(self, readings: Sequence[Reading]) -> list[Output]:
         """Each leg's update on its reading; the estimates and the faults shared after."""
-        cores = self.cores
-        outs = [cores[0].update(readings[0])] if len(cores) == 1 else [c.update(r) for c, r in zip(cores, readings)]
+        outs = [core.update(r) for core, r in zip(self.cores, readings)]
         self._gather(outs, self.decision)
         if len(self.cores) > 1:
             self._couple(outs)
