@@ -51,6 +51,11 @@ def test_a_sample_as_published_is_given_its_feeds_schema() -> None:
     name, schema = for_sample("exo/leg1/telemetry", two_legs)
     assert name == "exoctl.Cycle" and "left_knee" in str(schema) and "right_hip" in str(schema)
     assert for_sample("exo/leg1/events", [1, 2])[0] == "foxglove.Log"
+    # a peer's hostile joints (any local peer may publish under exo/**): the one-leg schema, no exception
+    one_leg = for_sample("exo/leg1/telemetry", {"joints": ["hip", "knee"]})[1]
+    for joints in (5, [1, 2], "hipknee", [{"a": 1}], ["j"] * 1000, []):
+        assert for_sample("exo/leg1/telemetry", {"joints": joints}) == ("exoctl.Cycle", one_leg), joints
+        assert for_sample("exo/leg1/status", {"joints": joints})[0] == "exoctl.Status"
 
 
 def test_keys_are_split_and_named_back_and_nothing_else_passes_for_one() -> None:

@@ -486,23 +486,31 @@ def schema_named(name: str, layout: RowLayout, legs: Sequence[str] = ()) -> dict
     return fixed[name]
 
 
+MAX_JOINTS = 16  # a sample naming more is no exoskeleton's (two legs are 4): not a schema of its own
+
+
 def for_sample(key: str, payload: Any) -> tuple[str, dict[str, Any]]:
     """(schema name, schema) of a sample published under key (exo/<robot>/...), from its
-    decoded payload where the schema depends on the robot (its joints, its legs)."""
-    from exoctl.record.records import row_joints, row_layout
+    decoded payload where the schema depends on the robot (its joints, its legs). Any local
+    peer may publish under exo/**: a payload whose joints are not a short list of names gets
+    the one-leg schema (its messages then fail it), never an exception in the recorder."""
+    from exoctl.record.records import row_layout
 
     feed = feed_of_key(key)
     if feed is None:
         return "json", obj({}, description="a sample exoctl has no schema for")
     body = payload if isinstance(payload, dict) else {}
+    named = body.get("joints")
+    joints = JOINTS
+    if isinstance(named, list) and 0 < len(named) <= MAX_JOINTS and all(isinstance(j, str) for j in named):
+        joints = tuple(named)
     if feed.schema == "exoctl.Status":
-        joints = tuple(j for j in body.get("joints") or JOINTS if isinstance(j, str))
         legs = body.get("legs")
         return feed.schema, schema_named(
             feed.schema, row_layout(joints), [str(n) for n in legs] if isinstance(legs, dict) else []
         )
     if feed.schema == "exoctl.Cycle":
-        return feed.schema, schema_named(feed.schema, row_layout(tuple(row_joints(body))))
+        return feed.schema, schema_named(feed.schema, row_layout(joints))
     # The other feeds' schemas do not depend on the robot (a joint-states sample's
     # "joints" are its readings, not a joint list).
     return feed.schema, schema_named(feed.schema, row_layout(JOINTS))
