@@ -6,18 +6,24 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from conftest import exe
 from support.rig import wait_mode
 
+from exoctl.record.score import load_session
 from exoctl.remote.provenance import source_tag
 from exoctl.remote.zenoh_link import make_config, open_session
+from exoctl.wire.protocol import lsb
+
+T_LSB = lsb(-18.0, 18.0, 12)
 
 
 @pytest.fixture
@@ -50,14 +56,20 @@ def test_an_estop_reaches_the_loop_and_no_wildcard_or_empty_body_commands_anythi
     test (CI runs it on each supported one: 3.11.2 pickled Enum members through
     builtins.getattr, which the loop refused). Then a read of `exo/leg1/**` with an empty
     body, `cmd/*` with a body naming reset, an empty body and a body naming another command
-    on the exact keys each leave it in estop; each command queryable refuses in one line."""
+    on the exact keys each leave it in estop; each command queryable refuses in one line. The
+    record: no torque from the first e-stop cycle on, the latch held until `exoctl reset`."""
     rig.start_motorsim("patient.scenario=none")
-    rig.start_daemon("--autostart")
+    d = rig.start_daemon("--autostart")
     with rig.client() as c:
         wait_mode(c, "active")
+        time.sleep(1.5)  # past the start blend: the leg held up against gravity
         r = rig.cli("estop")
         assert r.returncode == 0 and r.stdout.strip().startswith("estop: ok, mode estop"), (r.stdout, r.stderr)
         assert wait_mode(c, "estop", 5.0)["mode"] == "estop"
+        st = json.loads(rig.cli("status", "--json").stdout)
+        assert st["mode"] == "estop" and "e-stop by" in st["fault"]["cause"], st.get("fault")
+        again = rig.cli("start")
+        assert again.returncode == 1 and "reset first" in again.stderr, (again.stdout, again.stderr)
         speed = c.params("gait.speed")["params"]["gait.speed"]
         reader = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=[rig.endpoint]))
         try:
@@ -85,8 +97,19 @@ def test_an_estop_reaches_the_loop_and_no_wildcard_or_empty_body_commands_anythi
         st = c.status()
         assert st["mode"] == "estop", st  # the latch held through every one of them
         assert c.params("gait.speed")["params"]["gait.speed"] == speed  # and no set came through a wildcard
-        r = c.command("reset", {"by": "the therapist"})  # the command as meant still works
-        assert r["ok"] and r["mode"] == "idle", r
+        reset = rig.cli("reset")  # the command as meant still works
+        assert reset.returncode == 0 and "mode idle" in reset.stdout, (reset.stdout, reset.stderr)
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(20) == 0
+    session = load_session([rig.mcap])
+    mode = np.array(session.mode)
+    first = int(np.flatnonzero(mode == "estop")[0])
+    assert mode[first - 1] == "active" and np.abs(session.tau_sent[first - 20 : first]).max() > 0.05
+    estopped = mode == "estop"
+    assert estopped.sum() > 200 and mode[-1] == "idle"
+    # zero from the first e-stop cycle on (within 2 cycles of the request reaching the loop)
+    assert np.abs(session.tau_sent[estopped]).max() <= T_LSB
+    assert np.abs(session.tau_sent[first : first + 2]).max() <= T_LSB
 
 
 # -- row 3: confirmation under the shipped unit (User=exoctl) ----------------------------------

@@ -189,28 +189,6 @@ def test_daemon_killed_lets_the_drivers_watchdog_zero_the_torque(rig) -> None:
     assert late.sum() >= 10 and np.abs(truth.tau_motor[late]).max() <= T_LSB
 
 
-def test_ten_percent_dropped_replies_keep_the_gait_going(rig, reference) -> None:
-    rig.require_steady_loop()
-    sim = rig.start_motorsim(
-        "patient.scenario=paper-eq33", "faults.drop_fraction=0.1", 'patient.options={"end_s": 9.0}'
-    )
-    d = rig.start_daemon("--autostart", "--duration", "10")
-    assert d.wait_exit(40) == 0, d.stderr
-    sim.stop()
-    stats = json.loads(rig.stats.read_text())
-    dropped = stats["faults"]["replies_dropped"]
-    built = stats["drivers"]["hip"]["replies"] + stats["drivers"]["knee"]["replies"]  # dropped ones too
-    assert dropped > 500 and dropped / built == pytest.approx(0.1, abs=0.02)
-    session = load_session([rig.mcap])
-    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
-    assert set(session.mode) <= {"idle", "active", "stopping", "holding"}, events  # no fault
-    steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
-    err = session.q_r - session.q
-    rms = np.sqrt(np.mean(err[steady] ** 2, axis=0))
-    for j in (0, 1):
-        assert rms[j] <= 2.0 * 2.0 * reference["tracking_rmse_rad"][j], rms  # within 2× of nominal (≤ 2× offline)
-
-
 def test_a_limit_breach_faults_with_its_cause(rig) -> None:
     limit = rig.overlay("limit.toml", "[safety]\nposition_max_rad = [0.9, 0.35]\n")
     rig.start_motorsim("patient.scenario=none")

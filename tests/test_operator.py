@@ -227,34 +227,6 @@ def test_bad_inputs_are_refused_with_a_reason_and_change_nothing(rig) -> None:
     assert not any("parameters set" in e for e in events)
 
 
-def test_estop_zeroes_torque_in_its_first_cycle_and_latches(rig) -> None:
-    rig.require_steady_loop()
-    rig.start_motorsim("patient.scenario=none")
-    d = rig.start_daemon("--autostart")
-    wait_mode(rig, "active")
-    time.sleep(3.5)
-    r = rig.cli("estop")
-    assert r.returncode == 0 and "mode estop" in r.stdout, r.stderr
-    st = json.loads(rig.cli("status", "--json").stdout)
-    assert st["mode"] == "estop" and "e-stop by" in st["fault"]["cause"]
-    again = rig.cli("start")
-    assert again.returncode == 1 and "reset first" in again.stderr
-    time.sleep(0.5)
-    reset = rig.cli("reset")
-    assert reset.returncode == 0 and "mode idle" in reset.stdout, reset.stderr
-    d.signal(signal.SIGTERM)
-    assert d.wait_exit(20) == 0
-    session = load_session([rig.mcap])
-    mode = np.array(session.mode)
-    first = int(np.flatnonzero(mode == "estop")[0])
-    assert mode[first - 1] == "active" and np.abs(session.tau_sent[first - 20 : first]).max() > 0.05
-    estopped = mode == "estop"
-    assert estopped.sum() > 200
-    # zero from the first e-stop cycle on (within 2 cycles of the request reaching the loop)
-    assert np.abs(session.tau_sent[estopped]).max() <= T_LSB
-    assert np.abs(session.tau_sent[first : first + 2]).max() <= T_LSB
-
-
 def test_status_without_a_daemon_says_so_and_exits_3(tmp_path) -> None:
     t0 = time.monotonic()
     r = subprocess.run(

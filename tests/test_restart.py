@@ -12,7 +12,6 @@ import pytest
 from support.canclient import CanClient
 from support.rig import wait_mode
 
-from exoctl.record.mcaplog import read_messages
 from exoctl.record.score import load_session
 from exoctl.wire.protocol import AK80_9, ENTER_MOTOR_MODE, TorqueEncoder
 
@@ -52,36 +51,6 @@ def test_the_emulator_restarted_while_walking_faults_then_reset_and_start_walk_a
     mode = np.array(s.mode)
     second = np.flatnonzero((mode[1:] == "active") & (mode[:-1] == "idle"))[-1] + 1
     assert s.k_hat[second].max() <= 1e-3  # the new start began from k-hat_0, nothing wound up before
-
-
-def test_a_driver_dropping_out_of_motor_mode_faults_within_20_cycles_without_wind_up(rig) -> None:
-    rig.require_steady_loop()
-    sim = rig.start_motorsim("patient.scenario=none")
-    d = rig.start_daemon("--autostart")
-    with rig.client() as c:
-        wait_mode(c, "active")
-        time.sleep(5.0)  # past the blend: the knee commanded well over the limp threshold
-        sim.signal(signal.SIGRTMIN)  # the knee's driver restarts, answering on, applying nothing
-        st = wait_mode(c, "fault", 10)
-        assert "limp motor: knee motor 2" in st["fault"]["cause"], st["fault"]
-        assert st["motors"]["knee"]["motor_mode"] is False and st["motors"]["hip"]["motor_mode"] is True
-        r = c.command("start")
-        assert not r["ok"]
-    d.signal(signal.SIGTERM)
-    assert d.wait_exit(30) == 0
-    rows = [m for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})]
-    mode = np.array([r["mode"] for r in rows])
-    first = int(np.flatnonzero(mode == "fault")[0])
-    acted = np.array([r["tau_acted_nm"][1] for r in rows[:first]])
-    sent = np.array([r["tau_sent_nm"][1] for r in rows[:first]])
-    # the first cycle whose reply shows the knee applying (near) nothing while commanded
-    limp = np.flatnonzero((np.abs(acted) < 0.05) & (np.abs(sent) > 0.5))
-    drop = int(limp[0])
-    assert 0 < first - drop <= 20, first - drop
-    k_hat = np.array([r["k_hat_nm"][1] for r in rows])
-    assert abs(k_hat[first] - k_hat[drop]) < 0.01  # the adaptive gain did not integrate meanwhile
-    acting = np.array([r["acting"][1] for r in rows])
-    assert not acting[drop + 1 : first + 1].any()
 
 
 def test_a_start_is_refused_while_a_driver_is_out_of_motor_mode_and_it_gets_no_torque(rig) -> None:

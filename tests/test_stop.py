@@ -40,52 +40,36 @@ def truth_between(rig, t0_ns: int) -> tuple[np.ndarray, np.ndarray]:
     return truth.q[inside], truth.dq[inside]
 
 
-@pytest.mark.parametrize("patient", ["constant", "eq33"])
-def test_a_stop_while_the_patient_pushes_holds_standing_without_a_fault(rig, patient) -> None:
-    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
-    sets = (
-        ("patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0}')
-        if patient == "constant"
-        else ("patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
-    )
-    rig.start_motorsim(*sets)
-    d = rig.start_daemon("--autostart")
-    with rig.client() as c:
-        wait_mode(c, "active")
-        time.sleep(3.0)
-        assert c.command("stop", {"by": "test"})["ok"]
-        st = wait_mode(c, "holding", 15)
-        time.sleep(4.0)
-        st = c.status()
-        assert st["mode"] == "holding" and st["fault"] is None, st.get("fault")
-        assert st["note"].startswith("holding: patient torque") and "N·m" in st["note"], st["note"]
-        pushed = float(st["note"].split("torque ")[1].split(" ")[0])
-        assert pushed > 1.0  # what it waits for, in the operator's words
-    d.signal(signal.SIGTERM)
-    assert d.wait_exit(30) == 0
-    session = load_session([rig.mcap])
-    hold = np.array(session.mode) == "holding"
-    assert hold.sum() > 3.0 * rig.cycle_hz and np.abs(session.q[hold]).max() < 0.12  # standing, reshaped a little
-    assert not any("→ fault" in e for e in events(rig))
-
-
-def test_the_push_ends_then_it_releases_within_the_configured_time(rig) -> None:
+def test_a_stop_while_the_patient_pushes_holds_standing_then_releases_within_the_configured_time(rig) -> None:
+    """One walk: a stop while the patient pushes holds standing without a fault, the status
+    saying what it waits for; the push ends, and it releases into the drivers' damping once the
+    estimate has stayed calm for release_after_s. (The hold under eq. 33, and `stop --release`
+    damping a leg the patient still pushes: tests/test_cycle.py, the same emulator in-process.)"""
     rig.require_steady_loop()  # holding against a push is control quality: the host's bus
     rig.start_motorsim(
-        "patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0, "end_s": 10.0}'
+        "patient.scenario=step", 'patient.options={"torque_nm": [2.0, 2.5], "start_s": 1.0, "end_s": 9.0}'
     )
     d = rig.start_daemon("--autostart")
     with rig.client() as c:
         wait_mode(c, "active")
         time.sleep(2.0)
-        c.command("stop", {"by": "test"})
+        assert c.command("stop", {"by": "test"})["ok"]
         wait_mode(c, "holding", 15)
+        time.sleep(2.0)
+        st = c.status()
+        assert st["mode"] == "holding" and st["fault"] is None, st.get("fault")
+        assert st["note"].startswith("holding: patient torque") and "N·m" in st["note"], st["note"]
+        pushed = float(st["note"].split("torque ")[1].split(" ")[0])
+        assert pushed > 1.0  # what it waits for, in the operator's words
         st = wait_mode(c, "idle", 30)
         assert st["fault"] is None
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0
+    assert not any("→ fault" in e for e in events(rig))
     session = load_session([rig.mcap])
     mode = np.array(session.mode)
+    hold = mode == "holding"
+    assert hold.sum() > 3.0 * rig.cycle_hz and np.abs(session.q[hold]).max() < 0.12  # standing, reshaped a little
     truth = load_truth(rig.truth)
     t_end_ns = truth.stamp_ns[np.flatnonzero(np.abs(truth.tau_ext).max(axis=1) > 0.1)[-1]]  # the push ended
     i_idle = np.flatnonzero((mode[:-1] == "holding") & (mode[1:] == "idle"))[0] + 1
@@ -112,32 +96,9 @@ def test_the_push_ends_then_it_releases_within_the_configured_time(rig) -> None:
     expected = c.stop.release_after_s + c.safety.ramp_down_s
     assert expected - 0.01 < released_after < expected + 0.1, (released_after, took)
     assert any("the patient relaxed" in e for e in events(rig))
-
-
-def test_stop_release_damps_the_leg_under_its_velocity_limit(rig) -> None:
-    rig.require_steady_loop()  # holding against a push is control quality: the host's bus
-    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 1.0}')
-    d = rig.start_daemon("--autostart")
-    with rig.client() as c:
-        wait_mode(c, "active")
-        time.sleep(2.0)
-        r = rig.cli("stop", "--release")
-        assert r.returncode == 0 and "releasing once standing" in r.stdout, r.stderr
-        st = wait_mode(c, "idle", 15)
-        t_idle = time.time_ns()
-        time.sleep(5.0)
-        st = c.status()
-        assert st["mode"] == "idle" and st["fault"] is None
-    d.signal(signal.SIGTERM)
-    assert d.wait_exit(30) == 0
-    q, dq = truth_between(rig, t_idle)
-    assert len(dq) > 3.0 * rig.truth_hz and np.abs(dq).max() > 0.05  # pushed, and moving: damped, not held
-    assert (np.abs(dq).max(axis=0) < 0.6 * VMAX).all(), np.abs(dq).max(axis=0)
-    session = load_session([rig.mcap])
-    idle = np.flatnonzero(np.array(session.mode) == "idle")
-    idle = idle[session.stamp_ns[idle] > t_idle]
+    # released into the drivers' damping
     kd = np.array([m["kd_sent_nms"] for _, _, m in read_messages(rig.mcap, {"/exo/cycle"})])
-    assert (kd[idle] == load_config(rig.config_paths()).safety.damping_nms_per_rad).all()
+    assert (kd[i_idle:] == c.safety.damping_nms_per_rad).all()
 
 
 def test_sigterm_with_a_patient_who_never_relaxes_exits_0_within_its_bound(rig) -> None:

@@ -87,7 +87,8 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
             st = c.status()
             assert st["session"]["patient"] == "P001" and st["session"]["walking"]  # the console's numbers
             time.sleep(WALK_S / 2)
-            assert rig.cli("stop", "--release").returncode == 0
+            r = rig.cli("stop", "--release")  # the therapist's release (its damping: tests/test_cycle.py)
+            assert r.returncode == 0 and "releasing once standing" in r.stdout, (r.stdout, r.stderr)
             wait_mode(c, "idle", 30.0)
             rows = wait_rows(rig, k + 1)
         sub.undeclare()

@@ -41,6 +41,10 @@ SINGLE_CPU_TELEMETRY = "decimation = 5\n"
 # 1 kHz plant (accurate enough for Winter's leg at 200 Hz) and fewer idle wake-ups (docs/testing.md).
 SINGLE_CPU_SIM_OVERLAY = '[plant]\nparams = "winter"\nplant_dt_s = 0.001\n[realtime]\nidle_wake_ms = 4.0\n'
 SINGLE_CPU_TRUTH_HZ = 50.0
+# The blends into the gait and back to standing: 1 s each, not the shipped 3 s. Every walk starts
+# and ends with one (a SIGTERM while walking took 5 s with 3 s blends); what a test judges of a
+# start or a stop it takes from the rig's config (Rig.config_paths), never the shipped numbers.
+TEST_BLENDS = "[gait]\nstart_s = 1.0\nstop_s = 1.0\n"
 # On two CPUs the ground truth at 250 Hz, not 1 kHz: at 1 kHz the rig no longer fits a slowed host.
 HOST_TRUTH_HZ = 250.0
 
@@ -59,7 +63,7 @@ class Rig:
         self.zenoh = write_loopback_config(tmp / "zenoh.json5", self.zport)
         self.daemon_overlay = tmp / "daemon-test.toml"
         self.identity_dir = tmp / "run"  # the daemon's key for its clients (remote/identity.py)
-        text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n'
+        text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n' + TEST_BLENDS
         interface = f'[interface]\nidentity_dir = "{self.identity_dir}"\n'
         sim_text = f'[truth]\nzenoh_config = "{self.zenoh}"\n'
         self.single_cpu = os.cpu_count() == 1

@@ -54,27 +54,85 @@ def undeclared(message: Any, schema: dict[str, Any], path: str = "") -> list[str
 def check_record(path: Path) -> dict[str, int]:
     """Every message strict JSON, valid against its channel's schema, every key declared,
     every integer one JavaScript holds (stamp_ns with an exact `stamp` beside it);
-    every schema loadable. Returns the messages per topic."""
+    every schema loadable. Returns the messages per topic.
+
+    A message of the same shape as one already validated on its topic (shape_of: the same
+    keys, lists, strings, booleans and nulls, the numbers of the same kind) is valid the same
+    way: jsonschema is then not asked again (it costs ~0.5 ms a message, 18 s for a 17 s
+    record). Its stamps are still checked, each message."""
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
-    checks: dict[str, tuple[Any, dict[str, Any]]] = {}
+    checks: dict[str, tuple[Any, dict[str, Any], frozenset[float] | None, set[Any]]] = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
             if channel.topic not in checks:
                 sch = loads(schema.data)
                 assert loadable_problems(sch) == [], (channel.topic, loadable_problems(sch))
-                checks[channel.topic] = (validator(sch), sch)
-            check, sch = checks[channel.topic]
+                checks[channel.topic] = (validator(sch), sch, compared_numbers(sch), set())
+            check, sch, keep, seen = checks[channel.topic]
             body = loads(message.data)
-            errors = [e.message for e in check.iter_errors(body)]
-            assert not errors, (channel.topic, errors[:3])
-            assert undeclared(body, sch) == [], (channel.topic, undeclared(body, sch))
-            for where, value in big_ints(body):
-                assert where.endswith("stamp_ns") and "stamp" in body, (channel.topic, where, value)
-                assert body["stamp"]["sec"] * 10**9 + body["stamp"]["nsec"] == value
+            big: list[int] = []
+            shape = shape_of(body, keep, big) if keep is not None else None
+            if shape is None or shape not in seen:
+                errors = [e.message for e in check.iter_errors(body)]
+                assert not errors, (channel.topic, errors[:3])
+                assert undeclared(body, sch) == [], (channel.topic, undeclared(body, sch))
+                for where, _ in big_ints(body):
+                    assert where.endswith("stamp_ns") and "stamp" in body, (channel.topic, where)
+                if shape is not None:
+                    seen.add(shape)
+            for value in big if shape is not None else [v for _, v in big_ints(body)]:
+                assert body["stamp"]["sec"] * 10**9 + body["stamp"]["nsec"] == value, (channel.topic, value)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     return counts
+
+
+# The keywords a shape decides: a schema with any other (minimum, pattern, ...) is validated message by message.
+SHAPE_KEYWORDS = {"type", "properties", "required", "items", "minItems", "maxItems", "nullable", "enum", "const"}
+SHAPE_KEYWORDS |= {"oneOf", "title", "description", "$schema", "$id"}
+
+
+def compared_numbers(schema: Any) -> frozenset[float] | None:
+    """The numbers a schema compares values with (its const and enum numbers), or None where it
+    uses a keyword a message's shape does not decide."""
+    found: set[float] = set()
+
+    def walk(node: Any) -> bool:
+        if isinstance(node, list):
+            return all(walk(n) for n in node)
+        if not isinstance(node, dict):
+            return True
+        if not set(node) <= SHAPE_KEYWORDS:
+            return False
+        for v in [node.get("const"), *node.get("enum", ())]:
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                found.add(v)
+        return all(walk(v) for v in node.get("properties", {}).values()) and all(
+            walk(node[k]) for k in ("items", "oneOf") if k in node
+        )
+
+    return frozenset(found) if walk(schema) else None
+
+
+def shape_of(x: Any, keep: frozenset[float], big: list[int]) -> Any:
+    """What of a message its schema can judge: keys, lists, strings, booleans and nulls as they
+    are; a number as its kind (an integer, a float with or without a fraction), or as itself
+    where the schema compares with it; an integer beyond 2^53 as such (its value in `big`)."""
+    if x is None or isinstance(x, bool | str):
+        return x
+    if isinstance(x, int):
+        if abs(x) > JSON_SAFE_INT:
+            big.append(x)
+            return "<big int>"
+        return x if x in keep else "<int>"
+    if isinstance(x, float):
+        return x if x in keep else ("<float>", x.is_integer())
+    if isinstance(x, list):
+        return ("<list>", *(shape_of(v, keep, big) for v in x))
+    if isinstance(x, dict):
+        return ("<object>", *((k, shape_of(v, keep, big)) for k, v in x.items()))
+    return ("<other>", repr(x))
 
 
 def big_ints(x: Any, path: str = "") -> list[tuple[str, int]]:

@@ -111,6 +111,9 @@ def with_files(flag: str, paths: Sequence[str | Path]) -> list[str]:
 
 
 # -- a child ---------------------------------------------------------------------------
+OUTPUT_QUIET_S = 0.2  # an exited process's pipes silent this long: what it wrote is all read
+
+
 class Child:
     """A started process of the rig: its stderr and stdout kept in memory as lines (and
     stderr written to `log` as it comes, where given), stopped safely."""
@@ -121,6 +124,7 @@ class Child:
         self.p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.err_lines: list[str] = []
         self.out_lines: list[str] = []
+        self._heard_s = time.monotonic()  # when its pipes last gave a line
         self._threads = [
             threading.Thread(target=self._pump, args=(self.p.stderr, self.err_lines, self._log_file), daemon=True),
             threading.Thread(target=self._pump, args=(self.p.stdout, self.out_lines, None), daemon=True),
@@ -128,15 +132,16 @@ class Child:
         for t in self._threads:
             t.start()
 
-    @staticmethod
-    def _pump(stream: IO[str] | None, sink: list[str], log: IO[str] | None) -> None:
+    def _pump(self, stream: IO[str] | None, sink: list[str], log: IO[str] | None) -> None:
         if stream is None:
             return
         for line in stream:
             sink.append(line.rstrip("\n"))
+            self._heard_s = time.monotonic()
             if log is not None:
-                log.write(line)
-                log.flush()
+                with suppress(ValueError, OSError):  # closed by _finish while a grandchild still writes
+                    log.write(line)
+                    log.flush()
 
     @property
     def stderr(self) -> str:
@@ -188,8 +193,15 @@ class Child:
         self._finish()
 
     def _finish(self) -> None:
+        """Its output all in: until its pipes close, or, where a grandchild holds them open
+        (exoctld's session pages are drawn by a child that outlives it by a second or more),
+        until no line has come for OUTPUT_QUIET_S after it exited."""
+        deadline = time.monotonic() + 2.0
         for t in self._threads:
-            t.join(2)
+            while t.is_alive() and time.monotonic() < deadline:
+                if time.monotonic() - self._heard_s >= OUTPUT_QUIET_S:
+                    break
+                t.join(0.02)
         if self._log_file is not None:
             with suppress(OSError):
                 self._log_file.close()
