@@ -58,6 +58,10 @@ def test_walks_estimates_and_stops_safely(rig, reference) -> None:
     assert not stats["drivers"]["hip"]["enabled"] and not stats["drivers"]["knee"]["enabled"]  # exit motor mode
     assert is_complete(rig.mcap)
     session = load_session([rig.mcap])
+    # over the bus both ways: two frames a walking cycle, each answered
+    walking = int(session.walking.sum())
+    assert stats["counts"]["replies_sent"] >= 2 * walking * 0.9, (stats["counts"], walking)
+    assert stats["counts"]["frames"] >= stats["counts"]["replies_sent"]
     s = score(session, load_truth(rig.truth))
     events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
     assert not any("→ fault" in e for e in events), events
@@ -86,7 +90,9 @@ def test_a_short_walk_goes_over_the_bus_both_ways_and_ends_out_of_motor_mode(rig
     is skipped): the drivers enter motor mode over it, every walking cycle's frames reach them
     and their replies come back, and the session ends with both out of motor mode. Neither
     timing nor tracking is judged here (one CPU may fault the walk on a pause: the host-local
-    bus's tests judge those)."""
+    bus's tests judge those). Where the loop is steady, the test above asserts the same of its walk."""
+    if not rig.single_cpu:
+        pytest.skip("a steady loop here: test_walks_estimates_and_stops_safely judges this walk's bus and more")
     sim = rig.start_motorsim("patient.scenario=none")
     d = rig.start_daemon("--autostart", "--duration", "4")
     assert d.wait_exit(rig.patience_s(40)) == 0, d.stderr

@@ -52,13 +52,29 @@ def events(rig) -> list[str]:
     return msgs
 
 
-def test_a_query_flood_is_answered_and_bounded_and_changes_nothing(rig) -> None:
+def test_a_killed_interface_is_restarted_while_the_walk_goes_on_then_a_query_flood_is_bounded(rig) -> None:
+    """One walk, two things beside it: the interface killed (a new one, the walk going on
+    without a torque step), then a flood of queries (answered, bounded per client, no change)."""
     rig.require_steady_loop()
     # a bound this flood exceeds on any host (CI's slowed one managed 166 queries/s from
     # 8 threads, this one 40, under the default 200/s: never "busy")
     bound = rig.overlay("bound.toml", "[interface]\nclient_rate_hz = 20.0\nclient_burst = 20\n")
     d, c = walking(rig, overlays=(bound,))
-    time.sleep(1.5)  # the bound refills after walking()'s polls
+    c.close()
+    time.sleep(2.0)  # before the patient pushes (eq. 33 from 5 s): a torque step would stand out
+    with rig.client() as k:  # the kill's polls from a client of their own (the bound is per client)
+        first = k.status()["interface"]
+        t_kill = time.time_ns()
+        os.kill(first["pid"], signal.SIGKILL)
+        back = wait_for(
+            lambda: (k.status() or {}).get("interface", {}).get("pid") not in (None, first["pid"]) and k.status(),
+            20,
+            "a new interface process",
+        )
+    assert back["interface"]["generation"] == first["generation"] + 1 and back["mode"] == "active"
+    assert back["loop"]["interface_restarts"] == 1
+
+    c = rig.client()
     before = c.params()["params"]
     counts = {"ok": 0, "refused": 0, "busy": 0, "none": 0, "accepted_bad": 0}
     lock = threading.Lock()
@@ -93,26 +109,6 @@ def test_a_query_flood_is_answered_and_bounded_and_changes_nothing(rig) -> None:
     # another client is not held up by this one's bound
     with rig.client() as other:
         assert other.status()["mode"] == "active"
-    c.close()
-    d.signal(signal.SIGTERM)
-    assert d.wait_exit(30) == 0
-
-
-def test_a_killed_interface_is_restarted_while_the_walk_goes_on(rig) -> None:
-    rig.require_steady_loop()
-    d, c = walking(rig)
-    time.sleep(2.0)
-    first = c.status()["interface"]
-    t_kill = time.time_ns()
-    os.kill(first["pid"], signal.SIGKILL)
-    back = wait_for(
-        lambda: (c.status() or {}).get("interface", {}).get("pid") not in (None, first["pid"]) and c.status(),
-        20,
-        "a new interface process",
-    )
-    assert back["interface"]["generation"] == first["generation"] + 1 and back["mode"] == "active"
-    assert back["loop"]["interface_restarts"] == 1
-    time.sleep(1.0)
     c.close()
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0

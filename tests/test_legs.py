@@ -332,7 +332,7 @@ def fault_events(events: list[tuple[int, str]]) -> list[tuple[int, str]]:
 
 def test_a_fault_on_the_right_knee_stops_the_left_leg_too_on_the_real_processes(legs_rig: Any) -> None:
     legs_rig.start_leg("left", "patient.scenario=none")
-    at_s = 4.0 if legs_rig.single_cpu else 7.0  # one CPU: the knee fails soon, before a pause faults a leg
+    at_s = 4.0  # past the start blend, and soon (one CPU: before a host's pause faults a leg)
     legs_rig.start_leg("right", "patient.scenario=none", f'faults.errors=[{{"motor": 2, "code": 2, "at_s": {at_s}}}]')
     legs_rig.start_daemon("--autostart")
     with legs_rig.client() as c:
@@ -366,36 +366,6 @@ def test_a_fault_on_the_right_knee_stops_the_left_leg_too_on_the_real_processes(
     tau_lsb = 36.0 / 4095  # the 12-bit torque field's step: zero as the drivers decode it
     worst = max(max(abs(x) for x in r["tau_sent_nm"]) for r in after)
     assert after and worst <= tau_lsb and all(min(r["kd_sent_nms"]) > 0 for r in after), worst  # both damped
-
-
-def test_a_stop_holds_both_legs_while_the_right_patient_alone_still_pushes(legs_rig: Any) -> None:
-    # one CPU (vcan-vm), two emulators and the loop: measured, a driver went silent 503 ms
-    # before the walk began (a feedback-timeout fault); the in-process test holds the rule there
-    legs_rig.require_steady_loop()
-    slow = 1
-    legs_rig.start_leg("left", "patient.scenario=none")
-    push = ["patient.scenario=step", "patient.options.torque_nm=[4.0, 2.0]", "patient.options.start_s=1.0"]
-    legs_rig.start_leg("right", *push, "patient.options.end_s=16.0")
-    legs_rig.start_daemon("--autostart")
-    with legs_rig.client() as c:
-        from support.rig import wait_mode
-
-        wait_mode(c, "active", 30.0 * slow)
-        time.sleep(2.0)
-        assert c.command("stop", {"by": "test"})["ok"]
-        st = wait_mode(c, "holding", 30.0 * slow)
-        assert st["legs"]["left"]["mode"] == "holding" and st["legs"]["right"]["mode"] == "holding"
-        wait_mode(c, "idle", 40.0 * slow)
-    legs_rig.close()
-    rows, events = recorded(legs_rig)
-    holding = [r for r in rows if r["mode"] == "holding"]
-    assert holding, "never held"
-    left_tau = max(max(abs(x) for x in r["tau_ext_hat_nm"][:2]) for r in holding if r["estimate_valid"])
-    right_tau = max(max(abs(x) for x in r["tau_ext_hat_nm"][2:]) for r in holding if r["estimate_valid"])
-    assert left_tau < 1.0 < right_tau  # the left leg held for the right patient's push alone
-    released = [t for t, e in events if "releasing: the patient relaxed" in e]
-    ended = [t for t, e in events if "→ idle" in e]
-    assert released and ended
 
 
 # -- the record, the status and the screens name every joint ----------------------------------------

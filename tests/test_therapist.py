@@ -158,14 +158,14 @@ def test_a_demo_with_a_patient_is_indexed_where_exoctl_sessions_looks(bus, tmp_p
     (where `exoctl sessions` looks), the demo's metrics with the patient's numbers. (Two sessions
     of one patient as two rows and a trend: the test above, on the same index code.)"""
     r = subprocess.run(
-        [exe("exoctl"), "demo", "--patient", "P001", "--duration", "10", "--out", "out/demo1"],
+        [exe("exoctl"), "demo", "--patient", "P001", "--duration", "8", "--out", "out/demo1"],
         capture_output=True,
         text=True,
         timeout=300,
         cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "steps (gait cycles): 0" in r.stdout  # 10 s is a third of the paper's gait cycle
+    assert "steps (gait cycles): 0" in r.stdout  # 8 s is under a third of the paper's gait cycle
     m = json.loads((tmp_path / "out/demo1/metrics.json").read_text())
     assert m["steps"] == 0 and len(m["participation_j"]) == 2 and len(m["participation_truth_j"]) == 2
     assert (tmp_path / "out/demo1/summary.html").exists()
@@ -174,7 +174,7 @@ def test_a_demo_with_a_patient_is_indexed_where_exoctl_sessions_looks(bus, tmp_p
     )
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)
-    assert len(rows) == 1 and rows[0]["patient"] == "P001" and 8.0 < rows[0]["walk_time_s"] < 11.0
+    assert len(rows) == 1 and rows[0]["patient"] == "P001" and 6.0 < rows[0]["walk_time_s"] < 9.0
     r = subprocess.run(
         [exe("exoctl"), "progress", "--patient", "P001", "--out", "trend"], capture_output=True, text=True, cwd=tmp_path
     )
