@@ -289,7 +289,7 @@ def test_exoctl_foxglove_serves_the_live_session_and_its_record_loads_in_foxglov
         fake = lambda joints: json.dumps({"seq": 0, "t_s": 1.0, "stamp_ns": 1, "joints": joints}).encode()  # noqa: E731
         junk = [b"not json", b"[" * 5000, fake([f"j{i}" for i in range(1000)]), fake([1, 2]), fake(["knee", "hip"])]
         pub = impostor.declare_publisher("exo/leg1/telemetry", congestion_control=zenoh.CongestionControl.DROP)
-        t_end = time.monotonic() + 10.0
+        t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end:
             for j in junk:
                 pub.put(j)

@@ -208,7 +208,9 @@ def test_without_an_interface_for_too_long_the_loop_stops_the_walk_safely(rig) -
     c.close()
     t_kill = time.time_ns()
     os.kill(pid, signal.SIGKILL)
-    time.sleep(1.5 + 3.0 + 5.0 + 3.0)  # the outage bound, the blend, the bounded hold, a margin
+    # the outage bound, the blend, the bounded hold, a margin (the loop says what it did at its end:
+    # no interface hears it before)
+    time.sleep(1.5 + load_config(rig.config_paths()).gait.stop_s + 5.0 + 3.0)
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0
     err = d.stderr

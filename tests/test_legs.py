@@ -304,7 +304,7 @@ def recorded(rig: Any) -> tuple[list[dict[str, Any]], list[tuple[int, str]]]:
 @pytest.mark.slow
 @pytest.mark.bus_layer
 def test_two_legs_on_two_buses_walk_and_track_within_twice_the_offline_simulator(legs_rig: Any) -> None:
-    from exoctl.app.demo import reference_run
+    from exoctl.app.demo import reference_run, steady_mask
     from exoctl.record.score import joined_truth, load_session, load_truth, score
 
     legs_rig.require_steady_loop()
@@ -319,8 +319,13 @@ def test_two_legs_on_two_buses_walk_and_track_within_twice_the_offline_simulator
     assert m["joints"] == ["left_hip", "left_knee", "right_hip", "right_knee"]
     cfg = load_config(legs_rig.config_paths())
     ref = reference_run(cfg, "paper-eq33", 14.0, 0)
+    # away from the host's pauses (demo.steady_mask), as one leg's walk is judged (test_daemon.py)
+    steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
+    assert steady.sum() > 0.5 * session.walking.sum(), (steady.sum(), session.walking.sum())
+    rms_steady = np.sqrt(np.mean((session.q_r - session.q)[steady] ** 2, axis=0))
     for j, name in enumerate(m["joints"]):
-        assert m["tracking_rmse_rad"][j] < 2 * ref["tracking_rmse_rad"][j], (name, m["tracking_rmse_rad"], ref)
+        assert rms_steady[j] < 2 * ref["tracking_rmse_rad"][j], (name, rms_steady, m["tracking_rmse_rad"], ref)
+        assert m["tracking_max_rad"][j] < 0.35, (name, m["tracking_max_rad"])  # never near the tracking limit
         assert m["estimation_rmse_nm"][j] < 0.5, (name, m["estimation_rmse_nm"])
     modes = set(session.mode)
     assert "fault" not in modes and "active" in modes
