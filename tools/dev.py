@@ -149,53 +149,13 @@ def run_checks(python: Path) -> int:
     return 0
 
 
-NO_TESTS = 5  # pytest's exit code when its selection holds no test
-
-
-def run_host_suite(python: Path, extra: list[str], env: dict[str, str]) -> int:
-    """The suite on this Python: the tests of the real processes (`hil`) one at a time, as
-    they need the host's CPUs for their loop; beside them, at nice 19, the in-process rest
-    (a virtual clock: no timing of theirs depends on the host), which then takes only what
-    the processes leave idle. Its output follows theirs. A `-m` of the caller's, or
-    EXOCTL_SERIAL_SUITE=1, runs one pytest as asked."""
-    pytest = [str(python), "-m", "pytest"]
-    if os.environ.get("EXOCTL_SERIAL_SUITE") or any(a == "-m" or a.startswith("-m") for a in extra):
-        return subprocess.run([*pytest, *extra], cwd=ROOT, env=env).returncode
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix="exoctl-suite-") as tmp:
-        side_log = Path(tmp) / "in-process.log"
-        with open(side_log, "w") as out:
-            side = subprocess.Popen(
-                [*pytest, "-m", "not hil", "-p", "no:cacheprovider", "--basetemp", f"{tmp}/in-process", *extra],
-                cwd=ROOT,
-                env=env,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                preexec_fn=lambda: os.nice(19),
-            )
-            _say("the in-process tests run beside, at nice 19; their output follows")
-            try:
-                hil = subprocess.run([*pytest, "-m", "hil", *extra], cwd=ROOT, env=env).returncode
-                in_process = side.wait()
-            finally:
-                if side.poll() is None:
-                    side.kill()
-                    side.wait()
-        _say("the in-process tests:")
-        sys.stdout.write(side_log.read_text())
-        sys.stdout.flush()
-    codes = [c for c in (hil, in_process) if c != NO_TESTS] or [NO_TESTS]
-    return next((c for c in codes if c != 0), 0)
-
-
 def run_tests(python: Path, extra: list[str]) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if not os.environ.get("EXOCTL_SKIP_CHECKS"):
         rc = run_checks(python)
         if rc != 0:
             return rc
-    rc = run_host_suite(python, extra, env)
+    rc = subprocess.run([str(python), "-m", "pytest", *extra], cwd=ROOT, env=env).returncode
     if rc != 0:
         return rc
     rc = run_other_pythons(python)
