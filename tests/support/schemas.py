@@ -51,7 +51,7 @@ def undeclared(message: Any, schema: dict[str, Any], path: str = "") -> list[str
     return out
 
 
-def check_record(path: Path) -> dict[str, int]:
+def check_record(path: Path, per_shape: bool = True) -> dict[str, int]:
     """Every message strict JSON, valid against its channel's schema, every key declared,
     every integer one JavaScript holds (stamp_ns with an exact `stamp` beside it);
     every schema loadable. Returns the messages per topic.
@@ -59,7 +59,8 @@ def check_record(path: Path) -> dict[str, int]:
     A message of the same shape as one already validated on its topic (shape_of: the same
     keys, lists, strings, booleans and nulls, the numbers of the same kind) is valid the same
     way: jsonschema is then not asked again (it costs ~0.5 ms a message, 18 s for a 17 s
-    record). Its stamps are still checked, each message."""
+    record). Its stamps are still checked, each message. per_shape=False asks jsonschema of
+    every message (bench/bench_record_check.py times both)."""
     from mcap.reader import make_reader
 
     counts: dict[str, int] = {}
@@ -69,7 +70,8 @@ def check_record(path: Path) -> dict[str, int]:
             if channel.topic not in checks:
                 sch = loads(schema.data)
                 assert loadable_problems(sch) == [], (channel.topic, loadable_problems(sch))
-                checks[channel.topic] = (validator(sch), sch, compared_numbers(sch), set())
+                keep_numbers = compared_numbers(sch) if per_shape else None
+                checks[channel.topic] = (validator(sch), sch, keep_numbers, set())
             check, sch, keep, seen = checks[channel.topic]
             body = loads(message.data)
             big: list[int] = []
