@@ -22,10 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT / "tests"))
 from common import write  # noqa: E402
+from support.rows import T0_NS, made_row  # noqa: E402
 from support.schemas import check_record  # noqa: E402
 
 from exoctl.record.mcaplog import McapLogger  # noqa: E402
-from exoctl.record.records import MODES, row_layout  # noqa: E402
+from exoctl.record.records import row_layout  # noqa: E402
 from exoctl.runtime.interface import channels  # noqa: E402
 
 
@@ -33,25 +34,12 @@ def make_record(folder: Path, cycles: int) -> Path:
     lay = row_layout(("hip", "knee"))
     path = folder / "rec.mcap"
     rec = McapLogger(str(folder), "rec", channels(lay), path=str(path))
-    t0 = 1_766_000_000_000_000_000
     for k in range(cycles):
         mode = "idle" if k < 1000 else ("active" if k < cycles - 3000 else "holding")
-        v: list = []
-        for f in lay.fields:
-            if f.name == "mode":
-                v.append(MODES.index(mode))
-            elif f.name == "stop_phase":
-                v.append(0)
-            elif f.code in "?B":
-                v += [1] * f.count
-            elif f.code == "h":
-                v += [31] * f.count
-            else:
-                v += [0.001 * k + 0.1 * i for i in range(f.count)]
-        v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
-        row = tuple(v)
-        rec.log("/exo/cycle", lay.cycle_json(row), t0 + k * 1_000_000)
-        rec.log("/exo/joint_states", lay.joint_states_json(row), t0 + k * 1_000_000)
+        row = made_row(lay, k, mode, lambda k, i: 0.001 * k + 0.1 * i)
+        stamp_ns = T0_NS + k * 1_000_000
+        rec.log("/exo/cycle", lay.cycle_json(row), stamp_ns)
+        rec.log("/exo/joint_states", lay.joint_states_json(row), stamp_ns)
     rec.close()
     return path
 

@@ -17,6 +17,7 @@ import pytest
 import zenoh
 from conftest import exe
 from support.rig import wait_mode
+from support.rows import T0_NS, made_row
 
 from exoctl.record.score import load_session
 from exoctl.remote.provenance import source_tag
@@ -433,31 +434,19 @@ def test_a_report_of_a_record_with_a_peers_rows_is_bounded_and_counts_what_it_re
     6 minutes, for a 20 s file) and a wrong-typed row was a KeyError traceback."""
     from exoctl.app.report import MAX_SUMMARY_PAGES
     from exoctl.record.mcaplog import McapLogger
-    from exoctl.record.records import MODES, row_layout
+    from exoctl.record.records import row_layout
     from exoctl.runtime.interface import channels
 
     lay = row_layout(("hip", "knee"))
     rec = McapLogger(str(tmp_path), "rec", channels(lay), path=str(tmp_path / "rec.mcap"))
-    t0 = 1_766_000_000_000_000_000
+    t0 = T0_NS
     n = 1200
     for k in range(n):
-        v: list = []
-        for f in lay.fields:
-            if f.name == "mode":
-                v.append(MODES.index("active" if (k // 20) % 2 == 0 else "fault"))
-            elif f.name == "stop_phase":
-                v.append(0)
-            elif f.code in "?B":
-                v += [1] * f.count
-            elif f.code == "h":
-                v += [31] * f.count
-            else:
-                v += [0.01 * k] * f.count
-        v[lay.index["seq"]], v[lay.index["t_s"]], v[lay.index["stamp_ns"]] = k, k * 1e-3, t0 + k * 1_000_000
-        row = lay.cycle_json(tuple(v))
+        v = made_row(lay, k, "active" if (k // 20) % 2 == 0 else "fault", lambda k, _i: 0.01 * k)
+        row = lay.cycle_json(v)
         for _ in range(2):  # the daemon's and the peer's copy
             rec.log("/exo/cycle", row, t0 + k * 1_000_000)
-    bad = json.loads(lay.cycle_json(tuple(v)))
+    bad = json.loads(lay.cycle_json(v))
     rec.log("/exo/cycle", json.dumps({**bad, "seq": "9999"}).encode(), t0 + n * 1_000_000)
     rec.log("/exo/cycle", json.dumps({**bad, "seq": 9998, "q_rad": [0.0]}).encode(), t0 + n * 1_000_000)
     rec.close()
