@@ -27,6 +27,15 @@ class DriverConfig:
     thermal_time_constant_s: float = spec(120.0, gt=0.0, hi=1e5)
     thermal_c_per_nm2: float = spec(0.05, lo=0.0, hi=100.0, doc="steady temperature rise per N·m²")
     over_temperature_c: float = spec(90.0, gt=0.0, hi=200.0)
+    # How real drivers differ from the exact twin (config/motorsim-real-drivers.toml names the sources)
+    report_factor: float = spec(
+        1.0, gt=0.0, hi=10.0, doc="the torque a reply reports per N·m the driver applies (1: exact)"
+    )
+    report_offset_nm: float = spec(0.0, lo=-5.0, hi=5.0, doc="added to the torque a reply reports")
+    temperature_offset_c: int = spec(0, lo=-100, hi=100, doc="added to the temperature byte (sent: T + this)")
+    zero_silence_s: float = spec(
+        0.0, lo=0.0, hi=5.0, doc="after a set-zero frame, no reply to any frame for this long (0: none)"
+    )
     drop_late_replies_ms: float = spec(
         0.0,
         lo=0.0,

@@ -10,7 +10,11 @@
 - torque τ = kp(p_des − p) + kd(v_des − v) + t_ff, clamped to the model's range,
   applied only in motor mode, without an active error, and while commands keep
   coming: no command for `timeout_ms` → zero torque until the next command;
-- a first-order thermal model drives the temperature byte and over-temperature.
+- a first-order thermal model drives the temperature byte and over-temperature;
+- as real drivers are reported to (DriverConfig, config/motorsim-real-drivers.toml): the
+  torque a reply reports is report_factor × the torque applied + report_offset_nm, the
+  temperature byte carries the firmware's offset, and a set-zero silences the driver for
+  zero_silence_s (no reply to any frame, that one included).
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ class EmulatedDriver:
         self.temperature_c = cfg.ambient_c
         self.forced_error = 0  # injected by fault config or signal
         self.over_temperature = False
+        self.silent_until_s = -math.inf  # zeroing: no reply before this
         self.counters = {
             "commands": 0,
             "special": 0,
@@ -58,6 +63,7 @@ class EmulatedDriver:
             "watchdog_trips": 0,
             "ignored_disabled": 0,
             "restarts": 0,
+            "unanswered_zeroing": 0,
         }
 
     def restart(self) -> None:
@@ -118,16 +124,18 @@ class EmulatedDriver:
     def reply(self, q_rad: float, dq_radps: float) -> bytes:
         p = self.motor_position(q_rad)
         v = self.motor_velocity(dq_radps)
-        tau = self.torque_nm(p, v)
+        tau = self.torque_nm(p, v) * self.cfg.report_factor + self.cfg.report_offset_nm
         self.counters["replies"] += 1
         if self.cfg.reply_bytes == 6:
             return encode_reply(self.id, p, v, tau, self.limits)
-        return encode_reply(
-            self.id, p, v, tau, self.limits, temperature_c=int(round(self.temperature_c)), error=self.error
-        )
+        byte_c = int(round(self.temperature_c)) + self.cfg.temperature_offset_c
+        return encode_reply(self.id, p, v, tau, self.limits, temperature_c=byte_c, error=self.error)
 
-    def handle(self, data: bytes, now_s: float, q_rad: float, dq_radps: float) -> bytes:
-        """Act on one 8-byte frame addressed to this driver; return the reply."""
+    def handle(self, data: bytes, now_s: float, q_rad: float, dq_radps: float) -> bytes | None:
+        """Act on one 8-byte frame addressed to this driver; return the reply (None: silent, zeroing)."""
+        if now_s < self.silent_until_s:
+            self.counters["unanswered_zeroing"] += 1
+            return None
         reply = self.reply(q_rad, dq_radps)  # packed before acting, like the firmware
         kind = special_kind(data)
         if kind is not None:
@@ -141,6 +149,10 @@ class EmulatedDriver:
                 self.command = Command()
             else:  # zero: the present position becomes 0
                 self.zero_offset_rad = -self.direction * q_rad
+                if self.cfg.zero_silence_s > 0.0:
+                    self.silent_until_s = now_s + self.cfg.zero_silence_s
+                    self.counters["unanswered_zeroing"] += 1
+                    return None
             return reply
         if not self.enabled:
             self.counters["ignored_disabled"] += 1

@@ -202,6 +202,8 @@ class Emulator(HostPauses):
             self.session_t0_s = t_s
             self._next_truth_s = t_s
             log.info("session starts: motor mode entered on motor %d", driver.id)
+        if reply is None:  # the driver zeroes: silent
+            return
         if self.faults.drop_reply():
             return
         late = self.cfg.driver.drop_late_replies_ms

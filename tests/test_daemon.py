@@ -9,10 +9,12 @@ simulator run on the same scenario over the same bus model.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -282,6 +284,33 @@ def test_no_motors_exits_1_naming_bus_and_ids_without_torque(rig) -> None:
     assert r.returncode == 1
     assert "no reply from hip (id 1), knee (id 2)" in r.stderr and rig.bus.settings().channel in r.stderr
     assert frames and all(bytes(f.data) == ENTER_MOTOR_MODE for f in frames)  # asked, never commanded
+    if rig.bus.kind == "socketcan":  # the kernel's own reply read: a virtual interface, up
+        assert "vcan0: a vcan interface: no bit rate nor controller state to check" in r.stderr, r.stderr
+
+
+@pytest.mark.bus_layer
+@pytest.mark.socketcan
+@pytest.mark.parametrize("bus", ["socketcan"], indirect=True)  # udp_multicast has no link state to read
+def test_a_socketcan_interface_that_is_down_is_refused_naming_the_command_that_brings_it_up(rig) -> None:
+    """The kernel's reply for a downed vcan1 (vcan-vm's): exit 2, one line; vcan1 brought up
+    again after, whatever happens."""
+    if not Path("/sys/class/net/vcan1").exists() or os.geteuid() != 0:
+        pytest.skip("needs vcan1 and root to take it down (vcan-vm has both)")
+    overlay = rig.overlay("vcan1.toml", '[bus]\ninterface = "socketcan"\nchannel = "vcan1"\n')
+    env = {k: v for k, v in rig.bus.child_env().items() if k not in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG")}
+    subprocess.run(["ip", "link", "set", "vcan1", "down"], check=True)
+    try:
+        r = subprocess.run(
+            [exe("exoctld"), "--config", str(CONFIG), "--config", str(rig.daemon_overlay), "--config", str(overlay)],
+            capture_output=True,
+            text=True,
+            timeout=rig.patience_s(60),
+            env=env,
+        )
+    finally:
+        subprocess.run(["ip", "link", "set", "vcan1", "up"], check=True)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "exoctld: vcan1 is down: ip link set vcan1 up", r.stderr
 
 
 def test_sighup_reloads_the_live_parameters(rig) -> None:

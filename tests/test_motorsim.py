@@ -334,3 +334,76 @@ def test_bad_config_is_a_one_line_error(bus, tmp_path) -> None:
     )
     assert r.returncode == 2
     assert "plant.plant_dt_s: must be <= 0.001" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+# -- as real drivers are reported to behave (config/motorsim-real-drivers.toml) ----------------------
+def a_driver(**cfg: float) -> object:
+    from exoctl.wire.protocol import MotorConfig
+    from firmware_sim.config import DriverConfig
+    from firmware_sim.driver import EmulatedDriver
+
+    return EmulatedDriver(MotorConfig("hip", 1), AK80_9, DriverConfig(**cfg))
+
+
+def test_a_driver_reports_its_factor_of_the_torque_it_applies_and_its_temperature_offset() -> None:
+    from exoctl.wire.protocol import decode_reply
+
+    d = a_driver(report_factor=0.6, report_offset_nm=0.2, temperature_offset_c=40)
+    d.handle(ENTER_MOTOR_MODE, 0.0, 0.0, 0.0)
+    d.handle(encode_torque(5.0, AK80_9), 0.001, 0.0, 0.0)
+    assert d.joint_torque_nm(0.0, 0.0) == pytest.approx(5.0, abs=T_LSB)  # what acts on the leg
+    r = decode_reply(d.handle(encode_torque(5.0, AK80_9), 0.002, 0.0, 0.0), AK80_9)
+    assert r.torque_nm == pytest.approx(0.6 * 5.0 + 0.2, abs=2 * T_LSB)  # what it says
+    assert r.temperature_c == 30 + 40
+    exact = a_driver()
+    exact.handle(ENTER_MOTOR_MODE, 0.0, 0.0, 0.0)
+    exact.handle(encode_torque(5.0, AK80_9), 0.001, 0.0, 0.0)
+    r = decode_reply(exact.handle(encode_torque(5.0, AK80_9), 0.002, 0.0, 0.0), AK80_9)
+    assert r.torque_nm == pytest.approx(5.0, abs=2 * T_LSB) and r.temperature_c == 30  # the shipped default
+
+
+def test_a_set_zero_silences_the_driver_for_its_time_then_it_answers_from_the_new_zero() -> None:
+    from exoctl.wire.protocol import decode_reply
+
+    d = a_driver(zero_silence_s=1.0)
+    assert decode_reply(d.handle(ENTER_MOTOR_MODE, 0.0, 0.4, 0.0), AK80_9).position_rad == pytest.approx(0.4, abs=1e-3)
+    assert d.handle(ZERO_POSITION, 1.0, 0.4, 0.0) is None  # not even the zero frame is answered
+    assert d.handle(encode_torque(0.0, AK80_9), 1.5, 0.4, 0.0) is None
+    assert d.handle(encode_torque(0.0, AK80_9), 1.999, 0.4, 0.0) is None
+    r = decode_reply(d.handle(encode_torque(0.0, AK80_9), 2.001, 0.4, 0.0), AK80_9)
+    assert r.position_rad == pytest.approx(0.0, abs=2 * lsb(-12.5, 12.5, 16))
+    assert d.counters["unanswered_zeroing"] == 3
+
+
+def test_the_real_drivers_profile_names_its_sources_and_loads_on_the_default() -> None:
+    from conftest import ROOT
+
+    from firmware_sim.config import load_motorsim_config
+
+    text = (ROOT / "config" / "motorsim-real-drivers.toml").read_text()
+    assert "TMotorCANControl" in text and "opensourceleg" in text and "DFKI" in text
+    cfg = load_motorsim_config(
+        [str(ROOT / "config" / "motorsim.toml"), str(ROOT / "config" / "motorsim-real-drivers.toml")]
+    )
+    assert (cfg.driver.report_factor, cfg.driver.zero_silence_s) == (0.6, 1.0)
+    exact = load_motorsim_config(str(ROOT / "config" / "motorsim.toml")).driver
+    assert (exact.report_factor, exact.report_offset_nm, exact.temperature_offset_c, exact.zero_silence_s) == (
+        1.0,
+        0.0,
+        0,
+        0.0,
+    )
+
+
+@pytest.mark.bus_layer
+def test_the_emulator_process_goes_silent_for_a_zero_and_reports_its_torque_factor(bus, procs, client) -> None:
+    procs.append(start_motorsim(bus, "driver.zero_silence_s=1.0", "driver.report_factor=0.6", "plant.q0_rad=[0.4,0.0]"))
+    client.enter(1)
+    t_zero = time.monotonic()
+    assert client.exchange(1, ZERO_POSITION, 0.3) is None
+    assert client.torque(1, 0.0, 0.3) is None  # still zeroing
+    r = None
+    while r is None and time.monotonic() - t_zero < 5.0:
+        r = client.torque(1, 0.0, 0.1)
+    assert r is not None and time.monotonic() - t_zero > 0.9  # silent about a second
+    assert abs(r.position_rad) < 0.05  # the new zero (the leg fell a little meanwhile)

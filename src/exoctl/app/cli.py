@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from exoctl import __version__
+from exoctl.config.files import parse_assignments
 from exoctl.config.settings import ExoConfig, default_config_path, load_config
 from exoctl.core.errors import EXIT_OK, EXIT_USAGE, ExoError
 from exoctl.core.spec import ConfigError
@@ -245,13 +246,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise ExoError("--duration must be at least 8 s (3 s blend in, 3 s blend out)", EXIT_USAGE)
     out = Path(args.out)
     shared = True if args.shared_host else (False if args.no_shared_host else None)
+    overlays = tuple(str(Path(o).resolve()) for o in args.daemon_overlays)
+    try:
+        parse_assignments(args.motorsim_set)  # its keys the emulator itself checks, before the daemon starts
+        if overlays:
+            cfg = load_config([*paths, *overlays])  # what the daemon runs with, and the report's reference
+    except ConfigError as exc:
+        raise ExoError(str(exc), EXIT_USAGE) from None
 
     def say(msg: str) -> None:
         print(f"demo: {msg}", file=sys.stderr, flush=True)
 
     try:
         metrics = run_demo(
-            paths, cfg, out, args.duration, args.scenario, shared, say, seed=args.seed, patient=args.patient
+            paths,
+            cfg,
+            out,
+            args.duration,
+            args.scenario,
+            shared,
+            say,
+            seed=args.seed,
+            sim_sets=tuple(args.motorsim_set),
+            daemon_overlays=overlays,
+            patient=args.patient,
         )
     except RuntimeError as exc:
         raise ExoError(str(exc).splitlines()[0] if str(exc) else "demo failed") from None
@@ -535,6 +553,21 @@ def _offline_commands(sub: Any) -> None:
     p.add_argument(
         "--patient",
         help="a pseudonymous patient ID: the session goes into ./LOG_DIR/sessions.sqlite (default 40 s: a stride)",
+    )
+    p.add_argument(
+        "--motorsim-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="to the emulator, on top of its config (repeatable): e.g. driver.report_factor=0.6",
+    )
+    p.add_argument(
+        "--config",
+        dest="daemon_overlays",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="a config file on top of the daemon's (repeatable)",
     )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--shared-host", action="store_true", help="use config/shared-host*.toml (busy, virtual host)")

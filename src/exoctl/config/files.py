@@ -23,6 +23,7 @@ SHIPPED_FILES = (
     "motorsim.toml",
     "shared-host.toml",
     "shared-host-motorsim.toml",
+    "motorsim-real-drivers.toml",
     "bilateral.toml",
     "bilateral-one-bus.toml",
     "zenoh.json5",
