@@ -397,3 +397,61 @@ def test_a_live_parameter_set_applies_between_cycles_without_a_jump(tmp_path) ->
     q_r = rig.trace.array("q_r")[n0 - 5 :]
     assert np.abs(np.diff(q_r, axis=0)).max() < 0.002  # no jump in the reference
     assert json.dumps(rig.core.state()["params"])  # serialisable for the status
+
+
+# -- the firmware's value ranges (issue 31) ------------------------------------------------------------
+def wrong_table(tmp_path) -> str:
+    """The AK80-9 as firmware with a ±25.64 rad/s velocity range has it (the host's is ±50)."""
+    path = tmp_path / "motor_models_v1.toml"
+    path.write_text(
+        '["AK80-9"]\np_min_rad = -12.5\np_max_rad = 12.5\nv_min_radps = -25.64\nv_max_radps = 25.64\n'
+        "t_min_nm = -18.0\nt_max_nm = 18.0\nkp_min = 0.0\nkp_max = 500.0\nkd_min = 0.0\nkd_max = 5.0\n"
+        'source = "test: a firmware with another velocity range"\n'
+    )
+    return str(path)
+
+
+@pytest.mark.slow
+def test_a_host_with_the_wrong_firmware_table_faults_naming_it_in_the_first_seconds_of_a_walk(tmp_path) -> None:
+    rig = rig_for(tmp_path, "patient.scenario=none", f"motor_models={wrong_table(tmp_path)}")
+    rig.run(8.0, start())
+    f = faults(rig)
+    assert f and "velocity range: knee motor 2 reports 1.9" in f[0] and "config/motor_models.toml" in f[0], f
+    t = rig.trace.array("t_s")
+    first = int(np.flatnonzero(modes(rig) == "fault")[0])
+    assert t[first] < 6.0  # the start blend and a few seconds of walking: long before a stride (29 s)
+    assert np.abs(rig.trace.array("tau_sent")[first:]).max() <= T_LSB
+
+
+def test_the_velocity_check_passes_a_true_table_flags_a_wrong_one_and_waits_while_still() -> None:
+    from exoctl.engine.safety import VelocityRangeCheck
+
+    t = np.arange(0.0, 6.0, 0.001)
+    q = 0.5 * np.sin(0.8 * t)
+    dq = 0.4 * np.cos(0.8 * t)  # the true derivative
+    lsb_q, lsb_v = lsb(-12.5, 12.5, 16), lsb(-50.0, 50.0, 12)
+    qq, vq = np.floor(q / lsb_q) * lsb_q, np.floor(dq / lsb_v) * lsb_v  # as quantised as a reply
+    for scale, wrong in ((1.0, False), (1.95, True), (0.51, True)):
+        check = VelocityRangeCheck(("hip", "knee"), (1, 2))
+        said = [v for k in range(len(t)) if (v := check.observe(1, t[k], qq[k], scale * vq[k])) is not None]
+        assert bool(said) == wrong and check.checked[1] == (not wrong), (scale, said[:1])
+        if wrong:  # the ratio it names, within the replies' quantisation (a floor: up to 1 LSB low)
+            ratio = float(said[0].cause.split(" reports ")[1].split("×")[0])
+            assert ratio == pytest.approx(scale, rel=0.06) and said[0].kind == "firmware", said[0]
+    still = VelocityRangeCheck()
+    assert all(still.observe(0, k * 0.001, 0.2, 0.0) is None for k in range(10_000)) and not still.checked[0]
+
+
+def test_the_velocity_check_drops_an_interval_with_a_pause_in_it() -> None:
+    """A host that pauses 50 ms every 60 ms: the clock runs on while the leg (the emulator
+    frozen too) does not, so an interval over a pause shows half the reported velocity. None is
+    taken: the joint stays undecided, never falsely judged."""
+    from exoctl.engine.safety import VelocityRangeCheck
+
+    check = VelocityRangeCheck()
+    t_s, q, said = 0.0, 0.0, []
+    for k in range(30_000):
+        t_s += 0.001 + (0.05 if k % 60 == 30 else 0.0)
+        q += 1.0 * 0.001  # the leg moves only while the host runs
+        said.append(check.observe(1, t_s, q, 1.0))
+    assert not any(said) and not check.checked[1]

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from conftest import CONFIG, ROOT, exe
 from support.canclient import CanClient
+from support.rig import wait_mode
 
 from exoctl.app.demo import reference_run, steady_mask
 from exoctl.config.settings import load_config
@@ -215,6 +216,31 @@ def test_a_limit_breach_faults_with_its_cause(rig) -> None:
     assert d.wait_exit(20) == 0
     t_fault, message = first_fault(rig.mcap)
     assert "position limit: knee" in message
+    assert_no_torque_after(rig.mcap, t_fault)
+
+
+def test_a_host_given_the_wrong_firmware_table_faults_naming_it_before_the_first_stride(rig) -> None:
+    """The drivers encode velocity over ±25.64 rad/s (another firmware's table), the host decodes
+    over ±50: within the first seconds of the walk, a fault naming the motor and the ratio (about
+    1.95), no torque after; a stride of the paper's gait is 29 s."""
+    table = rig.tmp / "motor_models_other_firmware.toml"
+    shipped = (ROOT / "config" / "motor_models.toml").read_text()
+    other = "v_min_radps = -25.64\nv_max_radps = 25.64"  # the first model's: the AK80-9
+    table.write_text(shipped.replace("v_min_radps = -50.0\nv_max_radps = 50.0", other, 1))
+    assert table.read_text() != shipped
+    rig.start_motorsim("patient.scenario=none", f"motor_models={table}")
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        st = wait_mode(c, "fault", 30.0)
+        assert st["fault"]["kind"] == "firmware" and "velocity range:" in st["fault"]["cause"], st["fault"]
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(20) == 0
+    t_fault, message = first_fault(rig.mcap)
+    ratio = float(message.split(" reports ")[1].split("×")[0])
+    assert ratio == pytest.approx(50.0 / 25.64, rel=0.1), message
+    session = load_session([rig.mcap])
+    walked_s = (t_fault - session.stamp_ns[np.flatnonzero(session.walking)[0]]) * 1e-9
+    assert walked_s < 10.0, walked_s
     assert_no_torque_after(rig.mcap, t_fault)
 
 

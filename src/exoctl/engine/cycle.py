@@ -41,7 +41,7 @@ from exoctl.core.modes import (
 )
 from exoctl.core.vocabulary import JOINTS, Pair
 from exoctl.engine.pipeline import StepResult, make_pipeline
-from exoctl.engine.safety import LimpDetector, SafetySupervisor
+from exoctl.engine.safety import LimpDetector, SafetySupervisor, VelocityRangeCheck
 from exoctl.wire.motors import JointFeedback, Measurement
 from exoctl.wire.protocol import DriverError
 
@@ -183,6 +183,7 @@ class ControlCore:
         self.pipeline.set_walk_mode(self.params.mode)
         self.machine = ModeMachine(stop_rules(cfg))
         self.motor_ids = tuple(cfg.motor(j).id for j in JOINTS)
+        self.velocity_range = VelocityRangeCheck(self.names, self.motor_ids)
         self.motor_mode = [False, False]
         self.out_of_motor_mode_why = ["no handshake yet", "no handshake yet"]
         self.stale_cycles = 0
@@ -310,11 +311,18 @@ class ControlCore:
         coupled, self.coupled = self.coupled, None
         if not c.torque_on:
             self.limp.clear()
+            self.velocity_range.clear()
             return None
         r = c.r
         f0, f1 = r.feedback[0], r.feedback[1]
         ages_ms, overrun_streak = r.ages_ms, r.overrun_streak
         verdict = coupled or jump or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
+        vr = self.velocity_range
+        if not (vr.checked[0] and vr.checked[1]):  # the firmware's ranges: judged in the first seconds of a walk
+            for m in r.measurements:
+                t_s = m.sampled_ns * 1e-9
+                verdict = verdict or vr.observe(0, t_s, m.q_rad[0], m.dq_radps[0])
+                verdict = verdict or vr.observe(1, t_s, m.q_rad[1], m.dq_radps[1])
         if overrun_streak >= self.cfg.loop.max_consecutive_overruns:
             verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
         before, last = self._sent

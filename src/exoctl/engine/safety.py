@@ -178,3 +178,74 @@ class LimpDetector:
 
     def clear(self) -> None:
         self.count = [0, 0]
+
+
+class VelocityRangeCheck:
+    """Whether the drivers decode with the host's value ranges: the velocity a reply reports
+    against the rate of the positions the replies report, per joint, while the leg moves.
+
+    Ranges change with the firmware (an AK80-9's velocity range is ±22.5, ±25.64 or ±50 rad/s
+    in different sources): a host with the wrong table decodes every velocity scaled by the
+    ratio of the two ranges and sees nothing wrong. Over intervals of BASE_S (the position's
+    rate from its two ends, the reported velocity averaged over it), once a joint has moved
+    faster than MIN_RATE_RADPS in MIN_INTERVALS of them, the least-squares ratio of reported to
+    position rate is its verdict: within TOLERANCE of 1, the joint is checked (for good);
+    beyond it, a fault naming the ratio. Until then a joint is undecided (a leg held still).
+    An interval with a gap between replies (a paused host or driver: the leg's time and the
+    clock's part there) is dropped.
+    """
+
+    BASE_S = 0.1  # position noise over it: 1 LSB (0.4 mrad) / 0.1 s = 4 mrad/s
+    MIN_RATE_RADPS = 0.1
+    MIN_INTERVALS = 20
+    TOLERANCE = 0.3  # a wrong table is off by 1.95 (±50 against ±25.64) or more
+    MAX_GAP_S = 0.01  # replies further apart (a pause of the host or the drivers): the interval is dropped
+
+    def __init__(self, joint_names: Sequence[str] = JOINTS, motor_ids: Sequence[int] = (1, 2)) -> None:
+        self.names = tuple(joint_names)
+        self.motor_ids = tuple(motor_ids)
+        self.checked = [False, False]
+        self.clear()
+
+    def clear(self) -> None:
+        """Intervals restart (a stop, a fault): what was judged stays judged."""
+        self._anchor: list[tuple[float, float] | None] = [None, None]
+        self._last_t = [0.0, 0.0]
+        self._integral = [0.0, 0.0]  # ∫ reported velocity dt since the anchor
+        self._sxy = [0.0, 0.0]
+        self._sxx = [0.0, 0.0]
+        self._n = [0, 0]
+
+    def observe(self, j: int, t_s: float, q_rad: float, dq_radps: float) -> Verdict | None:
+        """One reply of joint j (its sample time, position, velocity); a verdict once judged wrong."""
+        if self.checked[j] or not (math.isfinite(q_rad) and math.isfinite(dq_radps)):
+            return None
+        anchor = self._anchor[j]
+        if anchor is None or not 0.0 < t_s - self._last_t[j] <= self.MAX_GAP_S:
+            self._anchor[j], self._last_t[j], self._integral[j] = (t_s, q_rad), t_s, 0.0
+            return None
+        self._integral[j] += dq_radps * (t_s - self._last_t[j])
+        self._last_t[j] = t_s
+        t0, q0 = anchor
+        span = t_s - t0
+        if span < self.BASE_S:
+            return None
+        rate = (q_rad - q0) / span
+        reported = self._integral[j] / span
+        self._anchor[j], self._integral[j] = (t_s, q_rad), 0.0
+        if abs(rate) < self.MIN_RATE_RADPS:
+            return None
+        self._sxy[j] += reported * rate
+        self._sxx[j] += rate * rate
+        self._n[j] += 1
+        if self._n[j] < self.MIN_INTERVALS:
+            return None
+        ratio = self._sxy[j] / self._sxx[j]
+        if abs(ratio - 1.0) <= self.TOLERANCE:
+            self.checked[j] = True
+            return None
+        return Verdict(
+            f"velocity range: {self.names[j]} motor {self.motor_ids[j]} reports {ratio:.2f}× the rate of its "
+            "own positions: the host decodes with another range than its firmware's (config/motor_models.toml)",
+            "firmware",
+        )
