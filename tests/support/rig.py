@@ -63,7 +63,7 @@ class Rig:
         self.zenoh = write_loopback_config(tmp / "zenoh.json5", self.zport)
         self.daemon_overlay = tmp / "daemon-test.toml"
         self.identity_dir = tmp / "run"  # the daemon's key for its clients (remote/identity.py)
-        text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n' + TEST_BLENDS
+        text = f'[telemetry]\nzenoh_config = "{self.zenoh}"\nlog_dir = "{tmp / "logs"}"\n'
         interface = f'[interface]\nidentity_dir = "{self.identity_dir}"\n'
         sim_text = f'[truth]\nzenoh_config = "{self.zenoh}"\n'
         self.single_cpu = os.cpu_count() == 1
@@ -77,7 +77,7 @@ class Rig:
             text += f"[loop]\ncpu_affinity = [{cpu}]\n"
             interface += "share_loop_cpu = true\n"
             sim_text += f"[realtime]\ncpu_affinity = [{(os.cpu_count() or 2) - 2}]\n"
-        self.daemon_overlay.write_text(text + interface)
+        self.daemon_overlay.write_text(text + TEST_BLENDS + interface)  # each table whole: [gait] after the rest
         self.sim_overlay = tmp / "motorsim-test.toml"
         self.sim_overlay.write_text(sim_text)
         self.truth = tmp / "truth.mcap"
