@@ -80,11 +80,13 @@ def check_record(path: Path, per_shape: bool = True) -> dict[str, int]:
                 errors = [e.message for e in check.iter_errors(body)]
                 assert not errors, (channel.topic, errors[:3])
                 assert undeclared(body, sch) == [], (channel.topic, undeclared(body, sch))
-                for where, _ in big_ints(body):
+                found = big_ints(body)
+                for where, _ in found:
                     assert where.endswith("stamp_ns") and "stamp" in body, (channel.topic, where)
+                big = [v for _, v in found]
                 if shape is not None:
                     seen.add(shape)
-            for value in big if shape is not None else [v for _, v in big_ints(body)]:
+            for value in big:
                 assert body["stamp"]["sec"] * 10**9 + body["stamp"]["nsec"] == value, (channel.topic, value)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
     return counts

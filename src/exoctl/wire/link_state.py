@@ -11,6 +11,7 @@ check but that it is up; udp_multicast has none of these either.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -21,7 +22,7 @@ CAN_STATES = ("ERROR-ACTIVE", "ERROR-WARNING", "ERROR-PASSIVE", "BUS-OFF", "STOP
 SENDS = ("ERROR-ACTIVE", "ERROR-WARNING", "ERROR-PASSIVE")
 IP_TIMEOUT_S = 2.0
 
-_HEAD = re.compile(r"^\d+:\s+(?P<name>[^:@\s]+)(?:@\S+)?:\s+<(?P<flags>[^>]*)>.*?\bstate (?P<oper>\S+)")
+_HEAD = re.compile(r"^\d+:\s+(?P<name>[^:@\s]+)(?:@\S+)?:\s+<(?P<flags>[^>]*)>")
 _KIND_LINE = re.compile(r"^\s+(?P<kind>[a-z][a-z0-9_]*)\b(?P<rest>.*)$")
 _CAN_STATE = re.compile(r"\bstate (?P<state>[A-Z][A-Z-]+)")
 _RESTART = re.compile(r"\brestart-ms (?P<ms>\d+)")
@@ -78,7 +79,7 @@ def parse_ip_details(channel: str, text: str) -> LinkState:
 def read_link_state(channel: str) -> LinkState | None:
     """The interface as the kernel reports it now; None where `ip` is not installed (one cannot
     tell then). LinkStateError where it does not answer or names no such interface."""
-    ip = shutil.which("ip") or next((p for p in ("/usr/sbin/ip", "/sbin/ip") if shutil.which(p)), None)
+    ip = shutil.which("ip", path=os.pathsep.join((os.environ.get("PATH", ""), "/usr/sbin", "/sbin")))
     if ip is None:
         return None
     try:
