@@ -399,7 +399,8 @@ def test_the_real_drivers_profile_names_its_sources_and_loads_on_the_default() -
 def test_the_emulator_process_goes_silent_for_a_zero_then_answers_from_the_new_zero(bus, procs, client) -> None:
     # a leg its friction holds still through the silence (its gravity torque under the stiction)
     held_still = ("plant.viscous_nms_per_rad=[5.0,5.0]", "plant.stiction_nm=[5.0,5.0]", "plant.coulomb_nm=[5.0,5.0]")
-    procs.append(start_motorsim(bus, "driver.zero_silence_s=1.0", "plant.q0_rad=[0.1,0.0]", *held_still))
+    # 2 s, not the real 1 s: a slow host (vcan-vm) still asks twice within it
+    procs.append(start_motorsim(bus, "driver.zero_silence_s=2.0", "plant.q0_rad=[0.1,0.0]", *held_still))
     assert client.enter(1).position_rad == pytest.approx(0.1, abs=1e-3)
     t_zero = time.monotonic()
     assert client.exchange(1, ZERO_POSITION, 0.3) is None
@@ -407,5 +408,5 @@ def test_the_emulator_process_goes_silent_for_a_zero_then_answers_from_the_new_z
     r = None
     while r is None and time.monotonic() - t_zero < 5.0:
         r = client.torque(1, 0.0, 0.1)
-    assert r is not None and time.monotonic() - t_zero > 0.9  # silent about a second
+    assert r is not None and time.monotonic() - t_zero > 1.9  # silent its 2 s
     assert r.position_rad == pytest.approx(0.0, abs=2 * lsb(-12.5, 12.5, 16))  # the new zero
