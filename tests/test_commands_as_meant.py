@@ -222,6 +222,31 @@ def test_a_publication_is_taken_once_in_order_fresh_and_only_from_the_running_la
     assert client.problem is not None and "no daemon key" in client.problem
 
 
+@pytest.mark.every_python
+def test_a_replay_older_than_the_signed_status_is_refused_even_as_the_first_sample() -> None:
+    """Row 8, its order: the status says the latest cycle its session had published, so a
+    replay of an older one (the daemon's own attachment copied) is refused even when it is the
+    first sample a client sees on a feed; before, the first taken set the floor and a replay
+    arriving first was kept (a forged `active` row in `exoctl record`, once in three runs)."""
+    from exoctl.remote.provenance import Provenance
+
+    zid = bytes(range(16))
+    p = Provenance()
+    p.learn({"source": zid[::-1].hex(), "source_seq": 500})  # printed least significant byte first
+    assert p.source == zid[::-1]
+    tag = lambda seq: source_tag(p.source, seq)  # noqa: E731 - three uses, one line each
+    assert not p.take("telemetry", tag(120))  # a cycle out before the status: a replay
+    assert not p.take("joint_states", tag(500))  # the status's own latest, per feed too
+    assert p.take("telemetry", tag(501)) and p.take("telemetry", tag(502))
+    assert not p.take("telemetry", tag(120)) and not p.take("telemetry", tag(502))
+    assert p.take("joint_states", tag(510))
+    assert p.duplicates == 4 and p.foreign == 0
+    p.learn({"source": zid.hex(), "source_seq": None})  # a new launch, nothing published yet
+    assert p.take("telemetry", source_tag(p.source, 3))
+    p.learn({"source": zid.hex(), "source_seq": True})  # not a cycle: the floor unchanged
+    assert p.take("telemetry", source_tag(p.source, 4))
+
+
 def test_a_signed_reply_is_no_publication_and_a_publication_no_reply(tmp_path: Path) -> None:
     """A local user asks for the status with a "nonce" that reads as the seal of sequence
     2**63 stamped now, and publishes the daemon's signed answer as a status: had replies and

@@ -232,6 +232,12 @@ def status_schema(joints: Sequence[str], legs: Sequence[str] = ()) -> dict[str, 
             "source": scalar(
                 "string", "the Zenoh id whose telemetry is the daemon's (provenance); null: no Zenoh", nullable=True
             ),
+            "source_seq": scalar(
+                "integer",
+                "the latest cycle that session published before this status: a sample of it at or below is"
+                " a replay; null: none yet",
+                nullable=True,
+            ),
             "joints": arr(scalar("string")),
             "legs": obj({name: leg for name in legs}, nullable=True, description="per leg; null: a one-leg robot"),
             "mode": scalar("string", enum=list(MODES)),

@@ -4,7 +4,9 @@ Telemetry and joint states go out at the loop's rate, unsigned (an Ed25519 signa
 costs more than the sample). Each carries an attachment of its source, the daemon's
 Zenoh session id, and its cycle number: `SOURCE_TAG` = (zid, seq). The daemon's signed
 status announces the zid (`status["source"]`), so a client takes a sample only from the
-session the daemon vouched for, and each cycle once. This contains a peer's rows (another
+session the daemon vouched for, and each cycle once; the status also says the latest cycle
+published before it (`status["source_seq"]`), so a replay of an older one is refused even as
+the first sample a client sees. This contains a peer's rows (another
 session, a replay, a copy beside the daemon's); it is not a signature: a peer that copies
 the zid into its own attachment still gets new cycle numbers through (docs/security.md).
 """
@@ -38,10 +40,14 @@ class Provenance:
         self.foreign = 0  # samples of another session (or none said), dropped
         self.duplicates = 0  # cycles already taken, or older than any taken (a replay), dropped
         self._seen: dict[str, _Taken] = {}
+        self._floor = 0  # the cycle after the latest the signed status vouched for: a feed's first is not older
 
     def learn(self, status: object) -> None:
-        """From a status the daemon signed: its session (a new launch starts the cycles anew)."""
-        zid = status.get("source") if isinstance(status, dict) else None
+        """From a status the daemon signed: its session (a new launch starts the cycles anew)
+        and the latest cycle it had published, below which no feed's first sample may be."""
+        if not isinstance(status, dict):
+            return
+        zid = status.get("source")
         if not isinstance(zid, str):
             return
         try:
@@ -51,6 +57,10 @@ class Provenance:
         if source != self.source:
             self.source = source
             self._seen.clear()
+            self._floor = 0
+        seq = status.get("source_seq")
+        if isinstance(seq, int) and not isinstance(seq, bool):
+            self._floor = max(self._floor, seq + 1)
 
     def take(self, key: str, attachment: bytes | None, vouched: bool = True) -> bool:
         """True: a cycle of the daemon's session not taken before on `key`. With `vouched`
@@ -65,6 +75,9 @@ class Provenance:
             return False
         taken = self._seen.get(key)
         if taken is None:
+            if seq < self._floor:  # older than the status said was out: a replay, even as the first seen
+                self.duplicates += 1
+                return False
             taken = self._seen[key] = _Taken(seq)
         if seq < taken.floor or seq in taken.seqs:
             self.duplicates += 1

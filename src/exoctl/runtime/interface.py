@@ -344,6 +344,7 @@ class Interface:
             "stamp": foxglove_time(stamp_ns),
             "robot": self.cfg.robot.name,
             "source": z.source_hex if z is not None else None,  # whose telemetry is ours (provenance.py)
+            "source_seq": self.pump.published_seq,  # its cycles up to here are out: one at or below is a replay
             "joints": list(self.layout.joints),
             "legs": st.get("legs"),
             "mode": st.get("mode", "idle"),

@@ -66,6 +66,7 @@ class RowPump:
         self.decimation = telemetry.decimation
         self.live_ns = int(telemetry.live_within_ms * 1e6)
         self.latest: tuple[Any, ...] | None = None  # the latest cycle, as unpacked
+        self.published_seq: int | None = None  # the latest cycle put on Zenoh (the status vouches up to it)
         self.last_estimate: tuple[float, list[float]] = (-1e9, [0.0] * len(layout.joints))  # (monotonic s, τ̂ N·m)
         self._records: list[tuple[str, int, Any]] = []  # for the writer's next batch (bytes, or a dict it encodes)
         self._handed_at = 0.0
@@ -122,6 +123,7 @@ class RowPump:
                 if z is not None and seq % decim == 0:
                     if stamp >= stale_before_ns:
                         z.publish("telemetry", payload, seq)
+                        self.published_seq = seq
                         if seq % joints_every == 0:
                             z.publish("joint_states", joints or joint_states_json(v), seq)
                     else:
