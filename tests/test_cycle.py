@@ -455,3 +455,85 @@ def test_the_velocity_check_drops_an_interval_with_a_pause_in_it() -> None:
         q += 1.0 * 0.001  # the leg moves only while the host runs
         said.append(check.observe(1, t_s, q, 1.0))
     assert not any(said) and not check.checked[1]
+
+
+# -- temperature (issue 31) ---------------------------------------------------------------------------
+HEATING = ("patient.scenario=none", "driver.ambient_c=56", "driver.thermal_time_constant_s=5")
+
+
+def test_the_thermal_guard_says_each_band_once_derates_linearly_and_blocks_a_hot_start() -> None:
+    from exoctl.engine.safety import ThermalBand, ThermalGuard
+
+    g = ThermalGuard(("hip", "knee"), (1, 2), (60.0, 60.0), (70.0, 70.0), (80.0, 80.0))
+    said = [g.observe(0, t) for t in (55, 60, 59, 60, 59, 61, 70, 69, 68, 70, 75)]
+    levels = [e[0] if e else None for e in said]
+    assert levels == [None, "warning", None, None, None, None, "warning", None, None, None, None], said
+    assert "hip motor 1 at 60 °C" in said[1][1] and "hip motor 1 at 70 °C" in said[6][1]  # type: ignore[index]
+    assert g.band[0] == ThermalBand.DERATING and g.derating and g.hot() is None
+    assert g.limit_nm(0, 15.0, 6.0) == pytest.approx(15.0 - 9.0 * 0.5)  # 75 °C: half way to the hold torque
+    assert g.limit_nm(1, 15.0, 6.0) == 15.0  # the knee never said a temperature
+    assert g.start_blocker() == "hip motor 1 at 75 °C: let it cool below 68 °C"
+    stop = g.observe(0, 80)
+    assert stop == ("error", "temperature: hip motor 1 at 80 °C reached its limit 80 °C: stopping safely")
+    assert g.limit_nm(0, 15.0, 6.0) == 6.0 and g.limit_nm(0, 4.0, 6.0) == 4.0  # never above the set limit
+    assert g.hot() == "hip motor 1 at 80 °C"
+    assert g.observe(0, 79) is None and g.band[0] == ThermalBand.HOT  # within the hysteresis
+    for t in (77, 66, 57):
+        g.observe(0, t)
+    assert g.band[0] == ThermalBand.OK and g.start_blocker() is None and not g.derating
+    assert g.observe(0, 60) is not None  # OK again: a new rise is said again
+
+
+@pytest.mark.slow
+def test_a_motor_heating_through_its_bands_is_derated_then_stopped_safely_never_faulted(tmp_path) -> None:
+    """The emulated drivers heat with their torque (ambient 56 °C, 5 s time constant): the hip
+    passes its warning (60 °C) and derating (70 °C) bands, its torque clamped to the falling
+    limit and no torque fault for it, and at 80 °C the walk stops by the hold → release path;
+    a start is refused until it cools. Before: nothing until the driver's own cut-out."""
+    rig = rig_for(
+        tmp_path, *HEATING, "driver.thermal_c_per_nm2=4", overlay="[safety]\ntemperature_hold_nm = [4.0, 3.0]\n"
+    )
+    g = rig.core.thermal
+    clamped = over = 0
+    rig.cycle([Request("start", None, "test", 1)])
+    for _ in range(60_000):
+        out = rig.cycle()
+        if out.mode.value == "idle":
+            break
+        assert out.result is not None
+        if g.derating and out.mode.value in ("active", "stopping"):
+            limit = g.limit_nm(0, 15.0, 4.0)
+            over += abs(out.tau_nm[0]) > limit + 1e-9
+            clamped += abs(out.result.tau_nm[0]) > limit
+    events = [e for _, e in rig.trace.events]
+    assert out.mode.value == "idle" and faults(rig) == [], faults(rig)
+    assert over == 0 and clamped > 50, (over, clamped)  # the derated limit held, and it was needed
+    temps = [e for e in events if e.startswith("temperature: hip motor 1 at ")]
+    assert [int(e.split(" at ")[1].split(" °C")[0]) for e in temps] == [60, 70, 80], temps
+    assert any("stop requested by exoctld (hip motor 1 at 80 °C)" in e for e in events), events
+    assert any("holding → idle" in e for e in events), events
+    rig.cycle([Request("start", None, "test", 2)])
+    refused = [body for rid, body in rig.trace.answers if rid == 2]
+    assert refused and not refused[0]["ok"] and "hip motor 1 at " in refused[0]["error"], refused
+    assert "let it cool below 68 °C" in refused[0]["error"], refused
+
+
+def test_the_temperature_byte_is_read_with_its_firmwares_offset(tmp_path) -> None:
+    """Drivers that send T + 40: a host whose table says so reads 30 °C and walks; one whose
+    table does not reads 70 °C and refuses the start, naming the motor and what it read."""
+    shipped = (CONFIG.parent / "motor_models.toml").read_text()
+    table = tmp_path / "motor_models_plus_40.toml"
+    first = 'source = "CubeMars AK80-9'
+    table.write_text(shipped.replace(first, f"temperature_offset_c = 40\n{first}", 1))
+    assert table.read_text() != shipped
+    for offset_known, read_c in ((True, 30), (False, 70)):
+        overlay = f'motor_models = "{table}"\n' if offset_known else ""
+        rig = rig_for(tmp_path, "patient.scenario=none", "driver.temperature_offset_c=40", overlay=overlay)
+        rig.run(0.05)
+        assert rig.core.thermal.temperature_c == [read_c, read_c]
+        rig.run(0.05, start())
+        answer = next(body for rid, body in rig.trace.answers if rid == 1)
+        if offset_known:
+            assert answer["ok"], answer
+        else:
+            assert not answer["ok"] and "hip motor 1 at 70 °C: let it cool below 68 °C" in answer["error"], answer

@@ -244,6 +244,32 @@ def test_a_host_given_the_wrong_firmware_table_faults_naming_it_before_the_first
     assert_no_torque_after(rig.mcap, t_fault)
 
 
+def test_a_motor_heating_through_its_bands_ends_the_walk_with_a_safe_stop_not_a_fault(rig) -> None:
+    """The emulated drivers heat with their torque (ambient 56 °C, a 5 s time constant): a
+    motor passes its warning (60 °C) and derating (70 °C) bands and at its limit (80 °C) the
+    daemon stops the walk itself, by the hold and the release; the events name the motor and
+    its temperature at each band, the status its band; no fault, the drivers end idle."""
+    heat = ("driver.ambient_c=56", "driver.thermal_time_constant_s=5", "driver.thermal_c_per_nm2=8")
+    rig.start_motorsim("patient.scenario=none", *heat)
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        st = wait_mode(c, "stopping", 60.0)
+        bands = {j: m["thermal"] for j, m in st["motors"].items()}
+        assert "hot" in bands.values() or "derating" in bands.values(), bands
+        wait_mode(c, "idle", 30.0)
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(20) == 0, d.stderr
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    assert not any("→ fault" in e for e in events), [e for e in events if "fault" in e]
+    stop = next(e for e in events if "stop requested by exoctld (" in e)
+    motor = stop.split("exoctld (")[1].split(" at ")[0]  # e.g. "hip motor 1"
+    said = [e for e in events if e.startswith(f"temperature: {motor} at ")]
+    degrees = [int(e.split(" at ")[1].split(" °C")[0]) for e in said]
+    assert len(degrees) == 3 and 60 <= degrees[0] < 70 <= degrees[1] < 80 <= degrees[2] <= 82, said
+    assert "torque derated" in said[1] and "stopping safely" in said[2], said
+    assert any("holding → idle" in e for e in events), events
+
+
 def listen_frames(bus, until: threading.Event, seconds: float = 60.0) -> list:
     """Every frame on the bus until `until` is set (or seconds pass)."""
     client = CanClient(bus)

@@ -616,3 +616,20 @@ def test_a_set_that_tightens_the_range_reaches_a_leg_with_limits_of_its_own(tmp_
     assert applied({"safety.position_max_rad": [0.4, 1.0]}, 1)[1] == (0.4, 1.0)
     # tightened, but not as far as the left leg's own: the left keeps its tighter own
     assert applied({"safety.position_min_rad": [-0.5, -0.1]}, 0)[0] == (-0.3, -0.1)
+
+
+@pytest.mark.slow
+def test_one_legs_hot_motor_stops_both_legs_safely(tmp_path: Path) -> None:
+    """Only the right leg's drivers heat (ambient 56 °C, 5 s): at its hip's 80 °C both legs
+    stop by the hold → release path, together, with no fault on either."""
+    heat = ["driver.ambient_c=56", "driver.thermal_time_constant_s=5", "driver.thermal_c_per_nm2=8"]
+    rig = bilateral_rig(tmp_path, heat, ["patient.scenario=none"])
+    rig.run(40.0, {0.0: [Request("start", None, "test", 1)]}, until=lambda out: out.mode.value == "idle")
+    events = [e for _, e in rig.legs[0].trace.events]
+    assert not any("→ fault" in e for e in events), events
+    stops = [e for e in events if "stop requested by exoctld (right_" in e and " °C)" in e]
+    assert len(stops) == 1, events
+    for k in (0, 1):
+        m = leg_modes(rig, k)
+        first_stop = int(np.flatnonzero(m == "stopping")[0])
+        assert m[-1] == "idle" and abs(first_stop - int(np.flatnonzero(leg_modes(rig, 1 - k) == "stopping")[0])) <= 1

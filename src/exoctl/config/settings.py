@@ -120,6 +120,12 @@ class SafetyConfig:
     position_max_rad: Pair = spec((0.9, 1.5), lo=-3.2, hi=3.2)
     velocity_max_radps: Pair = spec((4.0, 6.0), gt=0.0, hi=50.0)
     torque_max_nm: Pair = spec((15.0, 15.0), gt=0.0, hi=150.0)
+    temperature_hold_nm: Pair = spec(
+        (6.0, 4.0),
+        gt=0.0,
+        hi=150.0,
+        doc="the torque limit a motor keeps at its temperature stop: enough to blend to standing and hold",
+    )
     tracking_error_max_rad: Pair = spec((0.2, 0.2), gt=0.0, hi=3.2)
     feedback_timeout_ms: float = spec(10.0, gt=0.0, hi=1000.0)
     start_timeout_s: float = spec(2.0, gt=0.0, hi=60.0)

@@ -29,6 +29,7 @@ from exoctl.config.settings import ExoConfig
 from exoctl.core.control import Asmc
 from exoctl.core.modes import (
     TORQUE_MODES,
+    WALK_MODES,
     Action,
     Decision,
     Drive,
@@ -36,14 +37,15 @@ from exoctl.core.modes import (
     Mode,
     ModeMachine,
     Request,
+    RequestKind,
     StopRules,
     Verdict,
 )
 from exoctl.core.vocabulary import JOINTS, Pair
 from exoctl.engine.pipeline import StepResult, make_pipeline
-from exoctl.engine.safety import LimpDetector, SafetySupervisor, VelocityRangeCheck
+from exoctl.engine.safety import LimpDetector, SafetySupervisor, ThermalGuard, VelocityRangeCheck
 from exoctl.wire.motors import JointFeedback, Measurement
-from exoctl.wire.protocol import DriverError
+from exoctl.wire.protocol import AK80_9, DriverError
 
 IN_MOTOR_MODE, OUT_OF_MOTOR_MODE = 1, 0
 STALE_PERIODS = 2.5  # a reply older than this (and none this cycle): stale
@@ -184,6 +186,16 @@ class ControlCore:
         self.machine = ModeMachine(stop_rules(cfg))
         self.motor_ids = tuple(cfg.motor(j).id for j in JOINTS)
         self.velocity_range = VelocityRangeCheck(self.names, self.motor_ids)
+        lims = [cfg.motor_limits.get(j) or AK80_9 for j in JOINTS]
+        self.thermal = ThermalGuard(
+            self.names,
+            self.motor_ids,
+            [m.temperature_warn_c for m in lims],
+            [m.temperature_derate_c for m in lims],
+            [m.temperature_stop_c for m in lims],
+        )
+        self.own_request: Request | None = None  # the core's own stop (a motor at its temperature limit)
+        self._thermal_stop_asked = False
         self.motor_mode = [False, False]
         self.out_of_motor_mode_why = ["no handshake yet", "no handshake yet"]
         self.stale_cycles = 0
@@ -220,8 +232,11 @@ class ControlCore:
         """What of this leg alone would refuse a start from idle now (the robot asks every leg first)."""
         if self._out_of_motor_mode_text:
             return self._out_of_motor_mode_text
-        blocker = self.safety.start_blocker(
-            (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
+        blocker = (
+            self.safety.start_blocker(
+                (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
+            )
+            or self.thermal.start_blocker()
         )
         return f"cannot start: {blocker}" if blocker else None
 
@@ -241,6 +256,7 @@ class ControlCore:
         d = self.machine.begin()
         jump = self._track_drivers(r, d)
         self._requests(c, d)
+        self._temperatures(c, d)
         verdict = self._limits(c, jump, d)
         self._validity(c)
         t_b = self.clock_ns()
@@ -297,7 +313,7 @@ class ControlCore:
                 self._apply_set(req, c.t_ctrl, d)
                 continue
             if req.kind == "start":
-                facts.start_blocker = self.safety.start_blocker(c.q, c.dq)
+                facts.start_blocker = self.safety.start_blocker(c.q, c.dq) or self.thermal.start_blocker()
             m.handle(req, facts)
         self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns)
         c.torque_on = torque_on = m.mode in TORQUE_MODES
@@ -305,6 +321,26 @@ class ControlCore:
             self._torque_on_since_s = c.t_s
         elif not torque_on:
             self._torque_on_since_s = None
+
+    def _temperatures(self, c: _Cycle, d: Decision) -> None:
+        """Each motor's temperature against its bands (said once per band); at its limit, while
+        walking, the core asks its own stop: the stop's hold and release, never a fault."""
+        g, fb = self.thermal, c.r.feedback
+        for j in (0, 1):
+            t = fb[j].temperature_c
+            if t is not None and fb[j].fresh and t != g.temperature_c[j]:
+                band = g.band[j]
+                event = g.observe(j, t)
+                if event is not None:
+                    d.events.append(event)
+                d.changed = d.changed or g.band[j] != band
+        if not c.torque_on:
+            self._thermal_stop_asked = False
+        elif not self._thermal_stop_asked and self.machine.mode in WALK_MODES:
+            hot = g.hot()
+            if hot is not None:
+                self._thermal_stop_asked = True
+                self.own_request = Request(RequestKind.STOP, {"bounded": "overheating"}, f"exoctld ({hot})")
 
     def _limits(self, c: _Cycle, jump: Verdict | None, d: Decision) -> Verdict | None:
         """While torque is on: position, velocity, silence, driver errors, overruns, limp drivers."""
@@ -388,7 +424,14 @@ class ControlCore:
             return (0.0, 0.0), verdict
         if verdict is None and self.pipeline.walking and not c.stale:
             verdict = self.safety.check_tracking((res.q_r[0], res.q_r[1]), c.q)
-        tau, sat = self.safety.saturate(res.tau_nm)
+        g = self.thermal
+        if g.derating:
+            tmax, hold = self.safety.cfg.torque_max_nm, self.safety.cfg.temperature_hold_nm
+            tau, sat = self.safety.saturate(
+                res.tau_nm, (g.limit_nm(0, tmax[0], hold[0]), g.limit_nm(1, tmax[1], hold[1]))
+            )
+        else:
+            tau, sat = self.safety.saturate(res.tau_nm)
         self._saturated_prev = (self.safety.saturated[0], self.safety.saturated[1])
         return tau, verdict or sat
 
@@ -626,6 +669,7 @@ class ControlCore:
                     "id": self.motor_ids[j],
                     "motor_mode": self.motor_mode[j],
                     "why": self.out_of_motor_mode_why[j],
+                    "thermal": self.thermal.band[j].name.lower(),
                 }
                 for j in (0, 1)
             },

@@ -53,6 +53,7 @@ class Robot:
         self._said: dict[tuple[str, str], int] = {}  # event -> the cycle it was last said
         self._ended = [False] * len(self.cores)  # each leg's session over (they may end a cycle apart)
         self._cycles = 0
+        self._own: list[Request] = []  # the robot's own requests (a leg's temperature stop), for the next cycle
         self.decision = RobotDecision()
 
     @property
@@ -89,6 +90,9 @@ class Robot:
         as each leg takes it. The robot's decision of this cycle begins here."""
         d = self.decision = RobotDecision()
         reqs = list(requests)
+        if self._own:  # a leg's own stop is every leg's
+            reqs += self._own
+            self._own = []
         if len(self.cores) == 1:
             return [read_from(ports[0], t_s, now_ns, reqs, overrun_streak)]
         reqs = self._admit(reqs, ports, d)
@@ -100,6 +104,11 @@ class Robot:
     def update(self, readings: Sequence[Reading]) -> list[Output]:
         """Each leg's update on its reading; the estimates and the faults shared after."""
         outs = [core.update(r) for core, r in zip(self.cores, readings)]
+        for core in self.cores:
+            if core.own_request is not None:
+                if not self._own:
+                    self._own.append(core.own_request)
+                core.own_request = None
         self._gather(outs, self.decision)
         if len(self.cores) > 1:
             self._couple(outs)

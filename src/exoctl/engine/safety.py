@@ -1,4 +1,4 @@
-"""The safety supervisor: limits, feedback freshness, driver errors, limp motors.
+"""The safety supervisor: limits, feedback freshness, driver errors, limp motors, temperature.
 
 It looks at each cycle's measurement and command and says whether to fault and why;
 it also saturates the torque command. It never clears a fault by itself: the latch
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from enum import IntEnum
 
 from exoctl.config.settings import SafetyConfig
 from exoctl.core.modes import Verdict
@@ -110,13 +111,16 @@ class SafetySupervisor:
                 return f"{name} moving at {dq[j]:+.2f} rad/s"
         return None
 
-    def saturate(self, tau: Pair) -> tuple[Pair, Verdict | None]:
-        """Clamp to ±torque_max; a demand held beyond it for 0.2 s is a fault."""
+    def saturate(self, tau: Pair, derated_nm: Pair | None = None) -> tuple[Pair, Verdict | None]:
+        """Clamp to ±torque_max (or the lower limit a motor's temperature leaves, `derated_nm`);
+        a demand held beyond torque_max for 0.2 s is a fault (beyond a derated limit it is
+        what derating means: clamped, no fault)."""
         out = []
         verdict = None
         self.saturated = [False, False]
         for j, name in enumerate(self.names):
             lim = self.cfg.torque_max_nm[j]
+            clamp = lim if derated_nm is None else min(lim, derated_nm[j])
             t = tau[j]
             if not math.isfinite(t):
                 return (0.0, 0.0), Verdict(f"non-finite torque command on {name}", "torque")
@@ -128,10 +132,11 @@ class SafetySupervisor:
                         f"{self._saturated_s[j]:.2f} s",
                         "torque",
                     )
-                t = lim if t > 0 else -lim
-                self.saturated[j] = True
             else:
                 self._saturated_s[j] = 0.0
+            if t > clamp or t < -clamp:
+                t = clamp if t > 0 else -clamp
+                self.saturated[j] = True
             out.append(t)
         return (out[0], out[1]), verdict
 
@@ -249,3 +254,94 @@ class VelocityRangeCheck:
             "own positions: the host decodes with another range than its firmware's (config/motor_models.toml)",
             "firmware",
         )
+
+
+class ThermalBand(IntEnum):
+    """Where a motor's temperature is among its model's bands (MotorLimits.temperature_*)."""
+
+    OK = 0
+    WARM = 1  # above temperature_warn_c: said once
+    DERATING = 2  # above temperature_derate_c: the torque limit falls towards the hold torque
+    HOT = 3  # at temperature_stop_c: the walk stops safely (hold → release), never a fault
+
+
+class ThermalGuard:
+    """Each motor's temperature against its bands, and the torque limit it leaves.
+
+    In the derating band the limit falls linearly from safety.torque_max_nm (at
+    temperature_derate_c) to safety.temperature_hold_nm (at temperature_stop_c): enough to
+    blend to standing and hold, so the stop that follows needs nothing the motor cannot give.
+    A band is left only HYSTERESIS_C below its edge, and each band is said once until the motor
+    is back below its warning (a temperature that swings with the stride says nothing twice)."""
+
+    HYSTERESIS_C = 2.0
+
+    def __init__(
+        self,
+        joint_names: Sequence[str],
+        motor_ids: Sequence[int],
+        warn_c: Sequence[float],
+        derate_c: Sequence[float],
+        stop_c: Sequence[float],
+    ) -> None:
+        self.names = tuple(joint_names)
+        self.motor_ids = tuple(motor_ids)
+        self.warn_c, self.derate_c, self.stop_c = tuple(warn_c), tuple(derate_c), tuple(stop_c)
+        self.temperature_c: list[int | None] = [None, None]
+        self.band = [ThermalBand.OK, ThermalBand.OK]
+        self._said = [ThermalBand.OK, ThermalBand.OK]  # the highest band said, until the motor is OK again
+        self.derating = False  # any joint in its derating band or hotter
+
+    def observe(self, j: int, temperature_c: int) -> tuple[str, str] | None:
+        """A new reading of joint j (°C, the firmware's offset taken off); the event if its band rose."""
+        self.temperature_c[j] = temperature_c
+        edges = (self.warn_c[j], self.derate_c[j], self.stop_c[j])
+        band = self.band[j]
+        new = ThermalBand.OK
+        for b, edge in enumerate(edges, 1):
+            if temperature_c >= edge or (band >= b and temperature_c > edge - self.HYSTERESIS_C):
+                new = ThermalBand(b)
+        self.band[j] = new
+        self.derating = self.band[0] >= ThermalBand.DERATING or self.band[1] >= ThermalBand.DERATING
+        if new == ThermalBand.OK:
+            self._said[j] = new
+        if new <= band or new <= self._said[j]:
+            return None
+        self._said[j] = new
+        what = f"{self.names[j]} motor {self.motor_ids[j]} at {temperature_c} °C"
+        if new == ThermalBand.WARM:
+            return ("warning", f"temperature: {what} (warning above {self.warn_c[j]:g} °C)")
+        if new == ThermalBand.DERATING:
+            return (
+                "warning",
+                f"temperature: {what}: torque derated above {self.derate_c[j]:g} °C, "
+                f"a safe stop at {self.stop_c[j]:g} °C",
+            )
+        return ("error", f"temperature: {what} reached its limit {self.stop_c[j]:g} °C: stopping safely")
+
+    def limit_nm(self, j: int, torque_max_nm: float, hold_nm: float) -> float:
+        """The torque limit joint j's temperature leaves."""
+        t = self.temperature_c[j]
+        if t is None or self.band[j] < ThermalBand.DERATING:
+            return torque_max_nm
+        span = self.stop_c[j] - self.derate_c[j]
+        frac = min(max((t - self.derate_c[j]) / span, 0.0), 1.0)
+        hold = min(hold_nm, torque_max_nm)
+        return torque_max_nm - (torque_max_nm - hold) * frac
+
+    def hot(self) -> str | None:
+        """Why a walk must stop now (a motor at its limit), or None."""
+        for j in (0, 1):
+            if self.band[j] == ThermalBand.HOT:
+                return f"{self.names[j]} motor {self.motor_ids[j]} at {self.temperature_c[j]} °C"
+        return None
+
+    def start_blocker(self) -> str | None:
+        """A walk starts only with every motor below its derating band."""
+        for j in (0, 1):
+            if self.band[j] >= ThermalBand.DERATING:
+                return (
+                    f"{self.names[j]} motor {self.motor_ids[j]} at {self.temperature_c[j]} °C: "
+                    f"let it cool below {self.derate_c[j] - self.HYSTERESIS_C:g} °C"
+                )
+        return None

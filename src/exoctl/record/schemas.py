@@ -203,6 +203,13 @@ def status_schema(joints: Sequence[str], legs: Sequence[str] = ()) -> dict[str, 
             "feedback_age_ms": scalar("number", "null: no reply yet", nullable=True),
             "motor_mode": scalar("boolean", "null: before the handshake", nullable=True),
             "out_of_motor_mode": scalar("string", "why not; null: in motor mode", nullable=True),
+            "thermal": scalar(
+                "string",
+                "its temperature's band (config/motor_models.toml): ok, warm (said), derating (the torque"
+                " limit falls), hot (the walk stops safely); null: before the loop said",
+                enum=["ok", "warm", "derating", "hot"],
+                nullable=True,
+            ),
         }
     )
     leg = obj({"mode": scalar("string", enum=list(MODES)), "stop_phase": scalar("string", nullable=True)})

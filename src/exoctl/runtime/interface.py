@@ -326,6 +326,7 @@ class Interface:
                 "feedback_age_ms": at("feedback_age_ms", j),
                 "motor_mode": drv.get("motor_mode"),
                 "out_of_motor_mode": drv.get("why") or None,
+                "thermal": drv.get("thermal"),
             }
         note = st.get("note", "")
         if st.get("stop_phase") == "hold":

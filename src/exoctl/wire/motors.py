@@ -186,7 +186,7 @@ class MotorClient:
             return
         fb = ch.feedback
         fb.position_rad, fb.velocity_radps, fb.torque_nm = ch.to_joint(p, v, t)
-        fb.temperature_c = temperature
+        fb.temperature_c = None if temperature is None else temperature - ch.limits.temperature_offset_c
         fb.error = error or 0
         fb.received_ns = self.arrival_ns(msg, now_ns)
         seq, fb.sampled_ns = ch.answered(fb.received_ns)

@@ -89,6 +89,14 @@ class MotorLimits:
     kp_max: float = spec(500.0, gt=0.0)
     kd_min: float = spec(0.0, lo=0.0)
     kd_max: float = spec(5.0, gt=0.0)
+    # The temperature byte and its bands (the AK drivers' case limit, 80 °C: opensourceleg's
+    # TMotor actuator, MAX_CASE_TEMPERATURE); the driver's own cut-out comes later, mid-stride.
+    temperature_offset_c: int = spec(0, lo=-100, hi=100, doc="the temperature byte is °C + this (some firmware: 40)")
+    temperature_warn_c: float = spec(60.0, gt=0.0, hi=200.0, doc="a warning above this")
+    temperature_derate_c: float = spec(
+        70.0, gt=0.0, hi=200.0, doc="above this the torque limit falls linearly to safety.temperature_hold_nm ..."
+    )
+    temperature_stop_c: float = spec(80.0, gt=0.0, hi=200.0, doc="... reached here, where the walk stops safely")
     source: str = spec("", doc="where the ranges come from")
 
     def __post_init__(self) -> None:
@@ -101,6 +109,8 @@ class MotorLimits:
         ):
             if not getattr(self, lo) < getattr(self, hi):
                 raise ValueError(f"{lo} must be below {hi}")
+        if not self.temperature_warn_c <= self.temperature_derate_c < self.temperature_stop_c:
+            raise ValueError("temperature_warn_c ≤ temperature_derate_c < temperature_stop_c, in that order")
 
 
 # The table shipped in config/motor_models.toml, for code that runs without a config.

@@ -184,7 +184,8 @@ function showStatus(st) {
     const temp = m.temperature_c == null ? "—" : m.temperature_c + " °C";
     const err = m.error ? `error ${m.error}` : "no error";
     const mm = m.motor_mode === false ? ", OUT of motor mode" : "";
-    $("motor-" + joint).textContent = `${temp}, ${err}${mm}`;
+    const hot = {warm: " (warm)", derating: " (HOT: torque derated)", hot: " (TOO HOT: stopping)"}[m.thermal] || "";
+    $("motor-" + joint).textContent = `${temp}${hot}, ${err}${mm}`;
   }
   if (st.params) showParams(st.params);
   showSession(st.session);
