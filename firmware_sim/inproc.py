@@ -169,6 +169,7 @@ class RigLeg:
             cfg.motor_limits,
             clock_ns=clock.now_ns,
             arrival_ns=lambda msg, now: int(round(msg.timestamp * 1e9)),
+            torque_scale=cfg.torque_scale(),
         )
         self.trace = Trace()
 

@@ -282,6 +282,35 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # -- dbc ----------------------------------------------------------------------------------
+def _ids(text: str) -> list[int]:
+    """1-32 or 1,2,5: CAN ids (1..127)."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            ids += list(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        raise ExoError(f"--ids: expected ids like 1-32 or 1,2,5, got {text!r}", EXIT_USAGE) from None
+    if not ids or not all(1 <= i <= 127 for i in ids):
+        raise ExoError(f"--ids: CAN ids are 1..127, got {text!r}", EXIT_USAGE)
+    return ids
+
+
+def cmd_motors(args: argparse.Namespace) -> int:
+    from exoctl.app import motors
+
+    if args.what == "scan":
+        ids = _ids(args.ids)
+        return motors.scan(_load(args), ids, args.json)
+    return motors.zero(_load(args), args.joint, args.json)
+
+
+def cmd_calibrate_torque(args: argparse.Namespace) -> int:
+    from exoctl.app.calibrate import calibrate_torque
+
+    return calibrate_torque(_load(args), [Path(r) for r in args.record], Path(args.out), args.json)
+
+
 def cmd_dbc(args: argparse.Namespace) -> int:
     from exoctl.wire.dbc import generate_dbc
 
@@ -692,6 +721,23 @@ def _admin_commands(sub: Any) -> None:
     p.add_argument("--render", metavar="PNG", help="draw the leg posed from --record's walk instead")
     p.add_argument("--record", metavar="MCAP", help="a session record (exoctld's MCAP) for --render")
     p.set_defaults(func=cmd_urdf)
+    p = sub.add_parser("motors", help="bring-up: which drivers answer, and setting a joint's zero (exoctld stopped)")
+    msub = p.add_subparsers(dest="what", required=True)
+    q = msub.add_parser("scan", help="ask every id on each bus (exit-motor-mode frame): who answers, and what")
+    q.add_argument("--ids", default="1-32", help="the ids to ask, e.g. 1-32 or 1,2,5 (the config's always)")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_motors)
+    q = msub.add_parser("zero", help="the joint's motor's zero at its present pose (held still), confirmed by a reply")
+    q.add_argument("--joint", required=True, help="hip, knee (two legs: left_hip, ...)")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_motors)
+    p = sub.add_parser("calibrate", help="the drivers' torque scale from a walk with the leg free (docs/hardware.md)")
+    csub = p.add_subparsers(dest="what", required=True)
+    q = csub.add_parser("torque", help="fit each joint's reported torque against the leg's model; write an overlay")
+    q.add_argument("record", nargs="+", help="exoctld's MCAP of a walk with the leg in the air, nobody on it")
+    q.add_argument("--out", required=True, help="the config overlay to write ([calibration.torque.<joint>])")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_calibrate_torque)
     p = sub.add_parser("dbc", help="write the DBC description of the configured motors' frames")
     p.add_argument("--out", help="file to write (default: standard output)")
     p.add_argument("--leg", help="on a robot of several legs: the leg whose bus")

@@ -262,6 +262,23 @@ class FleetConfig:
 
 
 @dataclass(frozen=True)
+class TorqueCalibration:
+    """One joint's reported torque against the torque its motor applied (joint side):
+    reported = report_factor · applied + report_offset_nm; the host takes it off."""
+
+    report_factor: float = spec(1.0, gt=0.05, hi=20.0, doc="the torque a reply reports per N·m applied")
+    report_offset_nm: float = spec(0.0, lo=-10.0, hi=10.0, doc="what a reply reports with nothing applied")
+    fitted: str = spec("", doc="when and from what record it was fitted (exoctl calibrate torque)")
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    torque: dict[str, TorqueCalibration] = spec(
+        factory=dict, doc="per joint (hip, knee; left_hip, ...): written by `exoctl calibrate torque`"
+    )
+
+
+@dataclass(frozen=True)
 class ExoConfig:
     robot: RobotConfig = spec(factory=RobotConfig)
     model: ModelConfig = spec(factory=ModelConfig)
@@ -286,6 +303,7 @@ class ExoConfig:
     remote: RemoteConfig = spec(factory=RemoteConfig)
     fleet: FleetConfig = spec(factory=FleetConfig)
     friction: Friction = spec(factory=Friction)
+    calibration: CalibrationConfig = spec(factory=CalibrationConfig)
     # Filled by load_config, not read from the file:
     path: str = spec("", doc="(set on load)", on_reload="unread")
     paths: tuple[str, ...] = spec((), doc="(set on load: every file read, in order)", on_reload="unread")
@@ -338,7 +356,14 @@ class ExoConfig:
             gait=replace(self.gait, phase_offset=leg.phase_offset),
             safety=replace(self.safety, position_min_rad=leg.position_min_rad, position_max_rad=leg.position_max_rad),
             motor_limits={m.joint: self.motor_limits[f"{leg.name}_{m.joint}"] for m in leg.motors},
+            calibration=CalibrationConfig(
+                {j: cal for name, cal in self.calibration.torque.items() for j in JOINTS if name == f"{leg.name}_{j}"}
+            ),
         )
+
+    def torque_scale(self) -> dict[str, tuple[float, float]]:
+        """A one-leg config's drivers' calibrated torque scale: joint → (factor, offset N·m)."""
+        return {j: (c.report_factor, c.report_offset_nm) for j, c in self.calibration.torque.items()}
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -396,6 +421,12 @@ def load_config(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]])
     for load in bus_loads(cfg.robot_legs(), cfg.loop.period_us):
         if not load.fits:
             raise ConfigError(f"{where}: {load.refusal()}")
+    unknown = sorted(set(cfg.calibration.torque) - set(cfg.joint_names))
+    if unknown:
+        raise ConfigError(
+            f"{where}: calibration.torque: {', '.join(unknown)} is no joint of this robot "
+            f"(have: {', '.join(cfg.joint_names)})"
+        )
     limits = motor_limits_for(cfg.motors, cfg.resolve(cfg.motor_models), where)
     for leg in cfg.legs:
         own = motor_limits_for(leg.motors, cfg.resolve(cfg.motor_models), f"{where}: legs ({leg.name})")

@@ -49,6 +49,7 @@ class Session:
     joints: list[str] = field(default_factory=lambda: ["hip", "knee"])  # the columns of every joint array
     gait_cycles: np.ndarray | None = None  # the legs' gait phase in cycles (NaN: not walking; None: v<4 rows)
     session_records: list[dict[str, Any]] = field(default_factory=list)  # the record's /exo/session messages
+    tau_acted: np.ndarray | None = None  # the torque the observer was told acted (None: rows without it)
     duplicate_rows: int = 0  # cycles whose seq was already in the record (a peer's or a replay), not taken
     rejected_rows: int = 0  # messages on a cycle topic that are not a cycle record (wrong fields or types)
 
@@ -127,6 +128,7 @@ def load_session(paths: Iterable[str | Path]) -> Session:
         joints=row_joints(rows[0]),
         gait_cycles=_cycles(rows) if all("gait_cycles" in r for r in rows) else None,
         session_records=sessions,
+        tau_acted=arr("tau_acted_nm") if all("tau_acted_nm" in r for r in rows) else None,
         duplicate_rows=duplicates,
         rejected_rows=rejected,
     )

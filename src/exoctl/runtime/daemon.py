@@ -122,7 +122,7 @@ class LoopProcess:
             )
             for k, view in zip(ks, views):
                 leg_cfg = self.robot.cores[k].cfg
-                ports[k] = MotorClient(view, leg_cfg.motors, leg_cfg.motor_limits)
+                ports[k] = MotorClient(view, leg_cfg.motors, leg_cfg.motor_limits, torque_scale=leg_cfg.torque_scale())
         self.ports = [ports[k] for k in range(len(legs))]
         self._fds = sorted({port.fd for port in self.ports if port.fd is not None})  # the idle wait's sockets
         self.notifier.notify(f"STATUS=handshake with {self.describe_motors()}")

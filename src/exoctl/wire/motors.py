@@ -3,7 +3,8 @@ demultiplexed by motor id (byte 0: all replies share ID 0), feedback freshness.
 
 The joint ↔ motor mapping (id, direction, zero offset) is applied here and only here:
 motor = direction·joint + zero_offset for positions, direction·joint for velocity and
-torque. Everything above this module speaks joint space.
+torque, and a reply's torque less the driver's calibrated scale (what it reports per
+N·m it applies: `exoctl calibrate torque`). Everything above this module speaks joint space.
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ class MotorChannel:
 
     cfg: MotorConfig
     limits: MotorLimits
+    report_factor: float = 1.0  # joint side: reported = report_factor · applied + report_offset_nm
+    report_offset_nm: float = 0.0
     feedback: JointFeedback = field(default_factory=JointFeedback)
     encoder: TorqueEncoder = field(init=False)
     decoder: ReplyDecoder = field(init=False)
@@ -121,7 +124,11 @@ class MotorChannel:
 
     def to_joint(self, position: float, velocity: float, torque: float) -> tuple[float, float, float]:
         d = self.cfg.direction
-        return d * (position - self.cfg.zero_offset_rad), d * velocity, d * torque
+        return (
+            d * (position - self.cfg.zero_offset_rad),
+            d * velocity,
+            (d * torque - self.report_offset_nm) / self.report_factor,
+        )
 
 
 class MotorClient:
@@ -134,11 +141,14 @@ class MotorClient:
         limits: dict[str, MotorLimits],
         clock_ns: Callable[[], int] = time.monotonic_ns,
         arrival_ns: Callable[[Any, int], int] | None = None,
+        torque_scale: dict[str, tuple[float, float]] | None = None,
     ) -> None:
+        """torque_scale: per joint, (report_factor, report_offset_nm) of its driver (none: exact)."""
         self.link = link
         self.clock_ns = clock_ns
         self.arrival_ns = arrival_ns or self._kernel_arrival_ns
-        self.channels = {m.joint: MotorChannel(m, limits[m.joint]) for m in motors}
+        scale = torque_scale or {}
+        self.channels = {m.joint: MotorChannel(m, limits[m.joint], *scale.get(m.joint, (1.0, 0.0))) for m in motors}
         self.by_id = {ch.cfg.id: ch for ch in self.channels.values()}
         self.ordered = [self.channels[j] for j in JOINTS]
         self.seq = 0  # rounds of frames sent (one per cycle): replies are matched to theirs
