@@ -160,6 +160,13 @@ class FaultConfig:
     restarts: tuple[RestartFault, ...] = spec(())
     signal_restart_motor: int = spec(2, lo=1, hi=127, doc="SIGRTMIN: this driver restarts")
     signal_restart_gap_ms: float = spec(0.0, lo=0.0, hi=60000.0, doc="SIGRTMIN: silent this long meanwhile")
+    bus_off: tuple[tuple[float, float], ...] = spec(
+        (),
+        lo=0.0,
+        doc="[[start_s, end_s], ...] (SocketCAN): the bus goes off, as the kernel reports it: an error frame "
+        "(bus-off), no frame either way, then one (restarted)",
+    )
+    signal_bus_off_ms: float = spec(300.0, gt=0.0, hi=60000.0, doc="SIGRTMIN+1 (SocketCAN): the bus off this long")
 
 
 @dataclass(frozen=True)

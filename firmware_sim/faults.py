@@ -23,7 +23,16 @@ class Faults:
         self._signal_silent_until_s: float | None = None
         self._signal_silence_pending = False
         self.signal_error = False
-        self.counts = {"replies_dropped": 0, "replies_delayed": 0, "frames_ignored_silent": 0, "restarts": 0}
+        self.counts = {
+            "replies_dropped": 0,
+            "replies_delayed": 0,
+            "frames_ignored_silent": 0,
+            "restarts": 0,
+            "bus_offs": 0,
+        }
+        self._signal_bus_off_pending = False
+        self._signal_bus_off_until_s: float | None = None
+        self.bus_is_off = False  # no frame either way meanwhile
         self._restarts = sorted(cfg.restarts, key=lambda r: r.at_s)
         self._signal_restart_pending = False
         self._booting_until: dict[int, float] = {}  # motor id → until this emulator time it is silent
@@ -37,6 +46,26 @@ class Faults:
 
     def request_restart(self) -> None:
         self._signal_restart_pending = True
+
+    def request_bus_off(self) -> None:
+        self._signal_bus_off_pending = True
+
+    def bus_off_edge(self, session_s: float | None, now_s: float) -> str | None:
+        """ "off" as a bus-off begins (signalled or configured), "on" as it ends, else None."""
+        if self._signal_bus_off_pending:
+            self._signal_bus_off_pending = False
+            self._signal_bus_off_until_s = now_s + self.cfg.signal_bus_off_ms * 1e-3
+        off = self._signal_bus_off_until_s is not None and now_s < self._signal_bus_off_until_s
+        if not off:
+            self._signal_bus_off_until_s = None
+        if session_s is not None:
+            off = off or any(start <= session_s < end for start, end in self.cfg.bus_off)
+        if off == self.bus_is_off:
+            return None
+        self.bus_is_off = off
+        if off:
+            self.counts["bus_offs"] += 1
+        return "off" if off else "on"
 
     def restarts_due(self, session_s: float | None, now_s: float) -> list[int]:
         """Motor ids that restart now (configured or signalled); starts their boot gap."""
@@ -65,6 +94,8 @@ class Faults:
 
     # -- queried by the loop ------------------------------------------------------------------
     def silent(self, session_s: float | None, now_s: float) -> bool:
+        if self.bus_is_off:
+            return True
         if self._signal_silence_pending:
             self._signal_silence_pending = False
             self._signal_silent_until_s = now_s + self.cfg.signal_silence_s

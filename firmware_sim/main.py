@@ -6,7 +6,8 @@ It behaves on the bus like the real drivers (MIT mode, one reply per frame, the
 drivers' watchdog), so that exoctld cannot tell it from hardware, and it integrates
 the leg's dynamics under the drivers' and the patient's torques in real time.
 SIGTERM / SIGINT: a clean stop (files closed, exit 0). SIGUSR1: go silent for a
-while; SIGUSR2: toggle a driver error code (see [faults]).
+while; SIGUSR2: toggle a driver error code; SIGRTMIN: a driver restarts; SIGRTMIN+1: the
+bus goes off for a while (SocketCAN: as the kernel reports it) (see [faults]).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from exoctl.core.patient import make_patient
 from exoctl.core.spec import ConfigError
 from exoctl.runtime.loop import lock_memory, set_affinity, set_fifo
 from exoctl.wire.bus import BusError, CanLink, open_bus, resolve
+from exoctl.wire.bus_errors import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_RESTARTED
 from exoctl.wire.protocol import HOST_ID
 
 from .config import MotorsimConfig, default_motorsim_config, load_motorsim_config
@@ -281,8 +283,24 @@ class Emulator(HostPauses):
                 os._exit(3)
             if msg is not None:
                 self.handle(msg, self.plant.t_s, mono, backlog=backlog)
+            self._bus_faults(session, mono - self.t0)
             self.send_due(mono - self.t0)
         return 0
+
+    def _bus_faults(self, session_s: float | None, t_s: float) -> None:
+        """A bus-off begun or ended: the error frames the host's kernel would deliver (SocketCAN)."""
+        edge = self.faults.bus_off_edge(session_s, t_s)
+        if edge is None:
+            return
+        if edge == "off":
+            self.pending.clear()  # nothing leaves a controller that is off the bus
+            frame = (CAN_ERR_BUSOFF | CAN_ERR_CRTL, bytes([0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 0, 0]))
+        else:
+            frame = (CAN_ERR_RESTARTED, bytes(8))
+        if not self.link.send_error_frame(*frame):
+            log.warning("fault injection: bus %s, but this bus carries no error frames (udp_multicast)", edge)
+        else:
+            log.warning("fault injection: bus %s (an error frame as the kernel delivers one)", edge)
 
     def stats(self) -> dict[str, Any]:
         return {
@@ -364,6 +382,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, lambda s, f: emulator.faults.request_silence())
     signal.signal(signal.SIGUSR2, lambda s, f: emulator.faults.toggle_error())
     signal.signal(signal.SIGRTMIN, lambda s, f: emulator.faults.request_restart())
+    signal.signal(signal.SIGRTMIN + 1, lambda s, f: emulator.faults.request_bus_off())
     gc.collect()
     gc.freeze()
     gc.set_threshold(50_000, 50, 100)

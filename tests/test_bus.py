@@ -121,3 +121,36 @@ def test_udp_multicast_never_leaves_the_host() -> None:
         assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL) == 0
     finally:
         link.close()
+
+
+@pytest.mark.every_python
+def test_the_controllers_error_frames_are_a_state_said_once_per_change() -> None:
+    """The kernel's error frames (linux/can/error.h): warning, passive, bus-off said once each,
+    a restart (or any frame heard) back on the bus."""
+    from exoctl.wire.bus_errors import (
+        CAN_ERR_BUSOFF,
+        CAN_ERR_CRTL,
+        CAN_ERR_CRTL_ACTIVE,
+        CAN_ERR_CRTL_TX_PASSIVE,
+        CAN_ERR_CRTL_TX_WARNING,
+        CAN_ERR_RESTARTED,
+        ControllerState,
+    )
+
+    c = ControllerState()
+    crtl = lambda bits: bytes([0, bits, 0, 0, 0, 0, 0, 0])  # noqa: E731 - the controller byte, four uses
+    said = [
+        c.take(CAN_ERR_CRTL, crtl(CAN_ERR_CRTL_TX_WARNING)),
+        c.take(CAN_ERR_CRTL, crtl(CAN_ERR_CRTL_TX_WARNING)),
+        c.take(CAN_ERR_CRTL, crtl(CAN_ERR_CRTL_TX_PASSIVE)),
+        c.take(CAN_ERR_BUSOFF | CAN_ERR_CRTL, crtl(CAN_ERR_CRTL_TX_PASSIVE)),
+        c.take(CAN_ERR_BUSOFF, bytes(8)),
+    ]
+    assert [s[0] if s else None for s in said] == ["warning", None, "warning", "error", None], said
+    assert said[3] is not None and said[3][1].startswith("bus-off") and c.bus_off and c.bus_offs == 1
+    restarted = c.take(CAN_ERR_RESTARTED, bytes(8))
+    assert restarted == ("info", "restarted: the controller is back on the bus (error-active)") and not c.bus_off
+    assert not c.passive and c.take(CAN_ERR_CRTL, crtl(CAN_ERR_CRTL_ACTIVE)) is None
+    c.take(CAN_ERR_BUSOFF, bytes(8))
+    c.heard()  # a reply from a driver: the controller restarted though its error frame was lost
+    assert not c.bus_off and c.error_frames == 8 and c.restarts == 1

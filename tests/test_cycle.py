@@ -537,3 +537,32 @@ def test_the_temperature_byte_is_read_with_its_firmwares_offset(tmp_path) -> Non
             assert answer["ok"], answer
         else:
             assert not answer["ok"] and "hip motor 1 at 70 °C: let it cool below 68 °C" in answer["error"], answer
+
+
+# -- the bus's controller (issue 31) -------------------------------------------------------------------
+@pytest.mark.slow
+def test_bus_off_faults_by_name_the_next_cycle_refuses_a_reset_until_back_then_walks(tmp_path) -> None:
+    """The bus's controller reports bus-off while walking: a fault named bus-off (kind "bus") the
+    next cycle, no torque after; a reset is refused naming it until the controller is back; then
+    reset and start walk again."""
+    from exoctl.wire.bus_errors import ControllerState
+
+    rig = rig_for(tmp_path, "patient.scenario=none")
+    rig.run(2.0, start())
+    assert modes(rig)[-1] == "active"
+    rig.motors.link.controller = ControllerState(bus_off=True)  # type: ignore[attr-defined]
+    at = len(modes(rig))
+    rig.run(0.5)
+    m = modes(rig)
+    assert m[at] == "fault" and m[at - 1] == "active", m[at - 2 : at + 2]
+    assert faults(rig)[0].startswith("mode active → fault: bus-off: the bus's CAN controller"), faults(rig)
+    assert np.abs(rig.trace.array("tau_sent")[at:]).max() <= T_LSB
+    rig.run(0.1, {rig.k * rig.period_s: [Request("reset", None, "test", 7)]})
+    refused = next(body for rid, body in rig.trace.answers if rid == 7)
+    assert not refused["ok"] and "bus-off" in refused["error"], refused
+    rig.motors.link.controller.bus_off = False  # type: ignore[attr-defined]  # restarted
+    t = rig.k * rig.period_s
+    rig.run(4.0, {t: [Request("reset", None, "test", 8)], t + 0.5: [Request("start", None, "test", 9)]})
+    answers = dict(rig.trace.answers)
+    assert answers[8]["ok"] and answers[9]["ok"], (answers.get(8), answers.get(9))
+    assert modes(rig)[-1] == "active"

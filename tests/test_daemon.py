@@ -365,6 +365,40 @@ def test_a_socketcan_interface_that_is_down_is_refused_naming_the_command_that_b
     assert r.stderr.strip().splitlines()[-1] == "exoctld: vcan1 is down: ip link set vcan1 up", r.stderr
 
 
+@pytest.mark.bus_layer
+@pytest.mark.socketcan
+@pytest.mark.parametrize("bus", ["socketcan"], indirect=True)  # udp_multicast has no controller, no error frames
+def test_bus_off_while_walking_is_a_named_fault_and_after_the_restart_reset_and_start_walk(rig) -> None:
+    """The emulator puts the kernel's error frames on vcan0 (bus-off, then restarted 0.3 s
+    later, SIGRTMIN+1) while the leg walks: a fault named bus-off (kind "bus"), the events name
+    vcan0, no torque after; once restarted, reset and start walk again. No timing judged."""
+    sim = rig.start_motorsim("patient.scenario=none", "faults.signal_bus_off_ms=300")
+    d = rig.start_daemon("--autostart")
+    with rig.client() as c:
+        wait_mode(c, "active", rig.patience_s(30.0))
+        sim.signal(signal.SIGRTMIN + 1)
+        st = wait_mode(c, "fault", rig.patience_s(10.0))
+        assert st["fault"]["kind"] == "bus" and st["fault"]["cause"].startswith("bus-off"), st["fault"]
+        time.sleep(1.0)  # the restart's error frame, 0.3 s after
+        deadline = time.monotonic() + rig.patience_s(20.0)
+        while (r := c.command("reset")) is None or not r.get("ok"):  # until the drivers answer again
+            assert time.monotonic() < deadline, r
+            time.sleep(0.5)
+        wait_mode(c, "idle", rig.patience_s(10.0))
+        assert (c.command("start") or {}).get("ok"), "start refused after the bus came back"
+        wait_mode(c, "active", rig.patience_s(10.0))
+    d.signal(signal.SIGTERM)
+    assert d.wait_exit(rig.patience_s(30)) == 0, d.stderr
+    events = [m["message"] for _, _, m in read_messages(rig.mcap, {"/exo/events"})]
+    assert any(e.startswith("vcan0: bus-off") for e in events), events
+    assert any(e.startswith("vcan0: restarted") for e in events), events
+    t_fault, message = first_fault(rig.mcap)
+    assert "→ fault: bus-off" in message, message
+    session = load_session([rig.mcap])
+    faulted = np.flatnonzero(np.array(session.mode) == "fault")
+    assert np.abs(session.tau_sent[faulted]).max() <= T_LSB
+
+
 def test_sighup_reloads_the_live_parameters(rig) -> None:
     live = rig.overlay("live.toml", "[gait]\nspeed = 1.0\n")
     rig.start_motorsim("patient.scenario=none")

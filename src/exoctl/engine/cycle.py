@@ -67,6 +67,9 @@ class MotorPort(Protocol):
 
     def feedback_age_ms(self, now_ns: int) -> list[float]: ...
     def silence_ms(self, now_ns: int) -> list[float]: ...
+
+    @property
+    def bus_off(self) -> bool: ...
     def clear_fresh(self) -> None: ...
     def send_commands(self, tau_nm: Pair, kd_nms: Pair, live: tuple[bool, bool]) -> Pair: ...
     def enter_motor_mode(self) -> None: ...
@@ -102,6 +105,7 @@ class Reading:
     measurements: Sequence[Measurement] = ()
     requests: Sequence[Request] = ()
     overrun_streak: int = 0
+    bus_off: bool = False  # the bus's controller is off the bus (its error frame said so)
 
 
 @dataclass
@@ -305,7 +309,7 @@ class ControlCore:
         facts.out_of_motor_mode = self._out_of_motor_mode_text
         if requests or m.reset_pending:  # what only a start or a reset needs
             facts.walk_mode = self._walk_mode
-            facts.reset_blocker = self._reset_blocker(r.feedback, r.silence_ms)
+            facts.reset_blocker = self._reset_blocker(r)
             facts.motors_entered = self._enter_sent_ns is not None and self.motor_mode[0] and self.motor_mode[1]
         self.out.params_changed = False
         for req in requests:
@@ -352,7 +356,14 @@ class ControlCore:
         r = c.r
         f0, f1 = r.feedback[0], r.feedback[1]
         ages_ms, overrun_streak = r.ages_ms, r.overrun_streak
-        verdict = coupled or jump or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
+        verdict = coupled or jump
+        if r.bus_off:  # before the silence it causes: the cause by its name, a cycle after its error frame
+            verdict = verdict or Verdict(
+                "bus-off: the bus's CAN controller went off the bus (a loose connector, a missing terminator, "
+                "another bit rate): torque off",
+                "bus",
+            )
+        verdict = verdict or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
         vr = self.velocity_range
         if not (vr.checked[0] and vr.checked[1]):  # the firmware's ranges: judged in the first seconds of a walk
             for m in r.measurements:
@@ -630,7 +641,10 @@ class ControlCore:
                 return f"{self.names[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
         return None
 
-    def _reset_blocker(self, fb: Sequence[JointFeedback], silence_ms: Sequence[float]) -> str | None:
+    def _reset_blocker(self, r: Reading) -> str | None:
+        if r.bus_off:
+            return "the bus's CAN controller is off the bus (bus-off): restart it (ip link set ... up restart-ms 100)"
+        fb, silence_ms = r.feedback, r.silence_ms
         timeout = self.cfg.safety.feedback_timeout_ms
         for j, f in enumerate(fb):
             if silence_ms[j] > timeout or not f.replies:
@@ -692,6 +706,7 @@ def read_from(
         port.take_measurements(),
         requests,
         overrun_streak,
+        port.bus_off,
     )
 
 

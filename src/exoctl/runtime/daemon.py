@@ -259,6 +259,10 @@ class LoopProcess:
         t0 = time.perf_counter_ns()
         self.recorder.record(t_s, outs, self._handoff_ns, fill_histograms=self.interface.proc is None)
         d = robot.decision
+        for link in self.links:  # what a controller's error frames said (bus-off, restarted), once each
+            said = link.controller_events
+            while said:
+                self._event(*said.popleft())
         for level, message in d.events:
             self._event(level, message)
         if d.changed or d.params_changed:  # before the answers: a client that asks next sees it

@@ -8,6 +8,7 @@ receives its own frames; `CanLink` tags what it sends and drops its own echoes.
 
 from __future__ import annotations
 
+import collections
 import errno
 import logging
 import os
@@ -16,6 +17,7 @@ import time
 
 import can
 
+from exoctl.wire.bus_errors import ControllerState
 from exoctl.wire.selection import INTERFACES, BusConfig, BusError, BusSettings, resolve, socketcan_present
 
 __all__ = ["INTERFACES", "BusConfig", "BusError", "BusSettings", "CanLink", "open_bus", "resolve", "socketcan_present"]
@@ -151,6 +153,9 @@ class CanLink:
         self.echoes_dropped = 0
         self.undecodable = 0
         self.send_errors = 0
+        self.controller = ControllerState()  # what the kernel's error frames said (socketcan only)
+        # (level, words) of each change, said once by the loop
+        self.controller_events: collections.deque[tuple[str, str]] = collections.deque(maxlen=16)
 
     def describe(self) -> str:
         return self.settings.describe()
@@ -191,10 +196,14 @@ class CanLink:
                     return None
                 if self._tagged and msg.channel == self.tag:
                     self.echoes_dropped += 1
-                elif msg.is_error_frame or msg.is_remote_frame:
+                elif msg.is_error_frame:
+                    self._error_frame(msg)
+                elif msg.is_remote_frame:
                     self.undecodable += 1
                 else:
                     self.received += 1
+                    if self.controller.bus_off:
+                        self.controller.heard()
                     return msg
             if deadline is not None:
                 wait = max(0.0, deadline - time.monotonic())
@@ -213,11 +222,33 @@ class CanLink:
                 return None
             if self._tagged and msg.channel == self.tag:
                 self.echoes_dropped += 1
-            elif msg.is_error_frame or msg.is_remote_frame:
+            elif msg.is_error_frame:
+                self._error_frame(msg)
+            elif msg.is_remote_frame:
                 self.undecodable += 1
             else:
                 self.received += 1
+                if self.controller.bus_off:
+                    self.controller.heard()
                 return msg
+
+    def _error_frame(self, msg: can.Message) -> None:
+        said = self.controller.take(msg.arbitration_id, bytes(msg.data))
+        if said is not None:
+            self.controller_events.append((said[0], f"{self.settings.channel}: {said[1]}"))
+
+    def send_error_frame(self, can_id: int, data: bytes) -> bool:
+        """An error frame as the kernel delivers one (the emulator's injected bus faults: vcan
+        carries them to every reader); False where the bus has none (udp_multicast)."""
+        if self._tagged:
+            return False
+        msg = can.Message(arbitration_id=can_id, data=data, is_error_frame=True, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=self._send_timeout)
+        except (can.CanError, OSError) as exc:
+            log.warning("error frame not sent: %s", exc)
+            return False
+        return True
 
     def fileno(self) -> int:
         return self.bus.fileno()

@@ -165,6 +165,12 @@ class MotorClient:
     def describe(self) -> str:
         return ", ".join(f"{ch.cfg.joint}: id {ch.cfg.id} ({ch.cfg.model})" for ch in self.ordered)
 
+    @property
+    def bus_off(self) -> bool:
+        """The bus's controller said bus-off (an error frame) and nothing was heard since."""
+        controller = getattr(self.link, "controller", None)  # a bus with no controller (in-process) has none
+        return controller is not None and controller.bus_off
+
     # -- replies -------------------------------------------------------------------------------
     def _kernel_arrival_ns(self, msg: Any, now_ns: int) -> int:
         """When the kernel received the frame (python-can's timestamp, CLOCK_REALTIME),

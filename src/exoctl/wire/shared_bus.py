@@ -68,6 +68,14 @@ class LinkView:
             if msg is not None:
                 self.shared.route(msg)
 
+    @property
+    def controller(self) -> Any:  # the one controller the views share
+        return self.shared.link.controller
+
+    @property
+    def controller_events(self) -> Any:
+        return self.shared.link.controller_events
+
     def fileno(self) -> int:
         return int(self.shared.link.fileno())
 
