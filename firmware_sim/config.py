@@ -36,6 +36,9 @@ class DriverConfig:
     zero_silence_s: float = spec(
         0.0, lo=0.0, hi=5.0, doc="after a set-zero frame, no reply to any frame for this long (0: none)"
     )
+    replies_out_of_motor_mode: bool = spec(
+        True, doc="false: out of motor mode a driver answers only the enter frame (it replies once in it)"
+    )
     drop_late_replies_ms: float = spec(
         0.0,
         lo=0.0,

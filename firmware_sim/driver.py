@@ -145,8 +145,10 @@ class EmulatedDriver:
                     self.command = Command()  # the firmware starts motor mode with zero commands
                 self.enabled = True
             elif kind == "exit":
-                self.enabled = False
+                was_enabled, self.enabled = self.enabled, False
                 self.command = Command()
+                if not was_enabled and not self.cfg.replies_out_of_motor_mode:
+                    return None
             else:  # zero: the present position becomes 0
                 self.zero_offset_rad = -self.direction * q_rad
                 if self.cfg.zero_silence_s > 0.0:
@@ -156,7 +158,7 @@ class EmulatedDriver:
             return reply
         if not self.enabled:
             self.counters["ignored_disabled"] += 1
-            return reply
+            return reply if self.cfg.replies_out_of_motor_mode else None
         self.counters["commands"] += 1
         self.command = decode_command_f32(data, self.limits)
         self.last_command_s = now_s

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CONFIG, exe
+from conftest import CONFIG, ROOT, exe
 
 from exoctl.config.settings import load_config
 from exoctl.core.calibration import applied_torque, fit_torque
@@ -113,10 +113,11 @@ def calibrate(rig, out: Path, *more: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_calibrate_torque_fits_the_drivers_factor_from_a_walk_with_the_leg_free(rig, tmp_path: Path) -> None:
-    """The emulated drivers report 0.6× the torque they apply; a 12 s walk with nobody on the
-    leg, then `exoctl calibrate torque` on exoctld's record: each joint's factor within 3 % of
-    0.6, the overlay loads, and says so."""
-    rig.start_motorsim("patient.scenario=none", "driver.report_factor=0.6")
+    """The emulated drivers as real ones (config/motorsim-real-drivers.toml: they report 0.6×
+    the torque they apply, answer nothing out of motor mode but the enter frame); a 12 s walk
+    with nobody on the leg, then `exoctl calibrate torque` on exoctld's record: each joint's
+    factor within 3 % of 0.6, the overlay loads, and says so."""
+    rig.start_motorsim("patient.scenario=none", configs=(ROOT / "config" / "motorsim-real-drivers.toml",))
     d = rig.start_daemon("--autostart", "--duration", "12")
     assert d.wait_exit(60) == 0, d.stderr
     out = tmp_path / "torque.toml"

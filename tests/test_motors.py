@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import CONFIG, exe
+from conftest import CONFIG, ROOT, exe
 
 pytestmark = pytest.mark.slow
 
@@ -38,12 +38,17 @@ def motors(rig, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_scan_lists_the_drivers_and_zero_waits_out_the_silence_and_confirms_the_new_zero(rig, tmp_path) -> None:
+@pytest.mark.parametrize("profile", ["exact", "real-drivers"])
+def test_scan_lists_the_drivers_and_zero_waits_out_the_silence_and_confirms_the_new_zero(
+    rig, tmp_path, profile: str
+) -> None:
     """The emulator's drivers with a 1 s silence after set-zero (TMotorCANControl: "about a
-    second") and the knee's encoder at 0.7 rad: scan finds ids 1 and 2 (8-byte replies, 30 °C,
-    no error; nothing at 3, 4); zero of the knee answers again after that silence at 0 rad, a
-    scan after reads it there, and the hip is untouched."""
-    rig.start_motorsim("patient.scenario=none", "driver.zero_silence_s=1.0", configs=(mounted(tmp_path),))
+    second") and the knee's encoder at 0.7 rad, exact or as real drivers (which also answer
+    nothing out of motor mode but the enter frame): scan finds ids 1 and 2 (8-byte replies,
+    30 °C, no error; nothing at 3, 4); zero of the knee answers again after that silence at
+    0 rad, a scan after reads it there, and the hip is untouched."""
+    profiles = (ROOT / "config" / "motorsim-real-drivers.toml",) if profile == "real-drivers" else ()
+    rig.start_motorsim("patient.scenario=none", "driver.zero_silence_s=1.0", configs=(*profiles, mounted(tmp_path)))
     r = motors(rig, "scan", "--ids", "1-4", "--json")
     assert r.returncode == 0, r.stderr
     scan = json.loads(r.stdout)

@@ -3,10 +3,11 @@
 Both speak to the drivers directly, so both first listen to the bus: a host's commands on
 it (exoctld running, idle or walking) and they refuse, since a frame of theirs would turn a
 driver off or move its zero under the daemon. Scan sends each id the exit-motor-mode frame
-(a driver off is the safe state; MIT-mode firmware answers it with its state) and lists
-who answers. Zero checks the joint is held still, sends the set-zero frame, waits out the
-driver's silence after it (about a second on CubeMars firmware) and confirms the new zero
-by a reply that reads it.
+(a driver off is the safe state; MIT-mode firmware answers it with its state; firmware that
+answers only in motor mode is asked with enter, then exit at once) and lists who answers.
+Zero checks the joint is held still, sends the set-zero frame, waits out the driver's
+silence after it (about a second on CubeMars firmware) and confirms the new zero by a
+reply that reads it.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from exoctl.core.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, ExoError
 from exoctl.wire.bus import CanLink, open_bus
 from exoctl.wire.protocol import (
     AK80_9,
+    ENTER_MOTOR_MODE,
     EXIT_MOTOR_MODE,
     HOST_ID,
     ZERO_POSITION,
@@ -134,6 +136,19 @@ def _ask(link: CanLink, motor_id: int, data: bytes, limits: MotorLimits, wait_s:
     return None
 
 
+def _probe(link: CanLink, motor_id: int, limits: MotorLimits) -> Found | None:
+    """A driver's state, leaving it out of motor mode: the exit frame; firmware that answers
+    only in motor mode is asked with the enter frame (motor mode begins with zero commands:
+    no torque) and sent the exit frame at once after its reply."""
+    f = _ask(link, motor_id, EXIT_MOTOR_MODE, limits)
+    if f is not None:
+        return f
+    f = _ask(link, motor_id, ENTER_MOTOR_MODE, limits)
+    if f is not None:
+        _ask(link, motor_id, EXIT_MOTOR_MODE, limits)  # its reply, if any, read and dropped
+    return f
+
+
 def scan(cfg: ExoConfig, ids: list[int], as_json: bool) -> int:
     """Which ids answer on each leg's bus, and what they say; exit 1 if a configured one is silent."""
     known = _motors_by_id(cfg)
@@ -146,7 +161,7 @@ def scan(cfg: ExoConfig, ids: list[int], as_json: bool) -> int:
             _refuse_if_driven(link, "motors scan")
             for motor_id in asked:
                 joint, model, limits = known.get(motor_id, (None, "AK80-9", AK80_9))
-                f = _ask(link, motor_id, EXIT_MOTOR_MODE, limits)
+                f = _probe(link, motor_id, limits)
                 if f is not None:
                     found.append(Found(motor_id, joint, model, f.reply_bytes, f.reply))
                 elif motor_id in leg_ids:
@@ -183,7 +198,7 @@ def zero(cfg: ExoConfig, joint: str, as_json: bool) -> int:
         _refuse_if_driven(link, "motors zero")
         probes = []
         for _ in range(PROBES):
-            f = _ask(link, motor_id, EXIT_MOTOR_MODE, limits)
+            f = _probe(link, motor_id, limits)
             if f is None:
                 raise ExoError(f"motors zero: {what} does not answer (exoctl motors scan)", EXIT_FAILED)
             probes.append(f.reply)
@@ -202,7 +217,7 @@ def zero(cfg: ExoConfig, joint: str, as_json: bool) -> int:
         after: Reply | None = None
         while after is None and time.monotonic() - sent < ZERO_SILENCE_MAX_S:
             time.sleep(0.1)
-            f = _ask(link, motor_id, EXIT_MOTOR_MODE, limits)
+            f = _probe(link, motor_id, limits)
             after = f.reply if f is not None else None
         silent_s = time.monotonic() - sent
     if after is None:
