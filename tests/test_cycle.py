@@ -294,7 +294,7 @@ def test_a_driver_dropping_out_of_motor_mode_while_walking_faults_within_20_cycl
     assert 0 < first - drop <= 20, first - drop
     k_hat = rig.trace.array("k_hat")[:, 1]
     assert abs(k_hat[first] - k_hat[drop]) < 0.01  # no wind-up while the torque did not act
-    assert not rig.core.motor_mode[1] and rig.core.motor_mode[0]
+    assert not rig.core.drivers.motor_mode[1] and rig.core.drivers.motor_mode[0]
     # active or passive with a motor that applies no torque: under 20 ms
     assert (first - drop) * rig.period_s <= 0.020
 
@@ -493,7 +493,7 @@ def test_a_motor_heating_through_its_bands_is_derated_then_stopped_safely_never_
     rig = rig_for(
         tmp_path, *HEATING, "driver.thermal_c_per_nm2=4", overlay="[safety]\ntemperature_hold_nm = [4.0, 3.0]\n"
     )
-    g = rig.core.thermal
+    g = rig.core.drivers.thermal
     clamped = over = 0
     rig.cycle([Request("start", None, "test", 1)])
     for _ in range(60_000):
@@ -530,7 +530,7 @@ def test_the_temperature_byte_is_read_with_its_firmwares_offset(tmp_path) -> Non
         overlay = f'motor_models = "{table}"\n' if offset_known else ""
         rig = rig_for(tmp_path, "patient.scenario=none", "driver.temperature_offset_c=40", overlay=overlay)
         rig.run(0.05)
-        assert rig.core.thermal.temperature_c == [read_c, read_c]
+        assert rig.core.drivers.thermal.temperature_c == [read_c, read_c]
         rig.run(0.05, start())
         answer = next(body for rid, body in rig.trace.answers if rid == 1)
         if offset_known:

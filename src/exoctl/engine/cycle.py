@@ -2,18 +2,15 @@
 
 `ControlCore` is the cycle without I/O: it takes the drivers' latest replies and the
 requests of the cycle, and says what to send and what to record. It holds the
-pipeline (gait, observer, admittance, controller), the safety checks, the limp
-detector, what is known of each driver's state, and the mode machine. The daemon's
+pipeline (gait, observer, admittance, controller), the safety checks, the watch of
+its drivers (engine/drivers.py: motor mode, limp, jumps, temperature, the firmware's
+ranges) and the mode machine, and reads the verdicts of both. The daemon's
 loop process and the in-process tests (firmware_sim/inproc.py: the emulator on a
 virtual clock) run it through the same `read_from` / `update` / `write_to`, by way of
 engine/robot.py (one core per leg).
 
-What the drivers' replies can tell (MIT mode has no mode bit): a motor that answers
-is alive; one that was silent beyond the feedback timeout, reported an error, or
-whose position jumped may have restarted, and is taken as out of motor mode until
-`reset` enters it again; one that reports no torque while commanded some is limp.
-A driver that drops out of motor mode while nothing is commanded cannot be told
-from one that did not.
+A driver that drops out of motor mode while nothing is commanded cannot be told from
+one that did not (MIT mode has no mode bit).
 """
 
 from __future__ import annotations
@@ -42,10 +39,10 @@ from exoctl.core.modes import (
     Verdict,
 )
 from exoctl.core.vocabulary import JOINTS, Pair
+from exoctl.engine.drivers import BUS_OFF, DriverWatch
 from exoctl.engine.pipeline import StepResult, make_pipeline
-from exoctl.engine.safety import LimpDetector, SafetySupervisor, ThermalGuard, VelocityRangeCheck
+from exoctl.engine.safety import SafetySupervisor
 from exoctl.wire.motors import JointFeedback, Measurement
-from exoctl.wire.protocol import AK80_9, DriverError
 
 IN_MOTOR_MODE, OUT_OF_MOTOR_MODE = 1, 0
 STALE_PERIODS = 2.5  # a reply older than this (and none this cycle): stale
@@ -183,25 +180,13 @@ class ControlCore:
         self.clock_ns = clock_ns
         self.pipeline = make_pipeline(cfg, period_s)
         self.safety = SafetySupervisor(cfg.safety, period_s, self.names)
-        s = cfg.safety
-        self.limp = LimpDetector(s.limp_min_command_nm, s.limp_max_ratio, s.limp_cycles, self.names)
         self.params = LiveParams.from_config(cfg, mode=cfg.gait.start_mode)
         self.pipeline.set_walk_mode(self.params.mode)
         self.machine = ModeMachine(stop_rules(cfg))
         self.motor_ids = tuple(cfg.motor(j).id for j in JOINTS)
-        self.velocity_range = VelocityRangeCheck(self.names, self.motor_ids)
-        lims = [cfg.motor_limits.get(j) or AK80_9 for j in JOINTS]
-        self.thermal = ThermalGuard(
-            self.names,
-            self.motor_ids,
-            [m.temperature_warn_c for m in lims],
-            [m.temperature_derate_c for m in lims],
-            [m.temperature_stop_c for m in lims],
-        )
+        self.drivers = DriverWatch(cfg, self.names, self.motor_ids)
         self.own_request: Request | None = None  # the core's own stop (a motor at its temperature limit)
         self._thermal_stop_asked = False
-        self.motor_mode = [False, False]
-        self.out_of_motor_mode_why = ["no handshake yet", "no handshake yet"]
         self.stale_cycles = 0
         self.out = Output()
         self._sent = ((0.0, 0.0), (0.0, 0.0))  # (two cycles ago, last cycle) as the drivers decode them
@@ -212,15 +197,12 @@ class ControlCore:
         self._last_tau: Pair = (0.0, 0.0)
         self._last_kd: Pair = (0.0, 0.0)
         self._torque_on_since_s: float | None = None
-        self._enter_sent_ns: int | None = None
-        self._prev_pos: list[tuple[int, float, float] | None] = [None, None]  # (received_ns, q, q̇)
         self._facts = Facts(t_s=0.0)
         self._saturated_prev = (False, False)
         self._walk_mode = Mode(self.params.mode)
         self._prev_wake_ns: int | None = None
         self._interval_peak_s = period_s
         self.gain_scale = 1.0
-        self._out_of_motor_mode_text: str | None = self._out_of_motor_mode()
         self._c = _Cycle(STALE_PERIODS * period_s * 1e3)
         # Set by the robot (engine/robot.py) when there are other legs: a fault of theirs
         # taken as this leg's, and their estimate (|τ̂| per joint, valid) for a stop's hold.
@@ -234,22 +216,20 @@ class ControlCore:
 
     def start_blocker(self, fb: Sequence[JointFeedback]) -> str | None:
         """What of this leg alone would refuse a start from idle now (the robot asks every leg first)."""
-        if self._out_of_motor_mode_text:
-            return self._out_of_motor_mode_text
+        if self.drivers.out_of_motor_mode:
+            return self.drivers.out_of_motor_mode
         blocker = (
             self.safety.start_blocker(
                 (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
             )
-            or self.thermal.start_blocker()
+            or self.drivers.thermal.start_blocker()
         )
         return f"cannot start: {blocker}" if blocker else None
 
     # -- start-up ----------------------------------------------------------------------------
     def handshake_done(self) -> None:
         """Every driver answered the enter-motor-mode frames of the start-up handshake."""
-        self.motor_mode = [True, True]
-        self.out_of_motor_mode_why = ["", ""]
-        self._out_of_motor_mode_text = None
+        self.drivers.handshake_done()
 
     # -- the cycle -----------------------------------------------------------------------------
     def update(self, r: Reading) -> Output:
@@ -258,7 +238,7 @@ class ControlCore:
         t_begin = self.clock_ns()
         c = self._read(r)
         d = self.machine.begin()
-        jump = self._track_drivers(r, d)
+        jump = self.drivers.track(r.feedback, r.silence_ms, d)
         self._requests(c, d)
         self._temperatures(c, d)
         verdict = self._limits(c, jump, d)
@@ -306,18 +286,18 @@ class ControlCore:
         requests = r.requests
         facts.t_s = c.t_s
         facts.verdict = None
-        facts.out_of_motor_mode = self._out_of_motor_mode_text
+        facts.out_of_motor_mode = self.drivers.out_of_motor_mode
         if requests or m.reset_pending:  # what only a start or a reset needs
             facts.walk_mode = self._walk_mode
-            facts.reset_blocker = self._reset_blocker(r)
-            facts.motors_entered = self._enter_sent_ns is not None and self.motor_mode[0] and self.motor_mode[1]
+            facts.reset_blocker = self.drivers.reset_blocker(r.feedback, r.silence_ms, r.bus_off)
+            facts.motors_entered = self.drivers.motors_entered
         self.out.params_changed = False
         for req in requests:
             if req.kind == "set":
                 self._apply_set(req, c.t_ctrl, d)
                 continue
             if req.kind == "start":
-                facts.start_blocker = self.safety.start_blocker(c.q, c.dq) or self.thermal.start_blocker()
+                facts.start_blocker = self.safety.start_blocker(c.q, c.dq) or self.drivers.thermal.start_blocker()
             m.handle(req, facts)
         self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns)
         c.torque_on = torque_on = m.mode in TORQUE_MODES
@@ -329,59 +309,33 @@ class ControlCore:
     def _temperatures(self, c: _Cycle, d: Decision) -> None:
         """Each motor's temperature against its bands (said once per band); at its limit, while
         walking, the core asks its own stop: the stop's hold and release, never a fault."""
-        g, fb = self.thermal, c.r.feedback
-        for j in (0, 1):
-            t = fb[j].temperature_c
-            if t is not None and fb[j].fresh and t != g.temperature_c[j]:
-                band = g.band[j]
-                event = g.observe(j, t)
-                if event is not None:
-                    d.events.append(event)
-                d.changed = d.changed or g.band[j] != band
+        self.drivers.temperatures(c.r.feedback, d)
         if not c.torque_on:
             self._thermal_stop_asked = False
         elif not self._thermal_stop_asked and self.machine.mode in WALK_MODES:
-            hot = g.hot()
+            hot = self.drivers.thermal.hot()
             if hot is not None:
                 self._thermal_stop_asked = True
                 self.own_request = Request(RequestKind.STOP, {"bounded": "overheating"}, f"exoctld ({hot})")
 
     def _limits(self, c: _Cycle, jump: Verdict | None, d: Decision) -> Verdict | None:
-        """While torque is on: position, velocity, silence, driver errors, overruns, limp drivers."""
+        """While torque is on: position, velocity, silence, driver errors, the bus, overruns, and
+        the drivers' watch (the firmware's ranges, limp drivers)."""
         coupled, self.coupled = self.coupled, None
         if not c.torque_on:
-            self.limp.clear()
-            self.velocity_range.clear()
+            self.drivers.torque_off()
             return None
         r = c.r
         f0, f1 = r.feedback[0], r.feedback[1]
         ages_ms, overrun_streak = r.ages_ms, r.overrun_streak
         verdict = coupled or jump
         if r.bus_off:  # before the silence it causes: the cause by its name, a cycle after its error frame
-            verdict = verdict or Verdict(
-                "bus-off: the bus's CAN controller went off the bus (a loose connector, a missing terminator, "
-                "another bit rate): torque off",
-                "bus",
-            )
+            verdict = verdict or Verdict(BUS_OFF, "bus")
         verdict = verdict or self.safety.check(c.q, c.dq, r.silence_ms, [f0.error, f1.error])
-        vr = self.velocity_range
-        if not (vr.checked[0] and vr.checked[1]):  # the firmware's ranges: judged in the first seconds of a walk
-            for m in r.measurements:
-                t_s = m.sampled_ns * 1e-9
-                verdict = verdict or vr.observe(0, t_s, m.q_rad[0], m.dq_radps[0])
-                verdict = verdict or vr.observe(1, t_s, m.q_rad[1], m.dq_radps[1])
         if overrun_streak >= self.cfg.loop.max_consecutive_overruns:
             verdict = verdict or Verdict(f"loop overrun: {overrun_streak} cycles in a row", "loop")
-        before, last = self._sent
-        for j, f in enumerate((f0, f1)):
-            # one reply since the last cycle, in time: a backlog's replies report old torques
-            if f.fresh and f.arrivals == 1 and ages_ms[j] < c.stale_ms:
-                self.limp.update(j, before[j], last[j], f.torque_nm)
-                limp = self.limp.verdict(j, self.motor_ids[j], last[j], f.torque_nm)
-                if limp is not None:
-                    verdict = verdict or limp
-                    self._mark_out_of_motor_mode(j, "applied no torque when commanded (limp)", d)
-        return verdict
+        watched = self.drivers.judge(r.feedback, r.measurements, ages_ms, c.stale_ms, self._sent, d)
+        return verdict or watched
 
     def _validity(self, c: _Cycle) -> None:
         """Which joints' torque acts as commanded, and whether the estimate may reshape the gait."""
@@ -390,7 +344,7 @@ class ControlCore:
         fb, ms = r.feedback, r.measurements
         torque_on = c.torque_on
         releasing_prev = self.machine.stop_phase == "release"
-        limp_count = self.limp.count  # under suspicion (a reply that skipped the check keeps it)
+        limp_count = self.drivers.limp.count  # under suspicion (a reply that skipped the check keeps it)
         c.acting = acting = (
             torque_on and fb[0].fresh and not limp_count[0] and not self._saturated_prev[0] and not releasing_prev,
             torque_on and fb[1].fresh and not limp_count[1] and not self._saturated_prev[1] and not releasing_prev,
@@ -435,14 +389,8 @@ class ControlCore:
             return (0.0, 0.0), verdict
         if verdict is None and self.pipeline.walking and not c.stale:
             verdict = self.safety.check_tracking((res.q_r[0], res.q_r[1]), c.q)
-        g = self.thermal
-        if g.derating:
-            tmax, hold = self.safety.cfg.torque_max_nm, self.safety.cfg.temperature_hold_nm
-            tau, sat = self.safety.saturate(
-                res.tau_nm, (g.limit_nm(0, tmax[0], hold[0]), g.limit_nm(1, tmax[1], hold[1]))
-            )
-        else:
-            tau, sat = self.safety.saturate(res.tau_nm)
+        s = self.safety.cfg
+        tau, sat = self.safety.saturate(res.tau_nm, self.drivers.derated_nm(s.torque_max_nm, s.temperature_hold_nm))
         self._saturated_prev = (self.safety.saturated[0], self.safety.saturated[1])
         return tau, verdict or sat
 
@@ -485,7 +433,8 @@ class ControlCore:
         """The cycle's output: the command above, and what the row records of it."""
         out, m = self.out, self.machine
         ages_ms, silence_ms = c.r.ages_ms, c.r.silence_ms
-        out.live = (self.motor_mode[0], self.motor_mode[1])
+        motor_mode = self.drivers.motor_mode
+        out.live = (motor_mode[0], motor_mode[1])
         out.mode = m.mode
         out.result = res
         out.q, out.dq = c.q, c.dq
@@ -497,8 +446,8 @@ class ControlCore:
         out.estimate_valid = c.valid and m.mode in TORQUE_MODES
         out.acting = c.acting
         out.motor_mode = (
-            IN_MOTOR_MODE if self.motor_mode[0] else OUT_OF_MOTOR_MODE,
-            IN_MOTOR_MODE if self.motor_mode[1] else OUT_OF_MOTOR_MODE,
+            IN_MOTOR_MODE if motor_mode[0] else OUT_OF_MOTOR_MODE,
+            IN_MOTOR_MODE if motor_mode[1] else OUT_OF_MOTOR_MODE,
         )
         out.decision = d
         return out
@@ -569,7 +518,7 @@ class ControlCore:
         for action, arg in actions:
             if action == Action.START:
                 p.start(t_ctrl, q, arg.value)
-                self.limp.clear()
+                self.drivers.limp.clear()
             elif action == Action.STOP_GAIT:
                 p.stop(t_ctrl)
             elif action == Action.HOLD:
@@ -578,84 +527,9 @@ class ControlCore:
                 p.reset_observer()
             elif action == Action.ENTER_MOTOR_MODE:
                 enter = True
-                self._enter_sent_ns = now_ns
+                self.drivers.entered(now_ns)
         actions.clear()
         return enter
-
-    # -- the drivers -----------------------------------------------------------------------------
-    def _track_drivers(self, r: Reading, d: Decision) -> Verdict | None:
-        """Update what is known of each driver's motor mode; a position jump's verdict."""
-        fb, silence_ms = r.feedback, r.silence_ms
-        timeout = self.cfg.safety.feedback_timeout_ms
-        jump: Verdict | None = None
-        for j, f in enumerate(fb):
-            prev = self._prev_pos[j]
-            if f.fresh:
-                self._prev_pos[j] = (f.sampled_ns, f.position_rad, f.velocity_radps)
-            if self.motor_mode[j]:
-                why = None
-                if silence_ms[j] > timeout:
-                    why = f"silent {silence_ms[j]:.0f} ms (it may have restarted)"
-                elif f.error:
-                    why = f"reports {DriverError.describe(f.error)} (code {f.error})"
-                elif f.fresh and prev is not None:
-                    dt_s = max(1e-4, (f.sampled_ns - prev[0]) * 1e-9)
-                    allowed = (max(abs(f.velocity_radps), abs(prev[2])) + 2.0) * dt_s + 0.02
-                    step = abs(f.position_rad - prev[1])
-                    if step > allowed:
-                        why = f"position jumped {step:.3f} rad in {dt_s * 1e3:.1f} ms (a restarted driver?)"
-                        jump = Verdict(f"feedback jump: {self.names[j]} motor {self.motor_ids[j]} {why}", "feedback")
-                if why:
-                    self._mark_out_of_motor_mode(j, why, d)
-            elif (
-                self._enter_sent_ns is not None
-                and f.fresh
-                and f.received_ns > self._enter_sent_ns
-                and not f.error
-                and silence_ms[j] <= timeout
-            ):
-                self.motor_mode[j] = True
-                self.out_of_motor_mode_why[j] = ""
-                self._out_of_motor_mode_text = self._out_of_motor_mode()
-                d.changed = True
-        return jump
-
-    def _mark_out_of_motor_mode(self, j: int, why: str, d: Decision) -> None:
-        if not self.motor_mode[j]:
-            return
-        self.motor_mode[j] = False
-        self.out_of_motor_mode_why[j] = why
-        self._out_of_motor_mode_text = self._out_of_motor_mode()
-        self._enter_sent_ns = None
-        d.events.append(
-            (
-                "warning",
-                f"{self.names[j]} motor {self.motor_ids[j]} {why}: taken as out of motor mode until `exoctl reset`",
-            )
-        )
-        d.changed = True
-
-    def _out_of_motor_mode(self) -> str | None:
-        for j in (0, 1):
-            if not self.motor_mode[j]:
-                return f"{self.names[j]} motor {self.motor_ids[j]} is not in motor mode: run exoctl reset"
-        return None
-
-    def _reset_blocker(self, r: Reading) -> str | None:
-        if r.bus_off:
-            return "the bus's CAN controller is off the bus (bus-off): restart it (ip link set ... up restart-ms 100)"
-        fb, silence_ms = r.feedback, r.silence_ms
-        timeout = self.cfg.safety.feedback_timeout_ms
-        for j, f in enumerate(fb):
-            if silence_ms[j] > timeout or not f.replies:
-                age = (
-                    "never answered" if math.isinf(silence_ms[j]) or not f.replies else f"silent {silence_ms[j]:.0f} ms"
-                )
-                return f"{self.names[j]} motor {self.motor_ids[j]} {age}"
-            if f.error and self.cfg.safety.driver_error_faults:
-                what = f"reports {DriverError.describe(f.error)} (code {f.error})"
-                return f"{self.names[j]} motor {self.motor_ids[j]} {what}"
-        return None
 
     def _within_encoder(self, q: Pair) -> bool:
         for j in (0, 1):
@@ -678,15 +552,7 @@ class ControlCore:
             "faults": list(m.faults),
             "note": m.note,
             "exiting": m.exiting,
-            "drivers": {
-                self.names[j]: {
-                    "id": self.motor_ids[j],
-                    "motor_mode": self.motor_mode[j],
-                    "why": self.out_of_motor_mode_why[j],
-                    "thermal": self.thermal.band[j].name.lower(),
-                }
-                for j in (0, 1)
-            },
+            "drivers": {self.names[j]: self.drivers.state(j) for j in (0, 1)},
             "params": self.params.as_dict(),
         }
 
