@@ -20,6 +20,7 @@ from typing import Any
 from exoctl.config.settings import ExoConfig
 from exoctl.core.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, ExoError
 from exoctl.wire.bus import CanLink, open_bus
+from exoctl.wire.link_state import check_link
 from exoctl.wire.protocol import (
     AK80_9,
     ENTER_MOTOR_MODE,
@@ -85,8 +86,6 @@ def _motors_by_id(cfg: ExoConfig) -> dict[int, tuple[str, str, MotorLimits]]:
 
 
 def _open(cfg: ExoConfig, leg_index: int) -> CanLink:
-    from exoctl.runtime.daemon import check_link
-
     leg = cfg.robot_legs()[leg_index]
     try:
         settings = resolve_buses([leg.bus])[0]

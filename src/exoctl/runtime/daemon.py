@@ -112,7 +112,7 @@ class LoopProcess:
             s = settings[ks[0]]
             log.info("exoctld %s: bus %s (%s)", __version__, s.describe(), s.reason)
             if s.interface == "socketcan":
-                check_link(s.channel, legs[ks[0]].bus.bitrate)
+                link_state.check_link(s.channel, legs[ks[0]].bus.bitrate)
             else:  # a host-local bus: no controller, no bit rate, no bus-off
                 log.info("%s: a host-local bus, no link state to check", s.interface)
             link = ends.enter_context(open_bus(s, tag="exoctld"))
@@ -488,29 +488,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("-v", "--verbose", action="store_true")
     ap.add_argument("--version", action="version", version=f"exoctld {__version__}")
     return ap.parse_args(argv)
-
-
-def check_link(channel: str, bitrate: int) -> None:
-    """The SocketCAN interface as the kernel has it, before a frame is sent: BusError (one line,
-    the fix) where it is down, at another bit rate than the config's, or its controller bus-off
-    or stopped; its warnings said (no automatic restart, error-passive)."""
-    try:
-        state = link_state.read_link_state(channel)
-    except link_state.LinkStateError as exc:
-        log.warning("%s: the link's state could not be read (%s); starting without that check", channel, exc)
-        return
-    if state is None:
-        log.warning("%s: no `ip` here to read the link's bit rate and state; starting without that check", channel)
-        return
-    why = link_state.refusal(state, bitrate)
-    if why:
-        raise BusError(why)
-    for w in link_state.warnings(state):
-        log.warning("%s", w)
-    if state.controller:
-        log.info("%s: %s at %s bit/s, restart-ms %s", channel, state.can_state, state.bitrate, state.restart_ms)
-    else:
-        log.info("%s: a %s interface: no bit rate nor controller state to check", channel, state.kind)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

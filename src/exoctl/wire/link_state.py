@@ -11,11 +11,16 @@ check but that it is up; udp_multicast has none of these either.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import shutil
 import subprocess
 from dataclasses import dataclass
+
+from exoctl.wire.selection import BusError
+
+log = logging.getLogger("exoctl.wire.link_state")
 
 # The controller states iproute2 names (can_state_names): the bus usable in the first three
 CAN_STATES = ("ERROR-ACTIVE", "ERROR-WARNING", "ERROR-PASSIVE", "BUS-OFF", "STOPPED", "SLEEPING")
@@ -131,3 +136,26 @@ def warnings(state: LinkState) -> list[str]:
     if state.controller and state.can_state in ("ERROR-WARNING", "ERROR-PASSIVE"):
         out.append(f"{state.channel}'s controller is {state.can_state}: the bus has errors (wiring, termination)")
     return out
+
+
+def check_link(channel: str, bitrate: int) -> None:
+    """The SocketCAN interface as the kernel has it, before a frame is sent: BusError (one line,
+    the fix) where it is down, at another bit rate than the config's, or its controller bus-off
+    or stopped; its warnings said (no automatic restart, error-passive)."""
+    try:
+        state = read_link_state(channel)
+    except LinkStateError as exc:
+        log.warning("%s: the link's state could not be read (%s); starting without that check", channel, exc)
+        return
+    if state is None:
+        log.warning("%s: no `ip` here to read the link's bit rate and state; starting without that check", channel)
+        return
+    why = refusal(state, bitrate)
+    if why:
+        raise BusError(why)
+    for w in warnings(state):
+        log.warning("%s", w)
+    if state.controller:
+        log.info("%s: %s at %s bit/s, restart-ms %s", channel, state.can_state, state.bitrate, state.restart_ms)
+    else:
+        log.info("%s: a %s interface: no bit rate nor controller state to check", channel, state.kind)
