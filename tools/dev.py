@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import venv
 from pathlib import Path
 
@@ -61,6 +62,7 @@ def ensure_venv(base: str | None = None, folder: Path = VENV) -> Path:
     return python
 
 
+UNIT = "unit"  # the fast tier: in-process and fast (conftest.py marks it)
 EVERY_PYTHON = "(not hil and not slow) or every_python"  # what runs again on each other Python
 
 
@@ -149,13 +151,32 @@ def run_checks(python: Path) -> int:
     return 0
 
 
+def run_host_suite(python: Path, env: dict[str, str]) -> int:
+    """The fast tier on two workers (in-process tests: no CPU of a rig's to take), then the
+    rest one at a time (the real processes: the loop needs a CPU of its own)."""
+    for what, args in (
+        ("the fast tier (-m unit), two workers", ["-m", UNIT, "-n", "2"]),
+        ("the rest (the real processes, the slow in-process tests), one at a time", ["-m", f"not {UNIT}"]),
+    ):
+        _say(what)
+        t0 = time.monotonic()
+        rc = subprocess.run([str(python), "-m", "pytest", *args], cwd=ROOT, env=env).returncode
+        _say(f"{what}: exit {rc} in {time.monotonic() - t0:.1f} s")
+        if rc != 0:
+            return rc
+    return 0
+
+
 def run_tests(python: Path, extra: list[str]) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if not os.environ.get("EXOCTL_SKIP_CHECKS"):
         rc = run_checks(python)
         if rc != 0:
             return rc
-    rc = subprocess.run([str(python), "-m", "pytest", *extra], cwd=ROOT, env=env).returncode
+    if extra:  # the tests asked for, as asked
+        rc = subprocess.run([str(python), "-m", "pytest", *extra], cwd=ROOT, env=env).returncode
+    else:
+        rc = run_host_suite(python, env)
     if rc != 0:
         return rc
     rc = run_other_pythons(python)
