@@ -25,6 +25,7 @@ from exoctl.core.modes import Request
 from exoctl.engine.cycle import Output
 from exoctl.engine.robot import Robot, RobotDecision
 from exoctl.sim.wire_delay import DelayLine
+from exoctl.wire.bus_errors import ControllerState
 from exoctl.wire.motors import MotorClient
 
 from .config import MotorsimConfig, load_motorsim_config
@@ -50,6 +51,7 @@ class _End:
         self.name = name
         self.inbox: DelayLine[can.Message] = DelayLine()
         self.sent = self.received = self.echoes_dropped = self.undecodable = self.send_errors = 0
+        self.controller = ControllerState()  # a test may take it off the bus (no error frames in-process)
 
     def send(self, arbitration_id: int, data: bytes) -> bool:
         self.sent += 1

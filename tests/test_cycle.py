@@ -545,12 +545,10 @@ def test_bus_off_faults_by_name_the_next_cycle_refuses_a_reset_until_back_then_w
     """The bus's controller reports bus-off while walking: a fault named bus-off (kind "bus") the
     next cycle, no torque after; a reset is refused naming it until the controller is back; then
     reset and start walk again."""
-    from exoctl.wire.bus_errors import ControllerState
-
     rig = rig_for(tmp_path, "patient.scenario=none")
     rig.run(2.0, start())
     assert modes(rig)[-1] == "active"
-    rig.motors.link.controller = ControllerState(bus_off=True)  # type: ignore[attr-defined]
+    rig.motors.link.controller.bus_off = True  # type: ignore[attr-defined]  # its error frame said bus-off
     at = len(modes(rig))
     rig.run(0.5)
     m = modes(rig)

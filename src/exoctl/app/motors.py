@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from exoctl.config.settings import ExoConfig
@@ -122,15 +122,7 @@ def _ask(link: CanLink, motor_id: int, data: bytes, limits: MotorLimits, wait_s:
             reply = decode_reply(raw, limits)
         except ProtocolError:
             continue
-        if reply.temperature_c is not None:
-            reply = Reply(
-                reply.motor_id,
-                reply.position_rad,
-                reply.velocity_radps,
-                reply.torque_nm,
-                reply.temperature_c - limits.temperature_offset_c,
-                reply.error,
-            )
+        reply = replace(reply, temperature_c=limits.celsius(reply.temperature_c))
         return Found(motor_id, None, "", len(raw), reply)
     return None
 

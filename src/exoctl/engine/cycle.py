@@ -218,13 +218,14 @@ class ControlCore:
         """What of this leg alone would refuse a start from idle now (the robot asks every leg first)."""
         if self.drivers.out_of_motor_mode:
             return self.drivers.out_of_motor_mode
-        blocker = (
-            self.safety.start_blocker(
-                (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
-            )
-            or self.drivers.thermal.start_blocker()
+        blocker = self._start_blocker(
+            (fb[0].position_rad, fb[1].position_rad), (fb[0].velocity_radps, fb[1].velocity_radps)
         )
         return f"cannot start: {blocker}" if blocker else None
+
+    def _start_blocker(self, q: Pair, dq: Pair) -> str | None:
+        """The pose, the motion and the motors' temperatures a walk may start from."""
+        return self.safety.start_blocker(q, dq) or self.drivers.thermal.start_blocker()
 
     # -- start-up ----------------------------------------------------------------------------
     def handshake_done(self) -> None:
@@ -297,7 +298,7 @@ class ControlCore:
                 self._apply_set(req, c.t_ctrl, d)
                 continue
             if req.kind == "start":
-                facts.start_blocker = self.safety.start_blocker(c.q, c.dq) or self.drivers.thermal.start_blocker()
+                facts.start_blocker = self._start_blocker(c.q, c.dq)
             m.handle(req, facts)
         self.out.enter = self._act(d.actions, c.t_ctrl, c.q, c.now_ns)
         c.torque_on = torque_on = m.mode in TORQUE_MODES
@@ -312,7 +313,7 @@ class ControlCore:
         self.drivers.temperatures(c.r.feedback, d)
         if not c.torque_on:
             self._thermal_stop_asked = False
-        elif not self._thermal_stop_asked and self.machine.mode in WALK_MODES:
+        elif self.drivers.thermal.derating and not self._thermal_stop_asked and self.machine.mode in WALK_MODES:
             hot = self.drivers.thermal.hot()
             if hot is not None:
                 self._thermal_stop_asked = True

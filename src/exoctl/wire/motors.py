@@ -145,6 +145,7 @@ class MotorClient:
     ) -> None:
         """torque_scale: per joint, (report_factor, report_offset_nm) of its driver (none: exact)."""
         self.link = link
+        self._controller = getattr(link, "controller", None)  # a bus with no controller (in-process) has none
         self.clock_ns = clock_ns
         self.arrival_ns = arrival_ns or self._kernel_arrival_ns
         scale = torque_scale or {}
@@ -168,7 +169,7 @@ class MotorClient:
     @property
     def bus_off(self) -> bool:
         """The bus's controller said bus-off (an error frame) and nothing was heard since."""
-        controller = getattr(self.link, "controller", None)  # a bus with no controller (in-process) has none
+        controller = self._controller
         return controller is not None and controller.bus_off
 
     # -- replies -------------------------------------------------------------------------------
@@ -202,7 +203,7 @@ class MotorClient:
             return
         fb = ch.feedback
         fb.position_rad, fb.velocity_radps, fb.torque_nm = ch.to_joint(p, v, t)
-        fb.temperature_c = None if temperature is None else temperature - ch.limits.temperature_offset_c
+        fb.temperature_c = ch.limits.celsius(temperature)
         fb.error = error or 0
         fb.received_ns = self.arrival_ns(msg, now_ns)
         seq, fb.sampled_ns = ch.answered(fb.received_ns)

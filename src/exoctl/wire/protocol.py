@@ -112,6 +112,10 @@ class MotorLimits:
         if not self.temperature_warn_c <= self.temperature_derate_c < self.temperature_stop_c:
             raise ValueError("temperature_warn_c ≤ temperature_derate_c < temperature_stop_c, in that order")
 
+    def celsius(self, temperature_byte: int | None) -> int | None:
+        """A reply's temperature byte as °C (this firmware's offset taken off; None: not reported)."""
+        return None if temperature_byte is None else temperature_byte - self.temperature_offset_c
+
 
 # The table shipped in config/motor_models.toml, for code that runs without a config.
 AK80_9 = MotorLimits(source="CubeMars AK80-9, MIT mode")

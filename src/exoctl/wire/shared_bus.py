@@ -69,12 +69,8 @@ class LinkView:
                 self.shared.route(msg)
 
     @property
-    def controller(self) -> Any:  # the one controller the views share
+    def controller(self) -> Any:  # the one controller the views share (its events: the link's, said by the loop)
         return self.shared.link.controller
-
-    @property
-    def controller_events(self) -> Any:
-        return self.shared.link.controller_events
 
     def fileno(self) -> int:
         return int(self.shared.link.fileno())
