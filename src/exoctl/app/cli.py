@@ -291,7 +291,9 @@ def _ids(text: str) -> list[int]:
             ids += list(range(int(lo), int(hi or lo) + 1))
     except ValueError:
         raise ExoError(f"--ids: expected ids like 1-32 or 1,2,5, got {text!r}", EXIT_USAGE) from None
-    if not ids or not all(1 <= i <= 127 for i in ids):
+    if not ids:
+        raise ExoError(f"--ids: expected ids like 1-32 or 1,2,5 (a range from low to high), got {text!r}", EXIT_USAGE)
+    if not all(1 <= i <= 127 for i in ids):
         raise ExoError(f"--ids: CAN ids are 1..127, got {text!r}", EXIT_USAGE)
     return ids
 
