@@ -62,7 +62,8 @@ def ensure_venv(base: str | None = None, folder: Path = VENV) -> Path:
     return python
 
 
-UNIT = "unit"  # the fast tier: in-process and fast (conftest.py marks it)
+IN_PROCESS = "not hil"  # no process of ours, no bus (conftest.py marks `hil` from the fixtures)
+HIL = "hil"
 EVERY_PYTHON = "(not hil and not slow) or every_python"  # what runs again on each other Python
 
 
@@ -152,11 +153,15 @@ def run_checks(python: Path) -> int:
 
 
 def run_host_suite(python: Path, env: dict[str, str]) -> int:
-    """The fast tier on two workers (in-process tests: no CPU of a rig's to take), then the
-    rest one at a time (the real processes: the loop needs a CPU of its own)."""
+    """Every in-process test (the fast tier and the slow in-process ones) on two workers: they
+    take no CPU of a rig's; then the real processes one at a time (a rig's loop needs a CPU of
+    its own, and two rigs would put two loops on one)."""
     for what, args in (
-        ("the fast tier (-m unit), two workers", ["-m", UNIT, "-n", "2"]),
-        ("the rest (the real processes, the slow in-process tests), one at a time", ["-m", f"not {UNIT}"]),
+        (
+            "the in-process tests (-m 'not hil': the fast tier and the slow ones), two workers",
+            ["-m", IN_PROCESS, "-n", "2", "--dist", "worksteal"],
+        ),
+        ("the real processes (-m hil), one at a time", ["-m", HIL]),
     ):
         _say(what)
         t0 = time.monotonic()
