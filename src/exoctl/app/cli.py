@@ -19,6 +19,8 @@ from exoctl import __version__
 from exoctl.config.files import parse_assignments
 from exoctl.config.settings import ExoConfig, default_config_path, load_config
 from exoctl.core.errors import EXIT_OK, EXIT_USAGE, ExoError
+from exoctl.core.gait import GAIT_KINDS
+from exoctl.core.normative import WALKING_SPEED_KMH
 from exoctl.core.spec import ConfigError
 from exoctl.record.outputs import SHARED, write_file
 
@@ -247,6 +249,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     shared = True if args.shared_host else (False if args.no_shared_host else None)
     overlays = tuple(str(Path(o).resolve()) for o in args.daemon_overlays)
+    if args.speed is not None and args.gait != "normal":
+        raise ExoError("--speed is the normal gait's walking speed (km/h): give it with --gait normal", EXIT_USAGE)
+    lo, hi = WALKING_SPEED_KMH
+    if args.speed is not None and not (math.isfinite(args.speed) and lo <= args.speed <= hi):
+        raise ExoError(f"--speed: a walking speed of {lo:g}-{hi:g} km/h, got {args.speed!r}", EXIT_USAGE)
+    if args.gait is not None:  # the daemon's own [gait], on top of every other file: what the session walks
+        out.mkdir(parents=True, exist_ok=True)
+        gait = out / "gait.toml"
+        speed = "" if args.speed is None else f"speed_kmh = {args.speed!r}\n"
+        gait.write_text(f'# written by exoctl demo --gait\n[gait]\nkind = "{args.gait}"\n{speed}')
+        overlays = (*overlays, str(gait.resolve()))
     try:
         parse_assignments(args.motorsim_set)  # its keys the emulator itself checks, before the daemon starts
         if overlays:
@@ -580,6 +593,12 @@ def _offline_commands(sub: Any) -> None:
     p.add_argument(
         "--legs", type=int, choices=(1, 2), default=1, help="2: both legs (config/bilateral.toml unless --config)"
     )
+    p.add_argument(
+        "--gait",
+        choices=GAIT_KINDS,
+        help="paper: eq. 31; normal: a healthy adult's stride at --speed (default: the config's [gait] kind)",
+    )
+    p.add_argument("--speed", type=float, metavar="KMH", help="the normal gait's walking speed, km/h (0.5-4)")
     p.add_argument("--json", action="store_true", help="print metrics.json")
     p.add_argument(
         "--patient",

@@ -1,7 +1,8 @@
 """Live parameters: what an operator may change while a patient walks, and the rules.
 
-Keys (values in JSON): `admittance.md|bd|kd` [hip, knee] > 0; `gait.speed` (cadence
-factor), `gait.amplitude` (range of motion); `mode` ("active" | "passive");
+Keys (values in JSON): `admittance.md|bd|kd` [hip, knee] > 0; `gait.speed` (the paper gait's
+cadence factor), `gait.speed_kmh` (the normal gait's walking speed), `gait.amplitude` (range of
+motion); `mode` ("active" | "passive");
 `asmc.phi|lam|mu|sigma|kmax_nm` [hip, knee] > 0; `safety.position_min_rad|
 position_max_rad|velocity_max_radps|torque_max_nm|tracking_error_max_rad` [hip, knee].
 
@@ -46,7 +47,13 @@ PAIR_KEYS = {
     "safety.torque_max_nm": ("safety", "torque_max_nm"),
     "safety.tracking_error_max_rad": ("safety", "tracking_error_max_rad"),
 }
-SCALAR_KEYS = {"gait.speed": ("gait", "speed"), "gait.amplitude": ("gait", "amplitude")}
+SCALAR_KEYS = {
+    "gait.speed": ("gait", "speed"),
+    "gait.speed_kmh": ("gait", "speed_kmh"),
+    "gait.amplitude": ("gait", "amplitude"),
+}
+# the speed that moves each kind of gait; a set of the other kind's is refused (it would not act)
+SPEED_KEY_OF_KIND = {"paper": "gait.speed", "normal": "gait.speed_kmh"}
 KEYS = tuple(sorted([*PAIR_KEYS, *SCALAR_KEYS, "mode"]))
 
 
@@ -91,6 +98,10 @@ def apply_changes(current: LiveParams, changes: Mapping[str, Any], envelope: Saf
     for key, value in changes.items():
         if not isinstance(key, str) or (key not in PAIR_KEYS and key not in SCALAR_KEYS and key != "mode"):
             raise ParamError(f"{key}: unknown parameter (known: {', '.join(KEYS)})")
+        if key in SPEED_KEY_OF_KIND.values() and key != SPEED_KEY_OF_KIND[current.gait.kind]:
+            raise ParamError(
+                f"{key}: the {current.gait.kind} gait's speed is {SPEED_KEY_OF_KIND[current.gait.kind]} (gait.kind)"
+            )
         if key == "mode":
             if value not in ("active", "passive"):
                 raise ParamError(f'mode: must be "active" or "passive", got {value!r}')

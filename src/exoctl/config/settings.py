@@ -17,7 +17,9 @@ from exoctl.config.legs import Leg, LegConfig, bus_loads, check_buses
 from exoctl.core.admittance import AdmittanceParams
 from exoctl.core.control import AsmcParams, SmcParams
 from exoctl.core.friction import Friction
+from exoctl.core.gait import GAIT_KINDS, GaitGenerator
 from exoctl.core.model import NAMED_PARAMS, LegModel, LinkParams
+from exoctl.core.normative import WALKING_SPEED_KMH
 from exoctl.core.observer import EsoGains, ShesoGains
 from exoctl.core.spec import ConfigError, build, check_value, spec
 from exoctl.core.vocabulary import JOINTS, Pair
@@ -54,7 +56,14 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class GaitConfig:
-    speed: float = spec(1.0, lo=0.2, hi=2.0, doc="cadence factor")
+    kind: str = spec("paper", choices=GAIT_KINDS, doc="paper: eq. 31; normal: a healthy adult's stride at speed_kmh")
+    speed: float = spec(1.0, lo=0.2, hi=2.0, doc="the paper gait's cadence factor")
+    speed_kmh: float = spec(
+        2.0, lo=WALKING_SPEED_KMH[0], hi=WALKING_SPEED_KMH[1], doc="the normal gait's walking speed, km/h"
+    )
+    body_height_m: float = spec(
+        1.75, lo=1.0, hi=2.2, doc="the patient's height: the normal gait's stride scales with it"
+    )
     amplitude: float = spec(1.0, lo=0.0, hi=1.5, doc="range-of-motion factor about the mean")
     transition_s: float = spec(2.0, lo=0.1, hi=30.0, doc="quintic transition of speed / amplitude")
     start_s: float = spec(3.0, lo=0.5, hi=30.0, doc="minimum-jerk blend from the pose into the gait")
@@ -64,6 +73,21 @@ class GaitConfig:
     phase_offset: float = spec(
         0.0, lo=0.0, lt=1.0, doc="this leg's gait behind phase 0, in gait cycles (set per leg by [[legs]])"
     )
+
+    def generator(self) -> GaitGenerator:
+        """The desired trajectory this section describes."""
+        return GaitGenerator(
+            speed=self.speed,
+            amplitude=self.amplitude,
+            transition_s=self.transition_s,
+            start_s=self.start_s,
+            stop_s=self.stop_s,
+            stand_rad=self.stand_rad,
+            phase_offset=self.phase_offset,
+            kind=self.kind,
+            speed_kmh=self.speed_kmh,
+            body_height_m=self.body_height_m,
+        )
 
 
 @dataclass(frozen=True)

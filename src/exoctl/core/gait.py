@@ -1,5 +1,5 @@
-"""Desired gait q_d(t) (paper eq. 31) with live cadence / range-of-motion scaling and
-smooth starts and stops.
+"""Desired gait q_d(t) with live cadence / range-of-motion scaling and smooth starts and
+stops: the paper's (eq. 31), or a healthy adult's at a walking speed (core/normative.py).
 
 Every trajectory evaluates to a `JointTrajectory`: (q1, q2, q̇1, q̇2, q̈1, q̈2) in rad,
 rad/s, rad/s². Speed and amplitude follow quintic set-points, starts and stops are
@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from exoctl.core.normative import HIP_MEAN_DEG, KNEE_MEAN_DEG, STRIDE_S, excursion_factor, stride_time_s
 from exoctl.core.smooth import SmoothSetpoint, min_jerk
 
 JointTrajectory = tuple[float, float, float, float, float, float]
@@ -20,10 +21,12 @@ JointTrajectory = tuple[float, float, float, float, float, float]
 
 @dataclass(frozen=True)
 class FourierSeries:
-    """q(φ) = a0 + Σ a_k cos(w_k φ) + b_k sin(w_k φ) for one joint."""
+    """q(φ) = a0 + Σ a_k cos(w_k φ) + b_k sin(w_k φ) for one joint; an amplitude scales it
+    about `pivot` (its mean a0 unless given)."""
 
     a0: float
     terms: tuple[tuple[float, float, float], ...]  # (w_k rad/s, a_k rad, b_k rad)
+    pivot: float | None = None
 
     def __post_init__(self) -> None:
         w1 = self.terms[0][0] if self.terms else 0.0
@@ -31,6 +34,11 @@ class FourierSeries:
             abs(w - (k + 1) * w1) <= 1e-9 * (k + 1) * abs(w1) for k, (w, _, _) in enumerate(self.terms)
         )
         object.__setattr__(self, "_base_radps", w1 if harmonic else None)
+
+    @property
+    def center(self) -> float:
+        """What an amplitude scales the joint's motion about."""
+        return self.a0 if self.pivot is None else self.pivot
 
     @property
     def cycle_s(self) -> float:
@@ -62,6 +70,23 @@ class FourierSeries:
             ddq -= w * w * (a * c + b * s)
         return q, dq, ddq
 
+    @classmethod
+    def fit(
+        cls, samples_rad: tuple[float, ...], cycle_s: float, harmonics: int, pivot: float | None = None
+    ) -> FourierSeries:
+        """The least-squares series of `harmonics` harmonics through samples equally spaced over
+        one cycle from phase 0 (for equally spaced samples: the truncated DFT)."""
+        n = len(samples_rad)
+        if n < 2 * harmonics + 1 or not (math.isfinite(cycle_s) and cycle_s > 0.0):
+            raise ValueError(f"a fit of {harmonics} harmonics needs {2 * harmonics + 1} samples and a positive cycle")
+        w1 = 2.0 * math.pi / cycle_s
+        terms = []
+        for k in range(1, harmonics + 1):
+            a = 2.0 / n * sum(x * math.cos(2.0 * math.pi * k * i / n) for i, x in enumerate(samples_rad))
+            b = 2.0 / n * sum(x * math.sin(2.0 * math.pi * k * i / n) for i, x in enumerate(samples_rad))
+            terms.append((k * w1, a, b))
+        return cls(sum(samples_rad) / n, tuple(terms), pivot)
+
 
 # Eq. 31 exactly as printed (the hip's 0.4348 and 0.6522 terms share coefficients in
 # the paper; kept, since that is the published gait).
@@ -85,6 +110,19 @@ PAPER_KNEE = FourierSeries(
         (1.571, -0.03518, 0.2463),
     ),
 )
+
+
+# A healthy adult's hip and knee over one stride from heel strike (Winter 1991, natural cadence:
+# core/normative.py), six harmonics (within 0.32° of the hip's table, 0.87° of the knee's); phase
+# in seconds of the source's own stride, so a cadence factor 1 is its 1.14 s. The hip's excursion
+# scales about its mean, the knee's about its full extension (a slower stride flexes the knee
+# less; it still straightens at heel strike).
+NORMAL_HARMONICS = 6
+NORMAL_HIP = FourierSeries.fit(tuple(math.radians(x) for x in HIP_MEAN_DEG), STRIDE_S, NORMAL_HARMONICS)
+NORMAL_KNEE = FourierSeries.fit(
+    tuple(math.radians(x) for x in KNEE_MEAN_DEG), STRIDE_S, NORMAL_HARMONICS, pivot=math.radians(min(KNEE_MEAN_DEG))
+)
+GAIT_KINDS = ("paper", "normal")
 
 
 class Trajectory(Protocol):
@@ -142,8 +180,8 @@ class GaitPattern:
             k1 = am * sp
             k2 = k1 * sp
             return (
-                hip.a0 + am * (f1 - hip.a0),
-                knee.a0 + am * (f2 - knee.a0),
+                hip.center + am * (f1 - hip.center),
+                knee.center + am * (f2 - knee.center),
                 k1 * df1,
                 k1 * df2,
                 k2 * ddf1,
@@ -154,8 +192,8 @@ class GaitPattern:
         out = []
         for series in (self.hip, self.knee):
             f, df, ddf = series.evaluate(phase)
-            dev = f - series.a0
-            q = series.a0 + am * dev
+            dev = f - series.center
+            q = series.center + am * dev
             dq = dam * dev + am * df * sp
             ddq = ddam * dev + 2.0 * dam * df * sp + am * (ddf * sp * sp + df * dsp)
             out.append((q, dq, ddq))
@@ -206,30 +244,53 @@ class GaitGenerator:
         start_s: float = 3.0,
         stop_s: float = 3.0,
         stand_rad: tuple[float, float] = (0.0, 0.0),
-        hip: FourierSeries = PAPER_HIP,
-        knee: FourierSeries = PAPER_KNEE,
         phase_offset: float = 0.0,
+        kind: str = "paper",
+        speed_kmh: float = 2.0,
+        body_height_m: float = 1.75,
     ) -> None:
-        """phase_offset: in gait cycles, this leg behind the other (0.5: half a cycle). The
-        paper's hip and knee series have different fundamentals (0.2174 and 0.3142 rad/s, no
-        common stride): a cycle here is the hip's, 28.9 s at speed 1."""
+        """kind "paper": eq. 31 at cadence factor `speed` (its hip and knee series have different
+        fundamentals, 0.2174 and 0.3142 rad/s, no common stride: a cycle here is the hip's, 28.9 s
+        at speed 1). kind "normal": a healthy adult's stride (core/normative.py) at `speed_kmh` for
+        `body_height_m`, cadence and excursion by the published relations; `speed` is not used.
+        amplitude scales the excursion about the mean in both. phase_offset: in gait cycles, this
+        leg behind the other (0.5: half a cycle)."""
         for name, value in (
             ("speed", speed),
             ("amplitude", amplitude),
             ("transition_s", transition_s),
             ("start_s", start_s),
             ("stop_s", stop_s),
+            ("speed_kmh", speed_kmh),
+            ("body_height_m", body_height_m),
         ):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"gait {name} must be finite and positive, got {value!r}")
         if not (math.isfinite(phase_offset) and 0.0 <= phase_offset < 1.0):
             raise ValueError(f"gait phase_offset must be in [0, 1) cycles, got {phase_offset!r}")
-        self.pattern = GaitPattern(hip, knee, speed, amplitude, transition_s, phase_offset_s=phase_offset * hip.cycle_s)
+        if kind not in GAIT_KINDS:
+            raise ValueError(f"gait kind must be one of {', '.join(GAIT_KINDS)}, got {kind!r}")
+        self.kind = kind
+        self.body_height_m = body_height_m
+        self.speed_kmh = speed_kmh
+        self.amplitude = amplitude
+        hip, knee = (NORMAL_HIP, NORMAL_KNEE) if kind == "normal" else (PAPER_HIP, PAPER_KNEE)
+        cadence, excursion = self._shape(speed, amplitude)
+        self.pattern = GaitPattern(
+            hip, knee, cadence, excursion, transition_s, phase_offset_s=phase_offset * hip.cycle_s
+        )
         self.start_s = start_s
         self.stop_s = stop_s
         self.stand_rad = stand_rad
         self._current: Trajectory = Hold(*stand_rad)
         self._walking = False
+
+    def _shape(self, speed: float, amplitude: float) -> tuple[float, float]:
+        """(the pattern's cadence factor, its excursion factor) for this gait."""
+        if self.kind == "normal":
+            cadence = STRIDE_S / stride_time_s(self.speed_kmh, self.body_height_m)
+            return cadence, amplitude * excursion_factor(self.speed_kmh, self.body_height_m)
+        return speed, amplitude
 
     @property
     def walking(self) -> bool:
@@ -273,14 +334,30 @@ class GaitGenerator:
         self._walking = False
 
     def set_speed(self, t_s: float, speed: float) -> None:
+        """The paper gait's cadence factor (the normal gait's follows its walking speed)."""
         if not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"gait speed must be finite and positive, got {speed!r}")
+        if self.kind != "paper":
+            raise ValueError("gait speed is the paper gait's cadence factor: set the walking speed (km/h)")
         self.pattern.speed.set_target(speed, t_s)
+
+    def set_walking_speed(self, t_s: float, speed_kmh: float) -> None:
+        """The normal gait's walking speed: cadence and excursion follow it over transition_s,
+        the phase continuous (it integrates the cadence)."""
+        if not (math.isfinite(speed_kmh) and speed_kmh > 0.0):
+            raise ValueError(f"gait speed_kmh must be finite and positive, got {speed_kmh!r}")
+        if self.kind != "normal":
+            raise ValueError("gait speed_kmh is the normal gait's walking speed: set the cadence factor")
+        self.speed_kmh = speed_kmh
+        cadence, excursion = self._shape(1.0, self.amplitude)
+        self.pattern.speed.set_target(cadence, t_s)
+        self.pattern.amplitude.set_target(excursion, t_s)
 
     def set_amplitude(self, t_s: float, amplitude: float) -> None:
         if not (math.isfinite(amplitude) and amplitude >= 0.0):
             raise ValueError(f"gait amplitude must be finite and non-negative, got {amplitude!r}")
-        self.pattern.amplitude.set_target(amplitude, t_s)
+        self.amplitude = amplitude
+        self.pattern.amplitude.set_target(self._shape(1.0, amplitude)[1], t_s)
 
     def _collapse(self, t_s: float) -> None:
         cur = self._current

@@ -501,6 +501,8 @@ class ControlCore:
             p.controller.set_params(new.asmc)
         if new.gait.speed != old.gait.speed:
             p.gait.set_speed(t_s, new.gait.speed)
+        if new.gait.speed_kmh != old.gait.speed_kmh:
+            p.gait.set_walking_speed(t_s, new.gait.speed_kmh)
         if new.gait.amplitude != old.gait.amplitude:
             p.gait.set_amplitude(t_s, new.gait.amplitude)
         if new.safety != old.safety:

@@ -6,7 +6,6 @@ from __future__ import annotations
 from exoctl.config.settings import ExoConfig
 from exoctl.core.admittance import Admittance
 from exoctl.core.control import Asmc, Smc, make_controller
-from exoctl.core.gait import GaitGenerator
 from exoctl.core.observer import make_observer
 from exoctl.core.pipeline import ControlPipeline, Flags, Measured, StepResult
 
@@ -14,16 +13,7 @@ from exoctl.core.pipeline import ControlPipeline, Flags, Measured, StepResult
 def make_pipeline(cfg: ExoConfig, period_s: float) -> ControlPipeline:
     """The pipeline of cfg's model, gait, observer, admittance, controller and friction."""
     model = cfg.model.leg()
-    g = cfg.gait
-    gait = GaitGenerator(
-        speed=g.speed,
-        amplitude=g.amplitude,
-        transition_s=g.transition_s,
-        start_s=g.start_s,
-        stop_s=g.stop_s,
-        stand_rad=g.stand_rad,
-        phase_offset=g.phase_offset,
-    )
+    gait = cfg.gait.generator()
     controller = make_controller(cfg.controller.kind, model, cfg.asmc, cfg.smc)
     assert isinstance(controller, (Asmc, Smc))  # the config's choices: asmc or smc
     return ControlPipeline(

@@ -13,16 +13,15 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from exoctl.config.settings import ExoConfig
+from exoctl.config.settings import ExoConfig, GaitConfig
 from exoctl.core.admittance import Admittance, AdmittanceParams
 from exoctl.core.control import Asmc, AsmcParams, SmcParams, make_controller
 from exoctl.core.friction import Friction
-from exoctl.core.gait import GaitGenerator
 from exoctl.core.metrics import error_metrics, max_abs, rmse
 from exoctl.core.model import LegModel, LinkParams
 from exoctl.core.observer import EsoGains, ShesoGains, make_observer
@@ -61,6 +60,7 @@ class SimSettings:
     plant_coulomb_nm: tuple[float, float] = (0.0, 0.0)
     friction_ff: Friction | None = None  # the remedy: a friction model fed forward and taken out of τ̂
     phase_offset: float = 0.0  # this leg's gait and eq. 33, in their cycles behind the other leg's
+    gait: GaitConfig = GaitConfig()  # its kind, speeds, amplitude and blends (its phase_offset: the field above)
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "control_dt_s", "plant_dt_s"):
@@ -90,6 +90,8 @@ class SimSettings:
             "smc": cfg.smc,
             "pd_kp": sim.pd_kp,
             "pd_kv": sim.pd_kv,
+            "gait": cfg.gait,
+            "phase_offset": cfg.gait.phase_offset,
         }
         return cls(**(fields | overrides))
 
@@ -172,7 +174,7 @@ def simulate(
     has_friction = plant_friction.active
     ff = settings.friction_ff
 
-    gait = GaitGenerator(phase_offset=settings.phase_offset)
+    gait = replace(settings.gait, phase_offset=settings.phase_offset).generator()
     if not observers:
         raise ValueError("simulate: at least one observer (the first feeds admittance and controller)")
     obs_list = [make_observer(name, model, settings.sheso, settings.eso) for name in observers]
