@@ -152,13 +152,14 @@ def test_the_console_starts_a_patients_session_and_shows_participation_per_strid
     """A patient ID typed on the console goes into the session (a name is refused there, one line,
     nothing starts); while walking the page shows each stride's work as the daemon measured it."""
     rig.require_steady_loop()
-    fast = rig.overlay("fast-gait.toml", "[gait]\nspeed = 2.0\n")  # a stride in 14.5 s, not 28.9 s
+    # the normal gait at 3 km/h: a stride in 1.59 s (the paper's takes 28.9 s)
+    fast = rig.overlay("fast-gait.toml", '[gait]\nkind = "normal"\nspeed_kmh = 3.0\n')
     console = ConsoleProc(rig)
     page.goto(console.url)
     # The patient pushes through most of the first stride, and has stopped by the time the test
     # stops the walk; not from motor mode on (the handshake): pushed while idle, the damped leg's
     # knee reached -0.60 rad before the click and the start was refused (seen in CI).
-    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 6.0, "end_s": 18.0}')
+    rig.start_motorsim("patient.scenario=paper-eq33", 'patient.options={"start_s": 6.0, "end_s": 10.0}')
     daemon = rig.start_daemon(overlays=(fast,))
     wait_for(page, '#mode[data-mode="idle"]', 15000)
     page.fill("#patient", "Anna Smith")
@@ -172,21 +173,37 @@ def test_the_console_starts_a_patients_session_and_shows_participation_per_strid
     wait_for(page, '#mode[data-mode="active"]', 15000)
     page.wait_for_function("() => document.getElementById('stride-now').textContent.includes('P042')", timeout=5000)
     wait_for(page, "#stride-bars .stride", 30000)  # the first whole stride, shown as it ends
-    time.sleep(1.0)
+    page.wait_for_function(  # a stride the patient pushed through, shown as it ends
+        "() => [...document.querySelectorAll('#stride-bars .stride .bar')]"
+        ".some((b) => Math.abs(Number(b.dataset.work)) > 0.05)",
+        timeout=20000,
+    )
     shown = page.evaluate(
-        "() => [...document.querySelectorAll('#stride-bars .stride .bar')].map((b) => Number(b.dataset.work))"
+        "() => Object.fromEntries([...document.querySelectorAll('#stride-bars .stride')].map((g) => "
+        "[g.dataset.stride, [...g.querySelectorAll('.bar')].map((b) => Number(b.dataset.work))]))"
     )
     with rig.client() as c:
         st = c.status()
-    (first,) = [s for s in st["session"]["strides"] if s["index"] == 1]
-    assert shown[:2] == pytest.approx(first["work_j"], abs=1e-9) and any(abs(w) > 0.05 for w in shown)
+    measured = {f"{s['leg']}-{s['index']}": s["work_j"] for s in st["session"]["strides"]}
+    assert shown and set(shown) <= set(measured)  # each stride the page shows, as the daemon measured it
+    for stride, work in shown.items():
+        assert work == pytest.approx(measured[stride], abs=1e-9), stride
     assert st["session"]["patient"] == "P042" and page.inner_text("#steps").strip() == str(st["session"]["steps"])
+    # the speed the therapist sets is the walking speed of the gait the daemon walks, in km/h
+    assert page.is_visible('#params tr[data-key="gait.speed_kmh"]')
+    assert not page.is_visible('#params tr[data-key="gait.speed"]')
+    assert page.input_value('#params tr[data-key="gait.speed_kmh"] input') == "3"
+    page.fill('#params tr[data-key="gait.speed_kmh"] input', "2.5")
+    page.click("#apply")
+    page.wait_for_function("() => document.getElementById('reply').textContent.includes('gait.speed_kmh')")
+    with rig.client() as c:
+        assert c.params("gait.speed_kmh")["params"]["gait.speed_kmh"] == 2.5  # as the daemon has it
     shot = tmp_path / "console-strides.png"
     page.screenshot(path=str(shot), full_page=True)
     assert shot.stat().st_size > 20_000
     if os.environ.get("EXOCTL_SCREENSHOT_DIR"):
         shutil.copy(shot, Path(os.environ["EXOCTL_SCREENSHOT_DIR"]) / "console-strides.png")
-    while rig_time_s(st) < 19.0:  # the patient has let go
+    while rig_time_s(st) < 11.0:  # the patient has let go
         time.sleep(0.2)
         with rig.client() as c:
             st = c.status()

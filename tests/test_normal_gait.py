@@ -224,3 +224,11 @@ def test_the_loop_walks_the_normal_gait_and_a_live_speed_set_changes_its_cadence
     walking = t > 2.0
     rmse = np.sqrt(np.mean((rig.trace.array("q_r")[walking] - q[walking]) ** 2, axis=0))
     assert (rmse < 0.01).all(), rmse  # rad: the light leg tracks a walking stride as it does eq. 31
+
+
+def test_the_gaits_kind_is_shown_with_the_parameters_and_a_set_of_it_is_refused() -> None:
+    live = LiveParams.from_config(load_config(CONFIG))
+    assert live.as_dict()["gait.kind"] == "paper"
+    with pytest.raises(ParamError, match="gait.kind: not live") as err:
+        apply_changes(live, {"gait.kind": "normal"}, live.safety)
+    assert "\n" not in str(err.value)

@@ -78,3 +78,14 @@ def test_every_section_of_the_daemons_config_is_live_unread_or_needs_a_restart()
     assert {"legs", "fleet", "remote", "bus", "motors", "motor_limits"} <= set(RESTART_NEEDED)
     assert {name for name, mark in marks.items() if mark == "live"} == {"gait", "admittance", "asmc", "safety"}
     assert set(RESTART_NEEDED) == {name for name, mark in marks.items() if mark == "restart"}
+
+
+def test_a_reload_that_changes_the_gaits_kind_or_shape_says_so_and_applies_its_speed(tmp_path: Path) -> None:
+    """Of [gait], a reload applies the speeds and the amplitude; its kind, the body height and
+    the blends shape the walk the loop was built with: named as needing a restart."""
+    iface = _reload(tmp_path, '[gait]\nkind = "normal"\nbody_height_m = 1.6\nstart_s = 2.0\namplitude = 0.9\n')
+    (warning,) = [m for level, m in iface.events if level == "warning"]
+    named = set(warning.removeprefix("reload: ").split(" changed;")[0].split(", "))
+    assert {"gait.kind", "gait.body_height_m", "gait.start_s"} <= named, warning
+    assert "gait.amplitude" not in warning and "need a restart" in warning
+    assert iface.applied[-1].gait.amplitude == 0.9

@@ -1,8 +1,8 @@
 """The therapist's record end to end: exo-motorsim, exoctld and `exoctl` as separate processes,
 sessions started with a patient through Zenoh, indexed by the daemon, listed and drawn by the CLI.
 
-The gait runs at speed 2 here (a cycle in 14.5 s, not 28.9 s) so that a session of 17 s holds
-a whole stride. Not a bus test: the host's udp_multicast bus only.
+The sessions walk the normal gait at 3 km/h (a stride of 1.59 s; the paper's is 28.9 s), so that
+a session of 5 s holds two whole strides. Not a bus test: the host's udp_multicast bus only.
 """
 
 from __future__ import annotations
@@ -21,11 +21,14 @@ from conftest import CONFIG, exe
 from support.rig import wait_mode
 from support.schemas import check_record
 
+from exoctl.core.normative import stride_time_s
 from exoctl.record.mcaplog import is_complete, read_messages
 
 pytestmark = pytest.mark.slow
-FAST_GAIT = "[gait]\nspeed = 2.0\n"
-WALK_S = 17.0
+WALKING_KMH = 3.0
+STRIDE_S = stride_time_s(WALKING_KMH, 1.75)  # the sessions' gait, at the shipped body height
+FAST_GAIT = f'[gait]\nkind = "normal"\nspeed_kmh = {WALKING_KMH}\n'
+WALK_S = 5.0
 
 
 def offline(*args: str) -> subprocess.CompletedProcess:
@@ -96,11 +99,11 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
     rows = wait_rows(rig, 2)
     assert [r["patient"] for r in rows] == ["P001", "P001"]
     for r in rows:
-        assert r["steps"] >= 1 and r["cadence_per_min"] == pytest.approx(60.0 / 14.45, rel=0.15)
+        assert r["steps"] >= 2 and r["cadence_per_min"] == pytest.approx(60.0 / STRIDE_S, rel=0.05)
         assert len(r["rom_rad"]) == 2 and all(x > 0.1 for x in r["rom_rad"])
         assert len(r["participation_j"]) == 2 and max(abs(w) for w in r["participation_j"]) > 0.5
         assert r["operator"].startswith("[local]") and not r["recovered"]
-        assert WALK_S - 3.0 < r["walk_time_s"] < WALK_S + 8.0
+        assert WALK_S - 1.0 < r["walk_time_s"] < WALK_S + 4.0
     with lock:
         live = [json.loads(p) for p in strides]
     assert len(live) == sum(r["steps"] for r in rows)  # each stride published as it ended

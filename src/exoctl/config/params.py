@@ -54,7 +54,10 @@ SCALAR_KEYS = {
 }
 # the speed that moves each kind of gait; a set of the other kind's is refused (it would not act)
 SPEED_KEY_OF_KIND = {"paper": "gait.speed", "normal": "gait.speed_kmh"}
-KEYS = tuple(sorted([*PAIR_KEYS, *SCALAR_KEYS, "mode"]))
+READ_ONLY_KEYS = {"gait.kind": ("gait", "kind")}  # shown with the rest, changed by the config file and a restart
+KEYS = tuple(sorted([*PAIR_KEYS, *SCALAR_KEYS, *READ_ONLY_KEYS, "mode"]))
+# the [gait] fields a live set or a reload applies; a reload that changes another says it needs a restart
+LIVE_GAIT_FIELDS = tuple(name for section, name in SCALAR_KEYS.values() if section == "gait")
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,7 @@ class LiveParams:
     def get(self, key: str) -> Any:
         if key == "mode":
             return self.mode
-        section, name = PAIR_KEYS.get(key) or SCALAR_KEYS[key]
+        section, name = PAIR_KEYS.get(key) or SCALAR_KEYS.get(key) or READ_ONLY_KEYS[key]
         value = getattr(getattr(self, section), name)
         return list(value) if isinstance(value, tuple) else value
 
@@ -96,6 +99,8 @@ def apply_changes(current: LiveParams, changes: Mapping[str, Any], envelope: Saf
     sections: dict[str, dict[str, Any]] = {"admittance": {}, "asmc": {}, "gait": {}, "safety": {}}
     mode = current.mode
     for key, value in changes.items():
+        if key in READ_ONLY_KEYS:
+            raise ParamError(f"{key}: not live (the config file's, a restart changes it)")
         if not isinstance(key, str) or (key not in PAIR_KEYS and key not in SCALAR_KEYS and key != "mode"):
             raise ParamError(f"{key}: unknown parameter (known: {', '.join(KEYS)})")
         if key in SPEED_KEY_OF_KIND.values() and key != SPEED_KEY_OF_KIND[current.gait.kind]:

@@ -171,12 +171,15 @@ def params_props() -> dict[str, Any]:
     """One property per live parameter (config/params.py's keys): a pair per joint of the
     leg, a number, or the walk's mode."""
     from exoctl.config.params import KEYS, PAIR_KEYS, SCALAR_KEYS
+    from exoctl.core.gait import GAIT_KINDS
 
     def typed(key: str) -> dict[str, Any]:
         if key in PAIR_KEYS:
             return arr(scalar("number"), minItems=2, maxItems=2, description="[hip, knee]")
         if key in SCALAR_KEYS:
             return scalar("number")
+        if key == "gait.kind":
+            return scalar("string", " | ".join(GAIT_KINDS) + " (read-only)", enum=list(GAIT_KINDS))
         return scalar("string", "active | passive", enum=["active", "passive"])
 
     return {k: typed(k) for k in KEYS}

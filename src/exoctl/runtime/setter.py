@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import fields
 from typing import Any, Protocol
 
-from exoctl.config.params import LiveParams, ParamError, apply_changes
+from exoctl.config.params import LIVE_GAIT_FIELDS, LiveParams, ParamError, apply_changes
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.spec import ConfigError
 
@@ -122,6 +122,11 @@ class ParamSetter:
             host.event("error", f"reload refused, parameters unchanged: {exc}")
             return
         needs = [name for name in RESTART_NEEDED if getattr(fresh, name) != getattr(self.cfg, name)]
+        needs += [  # of [gait], a reload applies the speeds and the amplitude; the rest shapes the walk
+            f"gait.{f.name}"
+            for f in fields(fresh.gait)
+            if f.name not in LIVE_GAIT_FIELDS and getattr(fresh.gait, f.name) != getattr(self.cfg.gait, f.name)
+        ]
         if needs:
             host.event("warning", f"reload: {', '.join(needs)} changed; those need a restart")
         self.envelope = fresh.safety

@@ -3,7 +3,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const KEYS = ["admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.amplitude"];
+const KEYS = ["admittance.kd", "admittance.bd", "admittance.md", "gait.speed", "gait.speed_kmh", "gait.amplitude"];
 const COLORS = { qd: "#8a8f9c", qr: "#1f6fb2", q: "#c8102e", hip: "#1f6fb2", knee: "#c77700" };
 let historyS = 10;
 let shownRobot = "";
@@ -241,6 +241,8 @@ function showSession(se) {
 function showParams(p) {
   params = p;
   for (const tr of document.querySelectorAll("#params tr[data-key]")) {
+    // the speed row of the gait the daemon walks (its kind is the config's; the other would not act)
+    if (tr.dataset.gait) tr.hidden = tr.dataset.gait !== (p["gait.kind"] || "paper");
     const v = p[tr.dataset.key];
     for (const input of tr.querySelectorAll("input")) {
       if (input.classList.contains("edited") || document.activeElement === input) continue;
@@ -325,7 +327,7 @@ $("param-form").addEventListener("submit", async (ev) => {
   const changes = {};
   for (const tr of document.querySelectorAll("#params tr[data-key]")) {
     const inputs = [...tr.querySelectorAll("input")];
-    if (!inputs.some((i) => i.classList.contains("edited"))) continue;
+    if (tr.hidden || !inputs.some((i) => i.classList.contains("edited"))) continue;
     const vals = inputs.map((i) => Number(i.value.trim()));
     if (inputs.some((i) => i.value.trim() === "")) {
       changes[tr.dataset.key] = inputs.length > 1 ? inputs.map((i) => i.value) : inputs[0].value;
