@@ -129,6 +129,18 @@ def cmd_config_check(args: argparse.Namespace) -> int:
         elif not any(bus_name(other.bus) == name for other in legs[: legs.index(leg)]):
             print(f"  bus {name}: {leg.bus.interface}, no bit rate (host-local): not budgeted")
     print(f"  (each motor: a command and a reply per cycle, ~2 × 130 bits; limit {100 * MAX_LOAD:.0f} % of a bus)")
+    from exoctl.engine.preflight import describe, leg_demands, torque_refusal
+
+    margin = cfg.safety.torque_margin
+    print(f"torque budget for {describe(cfg.gait)} (inverse dynamics of the model along it, margin {margin:.0%}):")
+    for (own, demands), leg in zip(leg_demands(cfg), legs):
+        for j, d in enumerate(demands):
+            who = f"{leg.name} {d.joint}" if leg.name else d.joint
+            limit = own.safety.torque_max_nm[j]
+            print(f"  {who}: needs {d.needed_nm(margin):.1f} N·m of {limit:g} (the {own.model.params} leg)")
+    refusal = torque_refusal(cfg)
+    if refusal:
+        raise ExoError(refusal, EXIT_USAGE)
     try:
         opened = resolve_buses([leg.bus for leg in legs])
     except BusError as exc:

@@ -144,6 +144,13 @@ class SafetyConfig:
     position_max_rad: Pair = spec((0.9, 1.5), lo=-3.2, hi=3.2)
     velocity_max_radps: Pair = spec((4.0, 6.0), gt=0.0, hi=50.0)
     torque_max_nm: Pair = spec((15.0, 15.0), gt=0.0, hi=150.0)
+    torque_margin: float = spec(
+        0.0,
+        lo=0.0,
+        hi=2.0,
+        doc="the gait's inverse-dynamics peak times (1 + this) must fit torque_max_nm: room kept for the "
+        "controller's corrections and the patient's pushes (checked before the first step)",
+    )
     temperature_hold_nm: Pair = spec(
         (6.0, 4.0),
         gt=0.0,

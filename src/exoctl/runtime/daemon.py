@@ -48,6 +48,7 @@ from exoctl.core.errors import EXIT_USAGE, ExoError
 from exoctl.core.modes import Request, RequestKind  # noqa: E402
 from exoctl.core.spec import ConfigError  # noqa: E402
 from exoctl.core.untrusted import patient_arg  # noqa: E402
+from exoctl.engine.preflight import torque_refusal  # noqa: E402
 from exoctl.engine.robot import Robot  # noqa: E402
 from exoctl.record.records import PHASES  # noqa: E402
 from exoctl.runtime.ipc import Answer, Bye, H, Hello, Message, Region, Reload, State, unpack  # noqa: E402
@@ -503,6 +504,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(paths)
     except ConfigError as exc:
         print(f"exoctld: {exc}", file=sys.stderr)
+        return 2
+    refusal = torque_refusal(cfg)  # before any motor moves: a gait its motors cannot carry
+    if refusal:
+        print(f"exoctld: {refusal}", file=sys.stderr)
         return 2
     if cfg.telemetry.zenoh and not args.no_zenoh:
         try:

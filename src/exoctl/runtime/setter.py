@@ -8,12 +8,13 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import Any, Protocol
 
 from exoctl.config.params import LIVE_GAIT_FIELDS, LiveParams, ParamError, apply_changes
 from exoctl.config.settings import ExoConfig, load_config
 from exoctl.core.spec import ConfigError
+from exoctl.engine.preflight import torque_refusal
 
 log = logging.getLogger("exoctld")
 Reply = Callable[[dict[str, Any]], None]
@@ -77,12 +78,24 @@ class ParamSetter:
                     host.counters.iface_refused += 1
                     reply({"ok": False, "error": str(exc)})
                     continue
+                refusal = self._budget(new)
+                if refusal:
+                    host.counters.iface_refused += 1
+                    reply({"ok": False, "error": refusal})
+                    continue
                 self._apply(new, by, reply)
             except Exception as exc:  # this thread serves every later set and reload: it must not die
                 log.error("parameter %s by %s failed: %s: %s", kind, by, type(exc).__name__, exc)
                 host.counters.iface_refused += 1
                 if reply is not None:
                     reply({"ok": False, "error": "refused, nothing changed: the request could not be handled"})
+
+    def _budget(self, new: LiveParams) -> str | None:
+        """A faster or wider walk the motors cannot carry (engine/preflight.py), refused here,
+        in the interface's parameter thread: the loop never computes it."""
+        if new.gait == self.host.params.gait and new.safety.torque_max_nm == self.host.params.safety.torque_max_nm:
+            return None
+        return torque_refusal(replace(self.cfg, safety=new.safety), new.gait)
 
     def _apply(self, new: LiveParams, by: str, reply: Reply | None) -> None:
         """Hand the loop the new parameters and wait for its answer (this thread only)."""
