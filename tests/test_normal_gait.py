@@ -178,6 +178,7 @@ def test_the_pipeline_walks_what_the_config_says(tmp_path) -> None:
         (["--speed", "2"], "--gait normal"),
         (["--gait", "normal", "--speed", "9"], "0.5-4 km/h"),
         (["--gait", "normal", "--speed", "nan"], "0.5-4 km/h"),
+        (["--motorsim-config", "/nonexistent/motorsim.toml"], "--motorsim-config: no file"),
     ],
 )
 def test_the_demo_refuses_a_speed_it_cannot_walk_in_one_line_and_writes_nothing(tmp_path, args, says) -> None:

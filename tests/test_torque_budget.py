@@ -122,3 +122,32 @@ def test_a_live_set_of_a_walk_the_motors_cannot_carry_is_refused_and_reaches_no_
     assert not tightened["ok"] and "hip needs 11.7" in tightened["error"], tightened
     slower = ask(setter, {"gait.speed_kmh": 2.0})
     assert slower["ok"] and host.forwarded[-1].gait.speed_kmh == 2.0
+
+
+def test_the_report_counts_the_walking_cycles_whose_demand_the_limit_clamped() -> None:
+    import numpy as np
+
+    from exoctl.record.score import Session, torque_saturated_cycles
+
+    n = 10
+    cmd = np.zeros((n, 2))
+    sent = np.zeros((n, 2))
+    cmd[2:5, 0], sent[2:5, 0] = 20.0, 15.0  # clamped to the hip's 15 N·m three cycles
+    cmd[6, 1], sent[6, 1] = -4.02, -4.0  # the codec's rounding: not a clamp
+    cmd[8, 0], sent[8, 0] = 30.0, 0.0  # clamped, but not walking (a fault's zero torque)
+    mode = ["active"] * 8 + ["fault"] * 2
+    z = np.zeros((n, 2))
+    s = Session(
+        stamp_ns=np.arange(n, dtype=np.int64),
+        t_s=np.arange(n) * 1e-3,
+        seq=np.arange(n, dtype=np.int64),
+        mode=mode,
+        q_d=z, q_r=z, q=z, dq=z,
+        tau_sent=sent,
+        tau_hat=z,
+        k_hat=z,
+        lateness_us=np.zeros(n),
+        work_us=np.zeros(n),
+        tau_cmd=cmd,
+    )  # fmt: skip
+    assert torque_saturated_cycles(s) == [3, 0]

@@ -261,16 +261,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     shared = True if args.shared_host else (False if args.no_shared_host else None)
     overlays = tuple(str(Path(o).resolve()) for o in args.daemon_overlays)
-    if args.speed is not None and args.gait != "normal":
+    sim_overlays = tuple(str(Path(o).resolve()) for o in args.motorsim_configs)
+    for o in sim_overlays:
+        if not Path(o).is_file():
+            raise ExoError(f"--motorsim-config: no file {o}", EXIT_USAGE)
+    kind = args.gait or (load_config([*paths, *overlays]).gait.kind if overlays else cfg.gait.kind)
+    if args.speed is not None and kind != "normal":
         raise ExoError("--speed is the normal gait's walking speed (km/h): give it with --gait normal", EXIT_USAGE)
     lo, hi = WALKING_SPEED_KMH
     if args.speed is not None and not (math.isfinite(args.speed) and lo <= args.speed <= hi):
         raise ExoError(f"--speed: a walking speed of {lo:g}-{hi:g} km/h, got {args.speed!r}", EXIT_USAGE)
-    if args.gait is not None:  # the daemon's own [gait], on top of every other file: what the session walks
+    if args.gait is not None or args.speed is not None:  # the daemon's own [gait], on top: what the session walks
         out.mkdir(parents=True, exist_ok=True)
         gait = out / "gait.toml"
         speed = "" if args.speed is None else f"speed_kmh = {args.speed!r}\n"
-        gait.write_text(f'# written by exoctl demo --gait\n[gait]\nkind = "{args.gait}"\n{speed}')
+        gait.write_text(f'# written by exoctl demo --gait / --speed\n[gait]\nkind = "{kind}"\n{speed}')
         overlays = (*overlays, str(gait.resolve()))
     try:
         parse_assignments(args.motorsim_set)  # its keys the emulator itself checks, before the daemon starts
@@ -295,6 +300,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             sim_sets=tuple(args.motorsim_set),
             daemon_overlays=overlays,
             patient=args.patient,
+            sim_overlays=sim_overlays,
         )
     except RuntimeError as exc:
         raise ExoError(str(exc).splitlines()[0] if str(exc) else "demo failed") from None
@@ -611,6 +617,14 @@ def _offline_commands(sub: Any) -> None:
         help="paper: eq. 31; normal: a healthy adult's stride at --speed (default: the config's [gait] kind)",
     )
     p.add_argument("--speed", type=float, metavar="KMH", help="the normal gait's walking speed, km/h (0.5-4)")
+    p.add_argument(
+        "--motorsim-config",
+        dest="motorsim_configs",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="to the emulator, on top of its shipped config (repeatable): e.g. config/motorsim-adult-leg.toml",
+    )
     p.add_argument("--json", action="store_true", help="print metrics.json")
     p.add_argument(
         "--patient",

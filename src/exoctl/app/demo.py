@@ -91,14 +91,16 @@ def run_demo(
     sim_sets: tuple[str, ...] = (),
     daemon_overlays: tuple[str, ...] = (),
     patient: str | None = None,
+    sim_overlays: tuple[str, ...] = (),
 ) -> dict[str, Any]:
-    """One session of the real processes (the emulator with `sim_sets` on top, the daemon
-    with `daemon_overlays`), then its report in `out`."""
+    """One session of the real processes (the emulator with `sim_overlays` then `sim_sets` on
+    top, the daemon with `daemon_overlays`), then its report in `out`."""
     root = Path(cfg.path).resolve().parent
     out = out.resolve()  # the processes run from the project's folder, not the caller's
     _fresh_outputs(out)
     worst, shared_host = _check_host(shared_host, say)
     sim_cfgs, daemon_cfgs, placed_sets = rig_configs(root, cfg_paths, shared_host, out, daemon_overlays)
+    sim_cfgs += list(sim_overlays)
     legs = cfg.robot_legs()
     sims = [
         _motorsim_command(
@@ -330,6 +332,9 @@ def format_report(m: dict[str, Any]) -> str:
         f"  loop: lateness p50 {m['lateness_us']['p50']:.0f} / p99 {m['lateness_us']['p99']:.0f} / max "
         f"{m['lateness_us']['max']:.0f} µs; work p50 {m['work_us']['p50']:.0f} / p99 {m['work_us']['p99']:.0f} µs; "
         f"overruns {m['overruns']}",
+        "  torque at its limit: "
+        + ("—" if m.get("torque_saturated_cycles") is None else " / ".join(map(str, m["torque_saturated_cycles"])))
+        + " walking cycles",
         "  faults: "
         + ("none" if not m["faults"] else "; ".join(f"{f['t_s']:.2f} s {f['cause']}" for f in m["faults"])),
     ]

@@ -50,6 +50,7 @@ class Session:
     gait_cycles: np.ndarray | None = None  # the legs' gait phase in cycles (NaN: not walking; None: v<4 rows)
     session_records: list[dict[str, Any]] = field(default_factory=list)  # the record's /exo/session messages
     tau_acted: np.ndarray | None = None  # the torque the observer was told acted (None: rows without it)
+    tau_cmd: np.ndarray | None = None  # the controller's demand before the safety limits (None: rows without it)
     duplicate_rows: int = 0  # cycles whose seq was already in the record (a peer's or a replay), not taken
     rejected_rows: int = 0  # messages on a cycle topic that are not a cycle record (wrong fields or types)
 
@@ -129,6 +130,7 @@ def load_session(paths: Iterable[str | Path]) -> Session:
         gait_cycles=_cycles(rows) if all("gait_cycles" in r for r in rows) else None,
         session_records=sessions,
         tau_acted=arr("tau_acted_nm") if all("tau_acted_nm" in r for r in rows) else None,
+        tau_cmd=arr("tau_cmd_nm") if all("tau_cmd_nm" in r for r in rows) else None,
         duplicate_rows=duplicates,
         rejected_rows=rejected,
     )
@@ -279,6 +281,19 @@ def patient_work_j(tau_nm: np.ndarray, dq_radps: np.ndarray, t_s: np.ndarray, se
     return [float(np.sum(tau_nm[sel, j] * dq_radps[sel, j] * dt[sel])) for j in range(tau_nm.shape[1])]
 
 
+SATURATION_NM = 0.1  # the demand this far beyond what was sent: the limit clamped it (a 12-bit LSB is ≤ 0.03 N·m)
+
+
+def torque_saturated_cycles(session: Session) -> list[int]:
+    """Per joint, the walking cycles whose torque demand the safety limit clamped: |τ_cmd| above
+    |τ_sent| by more than the codec's rounding. Walking: on the gait or blending off it (a
+    hold's release ramps the torque down on purpose)."""
+    assert session.tau_cmd is not None
+    walk = np.array([m in ("active", "passive", "stopping") for m in session.mode], dtype=bool)
+    over = np.abs(session.tau_cmd[walk]) - np.abs(session.tau_sent[walk]) > SATURATION_NM
+    return [int(over[:, j].sum()) for j in range(over.shape[1])]
+
+
 def score(session: Session, truth: Truth | None) -> dict[str, Any]:
     """Tracking and estimation errors over the walking cycles, and loop timing."""
     walk = session.walking
@@ -294,6 +309,8 @@ def score(session: Session, truth: Truth | None) -> dict[str, Any]:
         "lateness_us": percentiles(session.lateness_us[1:]),
         "work_us": percentiles(session.work_us[1:]),
     }
+    if session.tau_cmd is not None:
+        out["torque_saturated_cycles"] = torque_saturated_cycles(session)
     counted = walk & (session.valid if session.valid is not None else True)  # only a valid estimate counts
     if truth is None:
         out["participation_j"] = patient_work_j(session.tau_hat, session.dq, session.t_s, counted)
