@@ -10,7 +10,7 @@ the operator does and whenever.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from exoctl.core.normative import HIP_MEAN_DEG, KNEE_MEAN_DEG, STRIDE_S, excursion_factor, stride_time_s
@@ -27,6 +27,7 @@ class FourierSeries:
     a0: float
     terms: tuple[tuple[float, float, float], ...]  # (w_k rad/s, a_k rad, b_k rad)
     pivot: float | None = None
+    center: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         w1 = self.terms[0][0] if self.terms else 0.0
@@ -34,11 +35,8 @@ class FourierSeries:
             abs(w - (k + 1) * w1) <= 1e-9 * (k + 1) * abs(w1) for k, (w, _, _) in enumerate(self.terms)
         )
         object.__setattr__(self, "_base_radps", w1 if harmonic else None)
-
-    @property
-    def center(self) -> float:
-        """What an amplitude scales the joint's motion about."""
-        return self.a0 if self.pivot is None else self.pivot
+        # what an amplitude scales the joint's motion about (an attribute: the cycle reads it each period)
+        object.__setattr__(self, "center", self.a0 if self.pivot is None else self.pivot)
 
     @property
     def cycle_s(self) -> float:
