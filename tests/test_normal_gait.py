@@ -233,3 +233,26 @@ def test_the_gaits_kind_is_shown_with_the_parameters_and_a_set_of_it_is_refused(
     with pytest.raises(ParamError, match="gait.kind: not live") as err:
         apply_changes(live, {"gait.kind": "normal"}, live.safety)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_a_reloaded_paper_speed_on_a_normal_gait_changes_nothing_and_ends_no_cycle(tmp_path) -> None:
+    """A SIGHUP's file may change the other kind's speed: the loop applies what moves its own gait."""
+    from dataclasses import replace
+
+    from exoctl.engine.cycle import Request
+    from firmware_sim.inproc import InProcessRig
+
+    normal = tmp_path / "normal.toml"
+    normal.write_text('[gait]\nkind = "normal"\nspeed_kmh = 2.0\nstart_s = 1.0\n')
+    cfg = load_config([CONFIG, normal])
+    rig = InProcessRig(cfg, ["patient.scenario=none"])
+    rig.handshake()
+    rig.run(3.0, {0.0: [Request("start", None, "test", 1)]})
+    reloaded = replace(rig.core.params, gait=replace(rig.core.params.gait, speed=1.7))
+    rig.run(2.0, {rig.k * rig.period_s: [Request("set", reloaded, "test (reload)", 2)]})
+    assert dict(rig.trace.answers)[2]["ok"]
+    assert rig.robot.cores[0].pipeline.gait.pattern.speed.target == pytest.approx(
+        normative.STRIDE_S / normative.stride_time_s(2.0, 1.75)
+    )
+    assert np.array(rig.trace.rows["mode"])[-1] == "active"

@@ -251,8 +251,8 @@ class GaitGenerator:
         fundamentals, 0.2174 and 0.3142 rad/s, no common stride: a cycle here is the hip's, 28.9 s
         at speed 1). kind "normal": a healthy adult's stride (core/normative.py) at `speed_kmh` for
         `body_height_m`, cadence and excursion by the published relations; `speed` is not used.
-        amplitude scales the excursion about the mean in both. phase_offset: in gait cycles, this
-        leg behind the other (0.5: half a cycle)."""
+        amplitude scales the excursion about each joint's pivot (its mean; the normal knee's full
+        extension). phase_offset: in gait cycles, this leg behind the other (0.5: half a cycle)."""
         for name, value in (
             ("speed", speed),
             ("amplitude", amplitude),

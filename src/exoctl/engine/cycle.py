@@ -499,9 +499,10 @@ class ControlCore:
             p.admittance.set_params(new.admittance)
         if new.asmc != old.asmc and isinstance(p.controller, Asmc):
             p.controller.set_params(new.asmc)
-        if new.gait.speed != old.gait.speed:
+        # each kind of gait moves by its own speed; the other's (a reload's file may change it) does not act
+        if new.gait.speed != old.gait.speed and p.gait.kind == "paper":
             p.gait.set_speed(t_s, new.gait.speed)
-        if new.gait.speed_kmh != old.gait.speed_kmh:
+        if new.gait.speed_kmh != old.gait.speed_kmh and p.gait.kind == "normal":
             p.gait.set_walking_speed(t_s, new.gait.speed_kmh)
         if new.gait.amplitude != old.gait.amplitude:
             p.gait.set_amplitude(t_s, new.gait.amplitude)
