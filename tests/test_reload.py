@@ -89,3 +89,10 @@ def test_a_reload_that_changes_the_gaits_kind_or_shape_says_so_and_applies_its_s
     assert {"gait.kind", "gait.body_height_m", "gait.start_s"} <= named, warning
     assert "gait.amplitude" not in warning and "need a restart" in warning
     assert iface.applied[-1].gait.amplitude == 0.9
+
+
+def test_a_reload_to_a_walk_the_motors_cannot_carry_is_refused_and_changes_nothing(tmp_path: Path) -> None:
+    iface = _reload(tmp_path, '[model]\nparams = "winter"\n[gait]\nkind = "normal"\nspeed_kmh = 4.0\n')
+    (error,) = [m for level, m in iface.events if level == "error"]
+    assert error.startswith("reload refused, parameters unchanged: torque budget: the hip needs 24.4"), error
+    assert iface.applied == []

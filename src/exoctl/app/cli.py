@@ -265,7 +265,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for o in sim_overlays:
         if not Path(o).is_file():
             raise ExoError(f"--motorsim-config: no file {o}", EXIT_USAGE)
-    kind = args.gait or (load_config([*paths, *overlays]).gait.kind if overlays else cfg.gait.kind)
+    try:
+        kind = args.gait or (load_config([*paths, *overlays]).gait.kind if overlays else cfg.gait.kind)
+    except ConfigError as exc:
+        raise ExoError(str(exc), EXIT_USAGE) from None
     if args.speed is not None and kind != "normal":
         raise ExoError("--speed is the normal gait's walking speed (km/h): give it with --gait normal", EXIT_USAGE)
     lo, hi = WALKING_SPEED_KMH

@@ -142,6 +142,10 @@ class ParamSetter:
         ]
         if needs:
             host.event("warning", f"reload: {', '.join(needs)} changed; those need a restart")
+        refusal = torque_refusal(fresh)  # a file asking for a walk its motors cannot carry
+        if refusal:
+            host.event("error", f"reload refused, parameters unchanged: {refusal}")
+            return
         self.envelope = fresh.safety
         host.reload_roles()
         live = LiveParams.from_config(fresh, mode=host.params.mode)
