@@ -63,7 +63,7 @@ class Emulator(HostPauses):
         }
         self.hip = next(d for d in self.drivers.values() if d.joint == "hip")
         self.knee = next(d for d in self.drivers.values() if d.joint == "knee")
-        self.patient = make_patient(cfg.patient.scenario, cfg.patient.seed, cfg.patient.options)
+        self.patient = make_patient(cfg.patient.scenario, cfg.patient.seed, cfg.patient.options, self.plant.model)
         self.faults = Faults(cfg.faults)
         self.session_t0_s: float | None = None
         self.pending: collections.deque[tuple[float, bytes]] = collections.deque()

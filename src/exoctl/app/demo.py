@@ -45,7 +45,10 @@ def _reference_leg(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) 
     settings = SimSettings.from_config(
         cfg, at_loop_rate=True, duration_s=duration_s, seed=seed, bus_delay_s=2e-4, quantize=lim, phase_offset=lag
     )
-    patient = make_patient(scenario, seed, {"lag": lag} if lag and scenario == "paper-eq33" else None)
+    from exoctl.core.model import LegModel
+
+    plant = LegModel(settings.plant_link or settings.link)
+    patient = make_patient(scenario, seed, {"lag": lag} if lag and scenario == "paper-eq33" else None, plant)
     rec = simulate(settings, patient, cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0))
     err = rec.q_r - rec.q
     est = rec.tau_ext_nm - rec.estimates_nm[cfg.observer.kind]

@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from exoctl.core.gait import GaitGenerator
+from exoctl.core.model import LegModel
 from exoctl.core.vocabulary import Pair
 
 
@@ -143,6 +144,78 @@ class Resist:
         return -self.damping_nms_per_rad[0] * dq[0], -self.damping_nms_per_rad[1] * dq[1]
 
 
+class Active:
+    """A recovering patient who supplies a fraction α of the torque their leg's own motion takes:
+    α·(M(q)·q̈ + C(q, q̇)·q̇ + G(q)), the leg's dynamics (the plant's model) along the motion as it
+    happens (q̈ from the previous call's q̇), through muscle activation (first order,
+    `activation_s`: Zajac 1989 puts it at 10-50 ms). From `start_s`; α rises by `alpha_per_min`
+    up to `alpha_max`. Without the activation's lag the patient would cancel the leg's inertia
+    at once, a plant (1 − α) as heavy as the controller's model: the knee loop, tuned to the
+    model, rang into its velocity limit at α = 0.5 (in-process, the light leg)."""
+
+    def __init__(
+        self,
+        leg: LegModel,
+        alpha: float = 0.3,
+        alpha_per_min: float = 0.0,
+        alpha_max: float = 0.8,
+        start_s: float = 5.0,
+        activation_s: float = 0.04,
+    ) -> None:
+        if not (math.isfinite(activation_s) and activation_s > 0.0):
+            raise ValueError(f"active patient: activation_s must be finite and positive, got {activation_s!r}")
+        for name, value in (("alpha", alpha), ("alpha_max", alpha_max)):
+            if not (math.isfinite(value) and 0.0 <= value < 1.0):
+                raise ValueError(f"active patient: {name} must lie in [0, 1), got {value!r}")
+        if not (math.isfinite(alpha_per_min) and math.isfinite(start_s)):
+            raise ValueError("active patient: alpha_per_min and start_s must be finite")
+        self.leg = leg
+        self.alpha = alpha
+        self.alpha_per_min = alpha_per_min
+        self.alpha_max = alpha_max
+        self.start_s = start_s
+        self.activation_s = activation_s
+        self._last: tuple[float, float, float] | None = None  # (t, q̇1, q̇2) of the previous call
+        self._tau = (0.0, 0.0)  # the muscles' torque now (it lags what the motion asks)
+
+    def alpha_at(self, t_s: float) -> float:
+        """The fraction the patient supplies at session time t_s."""
+        grown = self.alpha + self.alpha_per_min * max(0.0, t_s - self.start_s) / 60.0
+        return min(max(grown, 0.0), self.alpha_max)
+
+    def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
+        last, self._last = self._last, (t_s, dq[0], dq[1])
+        if t_s < self.start_s or last is None or not (0.0 < t_s - last[0] <= 0.005):
+            return self._tau  # no acceleration known (the first call, or across a pause of the host)
+        dt = t_s - last[0]
+        a1, a2 = (dq[0] - last[1]) / dt, (dq[1] - last[2]) / dt
+        need = self.leg.reference_torque(q[0], q[1], dq[0], dq[1], dq[0], dq[1], a1, a2)
+        k, f = self.alpha_at(t_s), min(1.0, dt / self.activation_s)
+        self._tau = (self._tau[0] + f * (k * need[0] - self._tau[0]), self._tau[1] + f * (k * need[1] - self._tau[1]))
+        return self._tau
+
+
+@dataclass(frozen=True)
+class Resisting:
+    """A spastic knee: it pulls back toward `rest_rad` (stiffness) and brakes its motion, the
+    more steeply beyond `catch_radps` (the velocity-dependent catch of spasticity); the hip is
+    free. From `start_s`. Its work on the leg is negative whenever the knee moves away from rest."""
+
+    stiffness_nm_per_rad: float = 6.0
+    rest_rad: float = 0.0
+    damping_nms_per_rad: float = 0.5
+    catch_radps: float = 1.0
+    catch_nms_per_rad: float = 3.0
+    start_s: float = 5.0
+
+    def __call__(self, t_s: float, q: Pair, dq: Pair) -> Pair:
+        if t_s < self.start_s:
+            return 0.0, 0.0
+        v = dq[1]
+        catch = self.catch_nms_per_rad * max(abs(v) - self.catch_radps, 0.0) * (1.0 if v > 0 else -1.0)
+        return 0.0, -self.stiffness_nm_per_rad * (q[1] - self.rest_rad) - self.damping_nms_per_rad * v - catch
+
+
 class Tabulated:
     """Torque from a table (time s, hip N·m, knee N·m), linearly interpolated, held at the ends."""
 
@@ -183,14 +256,32 @@ def load_csv(path: str) -> Tabulated:
     return Tabulated(t, hip, knee)
 
 
-SCENARIOS = ("none", "paper-eq32", "paper-eq33", "step", "spring", "resist", "csv:PATH")
+SCENARIOS = (
+    "none",
+    "passive",
+    "active",
+    "resisting",
+    "paper-eq32",
+    "paper-eq33",
+    "step",
+    "spring",
+    "resist",
+    "csv:PATH",
+)
 
 
-def make_patient(name: str, seed: int = 0, options: dict | None = None) -> PatientTorque:
-    """A scenario by name (see SCENARIOS); `options` are the scenario's own keywords."""
+def make_patient(name: str, seed: int = 0, options: dict | None = None, leg: LegModel | None = None) -> PatientTorque:
+    """A scenario by name (see SCENARIOS); `options` are the scenario's own keywords; `leg`:
+    the plant's model (an active patient supplies a part of its dynamics)."""
     opts = dict(options or {})
-    if name == "none":
+    if name in ("none", "passive"):  # passive: the patient supplies nothing, the exoskeleton all
         return no_torque
+    if name == "active":
+        if leg is None:
+            raise ValueError("the active patient needs the leg's model")
+        return Active(leg, **opts)
+    if name == "resisting":
+        return Resisting(**opts)
     if name == "paper-eq32":
         return PaperEq32(seed=seed, **opts)
     if name == "paper-eq33":
