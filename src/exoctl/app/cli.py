@@ -607,7 +607,8 @@ def _offline_commands(sub: Any) -> None:
     p.add_argument(
         "--scenario",
         default="paper-eq33",
-        help="patient torque: paper-eq33 (default), paper-eq32, passive, active, resisting, step, spring, none, csv:PATH",
+        help="patient torque: paper-eq33 (default), paper-eq32, passive, active, resisting, step, spring, none, "
+        "csv:PATH",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")

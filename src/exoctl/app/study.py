@@ -22,6 +22,7 @@ AXIS_LABEL = {
     "latency_ms": "bus round trip (ms, ¼ of it jitter each way)",
     "quantisation": "MIT codec quantisation (0 off, 1 on)",
     "rate_hz": "control rate (Hz)",
+    "speed_kmh": "walking speed, the normal gait (km/h)",
 }
 
 
@@ -164,6 +165,10 @@ def hil_sets(cfg: Any, axis: str, value: float, folder: Path) -> tuple[tuple[str
     elif axis == "rate_hz":
         ov = folder / "rate.toml"
         ov.write_text(f"[loop]\nperiod_us = {round(1e6 / value)}\n")
+        overlays.append(str(ov))
+    elif axis == "speed_kmh":
+        ov = folder / "speed.toml"
+        ov.write_text(f'[gait]\nkind = "normal"\nspeed_kmh = {value}\n')
         overlays.append(str(ov))
     return tuple(sets), tuple(overlays)
 

@@ -32,7 +32,8 @@ from exoctl.wire.protocol import AK80_9
 
 #: axis → (values, nominal value); masses and COM are factors, friction in N·m·s/rad and
 #: N·m (both joints), latency the round trip in ms (a quarter of it as jitter each way),
-#: quantisation 0 / 1 (off / the AK80-9's 16-bit position, 12-bit velocity and torque)
+#: quantisation 0 / 1 (off / the AK80-9's 16-bit position, 12-bit velocity and torque), the
+#: walking speed in km/h (the normal gait; every other axis walks the base settings' gait)
 AXES: dict[str, tuple[tuple[float, ...], float]] = {
     "mass": ((0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4), 1.0),
     "mass_thigh": ((0.6, 0.8, 1.0, 1.2, 1.4), 1.0),
@@ -43,6 +44,7 @@ AXES: dict[str, tuple[tuple[float, ...], float]] = {
     "latency_ms": ((0.0, 0.25, 0.5, 1.0, 2.0, 3.0), 0.0),
     "quantisation": ((0.0, 1.0), 0.0),
     "rate_hz": ((250.0, 500.0, 1000.0, 2000.0), 1000.0),
+    "speed_kmh": ((1.0, 2.0, 3.0, 4.0), 2.0),  # the normal gait at this walking speed (docs/gait.md)
 }
 #: the standard remedy per axis, and its name in the records
 REMEDIES = {
@@ -116,6 +118,8 @@ def settings_for(base: SimSettings, axis: str, value: float, remedy: str | None)
     elif axis == "rate_hz":
         dt = 1.0 / value
         s = replace(s, control_dt_s=dt, plant_dt_s=min(base.plant_dt_s, dt / 2))
+    elif axis == "speed_kmh":
+        s = replace(s, gait=replace(base.gait, kind="normal", speed_kmh=value))
     if remedy == "identified":
         g1, g2 = fit_gravity(POSES, hold_torques(s.plant_link or s.link))
         s = replace(s, link=identified_link(base.link, g1, g2))
