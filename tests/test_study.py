@@ -149,3 +149,14 @@ def test_exoctl_study_writes_json_and_figures(tmp_path) -> None:
         [exe("exoctl"), "--config", str(CONFIG), "study", "--axes", "weight"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "unknown axis 'weight'" in bad.stderr
+
+
+def test_the_speed_axis_walks_the_normal_gait_at_each_speed(base: SimSettings) -> None:
+    from exoctl.sim.study import AXES, tasks_for
+
+    assert base.gait.kind == "paper"
+    for v in AXES["speed_kmh"][0]:
+        s = settings_for(base, "speed_kmh", v, None)
+        assert (s.gait.kind, s.gait.speed_kmh) == ("normal", v)
+        assert settings_for(base, "mass", 1.2, None).gait == base.gait  # the other axes walk the base gait
+    assert {t.value for t in tasks_for(["speed_kmh"])} == {1.0, 2.0, 3.0, 4.0}
