@@ -138,7 +138,19 @@ def cmd_config_check(args: argparse.Namespace) -> int:
             who = f"{leg.name} {d.joint}" if leg.name else d.joint
             limit = own.safety.torque_max_nm[j]
             print(f"  {who}: needs {d.needed_nm(margin):.1f} N·m of {limit:g} (the {own.model.params} leg)")
-    refusal = torque_refusal(cfg)
+    from exoctl.sim.stability import CHECK_S, loop_checks, rate_refusal
+
+    for check in loop_checks(cfg):
+        who = f"{check.leg} leg" if check.leg else "the leg"
+        margins = ", ".join(
+            f"{joint} |q̇| {v:.0%} and |q_r − q| {e:.0%} of its limits"
+            for joint, v, e in zip(("hip", "knee"), check.velocity_of_limit, check.tracking_of_limit)
+        )
+        print(
+            f"loop at {check.rate_hz:g} Hz, {who} walked offline as the bus runs it ({CHECK_S:g} s, the reply a cycle "
+            f"old, the MIT codec): {'holds' if check.fault is None else check.fault}; {margins}"
+        )
+    refusal = torque_refusal(cfg) or rate_refusal(cfg)
     if refusal:
         raise ExoError(refusal, EXIT_USAGE)
     try:

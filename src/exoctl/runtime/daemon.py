@@ -64,6 +64,9 @@ from exoctl.wire.selection import resolve_buses  # noqa: E402
 from exoctl.wire.shared_bus import SharedBus  # noqa: E402
 
 log = logging.getLogger("exoctld")
+# The rate the suite walks every leg at; a slower one is walked offline at start as the bus runs it
+# (sim/stability.py: 0.2-0.5 s at 250-500 Hz; at 1 kHz it would add ~0.6 s to every start).
+TESTED_PERIOD_US = 1000
 
 REQUESTS_PER_CYCLE = 4
 HOUSEKEEPING_S = 0.1
@@ -506,6 +509,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"exoctld: {exc}", file=sys.stderr)
         return 2
     refusal = torque_refusal(cfg)  # before any motor moves: a gait its motors cannot carry
+    if refusal is None and cfg.loop.period_us > TESTED_PERIOD_US:
+        from exoctl.sim.stability import rate_refusal  # a rate slower than the tested 1 kHz: walk it offline first
+
+        refusal = rate_refusal(cfg)
     if refusal:
         print(f"exoctld: {refusal}", file=sys.stderr)
         return 2

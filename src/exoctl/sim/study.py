@@ -56,6 +56,10 @@ REMEDIES = {
     "friction_coulomb": "friction_ff",
 }
 START_S = 5.0  # eq. 33 from here (as exoctl sim)
+# The rate axis walks the loop as the bus runs it (each cycle reads the reply to the previous
+# cycle's command, through the MIT codec): without it the light leg looked stable at 250 Hz,
+# and over the bus its knee hit the velocity limit 6 s into every walk (sim/stability.py).
+RATE_WIRE_S = 2e-4
 
 
 @dataclass(frozen=True)
@@ -115,9 +119,15 @@ def settings_for(base: SimSettings, axis: str, value: float, remedy: str | None)
         s = replace(s, bus_delay_s=half, reply_delay_s=half, bus_jitter_s=value * 1e-3 / 4)
     elif axis == "quantisation":
         s = replace(s, quantize=AK80_9 if value else None)
-    elif axis == "rate_hz":
+    elif axis == "rate_hz":  # as the bus runs it: a slower rate reads a reply a whole (longer) cycle old
         dt = 1.0 / value
-        s = replace(s, control_dt_s=dt, plant_dt_s=min(base.plant_dt_s, dt / 2))
+        s = replace(
+            s,
+            control_dt_s=dt,
+            plant_dt_s=min(base.plant_dt_s, dt / 2),
+            bus_delay_s=max(base.bus_delay_s, RATE_WIRE_S),
+            quantize=base.quantize or AK80_9,
+        )
     elif axis == "speed_kmh":
         s = replace(s, gait=replace(base.gait, kind="normal", speed_kmh=value))
     if remedy == "identified":
