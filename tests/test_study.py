@@ -48,7 +48,8 @@ def test_the_nominal_point_is_exoctl_sims_table1_and_tracking(base: SimSettings)
             assert got[m][k] == pytest.approx(ref["observers"][m][k], rel=1e-12)
     assert got["sheso"]["rmse"] < 0.6 * got["eso"]["rmse"]  # Table 1's ordering
     tr, _ = paper_tracking(replace(base, duration_s=8.0), jobs=1)
-    (asmc,) = run_task(Task("rate_hz", 1000.0, "paper-tracking", "asmc"), replace(base, duration_s=8.0))
+    # the mass axis at ×1: the paper's conditions (the rate axis walks the bus's delay and codec even at 1 kHz)
+    (asmc,) = run_task(Task("mass", 1.0, "paper-tracking", "asmc"), replace(base, duration_s=8.0))
     assert asmc["metrics"]["tracking_rmse_rad"] == pytest.approx(tr["controllers"]["asmc"]["tracking_rmse_rad"])
     assert asmc["stable"] and asmc["would_fault"] is None
 
