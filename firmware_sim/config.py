@@ -9,8 +9,8 @@ from typing import Any
 
 from exoctl.config.files import find_config, layer_files, parse_assignments, set_dotted
 from exoctl.config.settings import motor_limits_for
-from exoctl.core.model import NAMED_PARAMS, LinkParams
-from exoctl.core.patient import SCENARIOS
+from exoctl.core.model import NAMED_PARAMS, LegModel, LinkParams
+from exoctl.core.patient import SCENARIOS, make_patient
 from exoctl.core.spec import ConfigError, build, spec
 from exoctl.core.vocabulary import Pair
 from exoctl.wire.protocol import MotorConfig, MotorLimits, check_motors
@@ -130,6 +130,10 @@ class PatientConfig:
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS[:-1] and not self.scenario.startswith("csv:"):
             raise ConfigError(f"patient.scenario: {self.scenario!r} is not one of {', '.join(SCENARIOS)}")
+        try:  # the scenario built once with its options: a bad one is this line, not a traceback at start
+            make_patient(self.scenario, self.seed, self.options, LegModel(NAMED_PARAMS["exo"]))
+        except (TypeError, ValueError, OSError) as exc:
+            raise ConfigError(f"patient.options: {self.scenario}: {exc}") from None
 
 
 @dataclass(frozen=True)

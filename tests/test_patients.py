@@ -106,3 +106,25 @@ def test_bad_patient_options_are_refused_in_one_line(name: str, options: dict, s
     with pytest.raises((ValueError, TypeError)) as err:
         make_patient(name, 0, options, LegModel(NAMED_PARAMS["exo"]))
     assert says in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("options", "says"),
+    [
+        ('{"alpha": "x"}', "must be real number"),
+        ('{"alpha": 1.5}', "alpha must lie in [0, 1)"),
+        ('{"beta": 1}', "beta"),
+    ],
+)
+def test_the_emulator_refuses_bad_patient_options_in_one_line_before_the_bus(options: str, says: str) -> None:
+    import subprocess
+
+    from conftest import ROOT, exe
+
+    r = subprocess.run(
+        [exe("exo-motorsim"), "--config", str(ROOT / "config" / "motorsim.toml"), "--set", "patient.scenario=active",
+         "--set", f"patient.options={options}"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and says in r.stderr and "patient.options: active" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "ready on" not in r.stderr
