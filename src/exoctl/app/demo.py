@@ -38,12 +38,12 @@ def reference_run(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -
 
 def _reference_leg(cfg: ExoConfig, scenario: str, duration_s: float, seed: int) -> tuple[list[float], list[float]]:
     from exoctl.core.patient import make_patient
-    from exoctl.sim.offline import SimSettings, simulate
+    from exoctl.sim.offline import WIRE_S, SimSettings, simulate
 
     lim = cfg.motor_limits.get("hip", AK80_9)
     lag = cfg.gait.phase_offset
     settings = SimSettings.from_config(
-        cfg, at_loop_rate=True, duration_s=duration_s, seed=seed, bus_delay_s=2e-4, quantize=lim, phase_offset=lag
+        cfg, at_loop_rate=True, duration_s=duration_s, seed=seed, bus_delay_s=WIRE_S, quantize=lim, phase_offset=lag
     )
     from exoctl.core.model import LegModel
 

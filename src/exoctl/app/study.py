@@ -177,14 +177,14 @@ def offline_twin(cfg: Any, axis: str, value: float, duration_s: float) -> dict[s
     """The same point offline, as the demo's reference runs: from rest, blended in, the
     bus's 0.2 ms and the MIT codec, eq. 33 from 5 s."""
     from exoctl.core.patient import make_patient
-    from exoctl.sim.offline import SimSettings, simulate
+    from exoctl.sim.offline import WIRE_S, SimSettings, simulate
     from exoctl.sim.study import settings_for
 
     base = SimSettings.from_config(cfg, at_loop_rate=True, duration_s=duration_s, seed=0)
     s = settings_for(base, axis, value, None)
     from dataclasses import replace
 
-    s = replace(s, bus_delay_s=2e-4, quantize=cfg.motor_limits.get("hip"))
+    s = replace(s, bus_delay_s=WIRE_S, quantize=cfg.motor_limits.get("hip"))
     rec = simulate(
         s, make_patient("paper-eq33", 0), cfg.controller.kind, (cfg.observer.kind,), True, start_pose=(0.0, 0.0)
     )

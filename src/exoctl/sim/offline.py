@@ -33,6 +33,7 @@ from exoctl.wire.protocol import MotorLimits, float_to_uint, uint_to_float
 
 Progress = Callable[[float], None]  # fraction done, 0..1
 SCENARIOS = ("paper-observer", "paper-tracking")
+WIRE_S = 2e-4  # a command's (and a reply's) time on a 1 Mbit/s bus: the bus model of the daemon's twins
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,11 @@ import numpy as np
 
 from exoctl.config.settings import ExoConfig
 from exoctl.core.patient import no_torque
-from exoctl.sim.offline import SimSettings, simulate
+from exoctl.sim.offline import WIRE_S, SimSettings, simulate
 from exoctl.sim.study import would_fault
 from exoctl.wire.protocol import AK80_9
 
 CHECK_S = 8.0  # the start's blend and five seconds on the gait: the 250 Hz knee faulted at 5.3 s
-WIRE_S = 2e-4  # a command's (and a reply's) time on the wire: 2 frames × ~130 bits at 1 Mbit/s
 
 
 @dataclass(frozen=True)
@@ -30,6 +29,7 @@ class LoopCheck:
     """One leg's offline walk at the loop's rate: the first limit it broke, and its margins."""
 
     leg: str
+    params: str  # the leg's link set
     rate_hz: float
     fault: str | None
     velocity_of_limit: tuple[float, ...]  # peak |q̇| / velocity_max_radps, per joint
@@ -46,12 +46,13 @@ def loop_checks(cfg: ExoConfig) -> list[LoopCheck]:
         try:
             rec = simulate(s, no_torque, own.controller.kind, (own.observer.kind,), True, start_pose=own.gait.stand_rad)
         except FloatingPointError:
-            out.append(LoopCheck(leg.name, 1.0 / s.control_dt_s, "diverged", (), ()))
+            out.append(LoopCheck(leg.name, own.model.params, 1.0 / s.control_dt_s, "diverged", (), ()))
             continue
         lim = own.safety
         out.append(
             LoopCheck(
                 leg.name,
+                own.model.params,
                 1.0 / s.control_dt_s,
                 would_fault(rec, lim),
                 tuple(float(v) for v in np.abs(rec.dq).max(axis=0) / np.array(lim.velocity_max_radps)),
@@ -66,10 +67,9 @@ def rate_refusal(cfg: ExoConfig) -> str | None:
     for check in loop_checks(cfg):
         if check.fault is not None:
             leg = f"the {check.leg} leg" if check.leg else "the leg"
-            params = cfg.leg_config(next(g for g in cfg.robot_legs() if g.name == check.leg)).model.params
             return (
-                f"loop rate: {check.rate_hz:g} Hz does not hold {leg} ({params}) with these gains: walked offline "
-                f"as the bus runs it (the reply a cycle old, the MIT codec), it hit a safety limit ({check.fault}); "
-                f"raise the rate ([loop] period_us) or lower the gains"
+                f"loop rate: {check.rate_hz:g} Hz does not hold {leg} ({check.params}) with these gains: walked "
+                f"offline as the bus runs it (the reply a cycle old, the MIT codec), it hit a safety limit "
+                f"({check.fault}); raise the rate ([loop] period_us) or lower the gains"
             )
     return None

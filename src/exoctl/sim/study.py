@@ -27,7 +27,7 @@ from exoctl.core.identify import POSES, fit_gravity, identified_link
 from exoctl.core.metrics import error_metrics, max_abs, rmse
 from exoctl.core.model import LegModel, LinkParams
 from exoctl.core.patient import PaperEq32, PaperEq33
-from exoctl.sim.offline import SimSettings, simulate
+from exoctl.sim.offline import WIRE_S, SimSettings, simulate
 from exoctl.wire.protocol import AK80_9
 
 #: axis → (values, nominal value); masses and COM are factors, friction in N·m·s/rad and
@@ -57,9 +57,9 @@ REMEDIES = {
 }
 START_S = 5.0  # eq. 33 from here (as exoctl sim)
 # The rate axis walks the loop as the bus runs it (each cycle reads the reply to the previous
-# cycle's command, through the MIT codec): without it the light leg looked stable at 250 Hz,
-# and over the bus its knee hit the velocity limit 6 s into every walk (sim/stability.py).
-RATE_WIRE_S = 2e-4
+# cycle's command, WIRE_S on the wire, through the MIT codec): without it the light leg looked
+# stable at 250 Hz, and over the bus its knee hit the velocity limit 6 s into every walk
+# (sim/stability.py).
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ def settings_for(base: SimSettings, axis: str, value: float, remedy: str | None)
             s,
             control_dt_s=dt,
             plant_dt_s=min(base.plant_dt_s, dt / 2),
-            bus_delay_s=max(base.bus_delay_s, RATE_WIRE_S),
+            bus_delay_s=max(base.bus_delay_s, WIRE_S),
             quantize=base.quantize or AK80_9,
         )
     elif axis == "speed_kmh":
