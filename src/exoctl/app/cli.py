@@ -290,7 +290,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         gait = out / "gait.toml"
         speed = "" if args.speed is None else f"speed_kmh = {args.speed!r}\n"
-        gait.write_text(f'# written by exoctl demo --gait / --speed\n[gait]\nkind = "{kind}"\n{speed}')
+        write_file(gait, f'# written by exoctl demo --gait / --speed\n[gait]\nkind = "{kind}"\n{speed}')
         overlays = (*overlays, str(gait.resolve()))
     try:
         parse_assignments(args.motorsim_set)  # its keys the emulator itself checks, before the daemon starts
