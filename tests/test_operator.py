@@ -34,23 +34,31 @@ def wait_mode(rig, mode: str, timeout_s: float = 20.0) -> dict:
 
 
 class TelemetryTap:
-    """Every exo/<robot>/telemetry sample, as the test's own Zenoh peer receives it."""
+    """Every exo/<robot>/telemetry sample this test's own Zenoh peer receives once its
+    subscription stands: those of its first second are left out, since the routes of a
+    peer that has just joined are still settling (a first sample, then six cycles lost
+    before the stream held, was seen once in CI; a stream's start is no drop in it)."""
+
+    SETTLE_S = 1.0
 
     def __init__(self, rig) -> None:
         self.client = rig.client()
-        self.samples: list[bytes] = []
+        self.samples: list[tuple[float, bytes]] = []
         self._lock = threading.Lock()
         self._sub = self.client.subscribe("exo/leg1/telemetry", self._on)
 
     def _on(self, _key: str, payload: bytes) -> None:
         with self._lock:
-            self.samples.append(payload)
+            self.samples.append((time.monotonic(), payload))
 
     def close(self) -> list[dict]:
         time.sleep(0.3)
         self._sub.undeclare()
         self.client.close()
-        return [json.loads(p) for p in self.samples]
+        if not self.samples:
+            return []
+        since = self.samples[0][0] + self.SETTLE_S
+        return [json.loads(p) for t, p in self.samples if t >= since]
 
 
 def gait_speed(t_s: np.ndarray, q_d: np.ndarray) -> float:

@@ -66,17 +66,24 @@ def steady_mask(
     stale: np.ndarray | None = None,
 ) -> np.ndarray:
     """Cycles not within settle_s after a pause of this host: the loop's (a late wake
-    or a gap longer than gap_s, default 3 ms or 2.5 periods) or the drivers' (stale feedback)."""
+    or a gap longer than gap_s, default 3 ms or 2.5 periods) or the drivers' (feedback
+    stale for gap_s or longer). One stale cycle is a reply that missed its cycle by a
+    little, which the loop rides on the last one; it is no pause, and on a busy host
+    there are dozens a walk."""
     disturbed = np.zeros(len(t_s), dtype=bool)
+    if len(t_s) == 0:
+        return ~disturbed
+    period_s = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
     if gap_s is None:
-        period_s = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
         gap_s = max(0.003, 2.5 * period_s)
     gaps = np.diff(np.r_[t_s[0], t_s]) > gap_s
     events = gaps | (lateness_us > gap_s * 1e6)
-    if stale is not None:
-        events |= stale
-    starts = np.where(events)[0]
-    for i in starts:
+    if stale is not None and stale.any():
+        edges = np.diff(np.r_[0, stale.astype(np.int8), 0])
+        run_starts, run_ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        long_runs = (run_ends - run_starts) * period_s >= gap_s
+        events[run_starts[long_runs]] = True
+    for i in np.flatnonzero(events):
         end = np.searchsorted(t_s, t_s[i] + settle_s)
         disturbed[i:end] = True
     return ~disturbed
