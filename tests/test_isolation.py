@@ -210,7 +210,8 @@ def test_without_an_interface_for_too_long_the_loop_stops_the_walk_safely(rig) -
     os.kill(pid, signal.SIGKILL)
     # the outage bound, the blend, the bounded hold, a margin (the loop says what it did at its end:
     # no interface hears it before)
-    time.sleep(1.5 + load_config(rig.config_paths()).gait.stop_s + 5.0 + 3.0)
+    cfg = load_config(rig.config_paths())
+    time.sleep(1.5 + cfg.gait.stop_s + cfg.stop.shutdown_hold_s + 3.0)
     d.signal(signal.SIGTERM)
     assert d.wait_exit(30) == 0
     err = d.stderr

@@ -13,14 +13,16 @@ import signal
 import sqlite3
 import stat
 import subprocess
+import sys
 import threading
 import time
 
 import pytest
-from conftest import CONFIG, exe
+from conftest import CONFIG, ROOT, exe
 from support.rig import wait_mode
 from support.schemas import check_record
 
+from exoctl.config.settings import load_config
 from exoctl.core.normative import stride_time_s
 from exoctl.record.mcaplog import is_complete, read_messages
 
@@ -157,20 +159,30 @@ def test_a_killed_daemons_session_is_indexed_when_its_record_is_recovered(rig) -
 
 @pytest.mark.parametrize("bus", ["udp"], indirect=True)
 def test_a_demo_with_a_patient_is_indexed_where_exoctl_sessions_looks(bus, tmp_path) -> None:
-    """The README's main job with a patient, from the clinician's folder: the index under ./logs
+    """The README's main job (tools/dev.py demo: 2 km/h) with a patient, from the clinician's
+    folder: its steps at the cadence Grieve & Gear's law gives that speed, the index under ./logs
     (where `exoctl sessions` looks), the demo's metrics with the patient's numbers. (Two sessions
     of one patient as two rows and a trend: the test above, on the same index code.)"""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import dev  # the README's main job's options
+
+    sys.path.pop(0)
+    duration_s = 8.0
     r = subprocess.run(
-        [exe("exoctl"), "demo", "--patient", "P001", "--duration", "8", "--out", "out/demo1"],
+        [exe("exoctl"), "demo", *dev.demo_args(["--patient", "P001", "--duration", f"{duration_s:g}"])]
+        + ["--out", "out/demo1"],
         capture_output=True,
         text=True,
         timeout=300,
         cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "steps (gait cycles): 0" in r.stdout  # 8 s is under a third of the paper's gait cycle
     m = json.loads((tmp_path / "out/demo1/metrics.json").read_text())
-    assert m["steps"] == 0 and len(m["participation_j"]) == 2 and len(m["participation_truth_j"]) == 2
+    stride_s = stride_time_s(2.0, load_config([CONFIG]).gait.body_height_m)  # 2.01 s: 3-4 strides in 8 s
+    assert m["steps"] >= int(duration_s / stride_s) - 1, (m["steps"], stride_s)  # the last may be cut
+    assert m["cadence_per_min"] == pytest.approx(60.0 / stride_s, rel=0.02), (m["cadence_per_min"], stride_s)
+    assert f"steps (gait cycles): {m['steps']}" in r.stdout and not m["faults"]
+    assert len(m["participation_j"]) == 2 and len(m["participation_truth_j"]) == 2
     assert (tmp_path / "out/demo1/summary.html").exists()
     r = subprocess.run(
         [exe("exoctl"), "sessions", "--patient", "P001", "--json"], capture_output=True, text=True, cwd=tmp_path

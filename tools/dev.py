@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Set up the project's virtual environment and run the main job or the tests.
 
-    python3 tools/dev.py demo [exoctl demo options]   # motor emulator + daemon + report
+    python3 tools/dev.py demo [exoctl demo options]   # motor emulator + daemon + report (2 km/h)
     python3 tools/dev.py test [pytest options]        # ruff, mypy, the test suite (and SocketCAN via vcan-vm)
 
 Needs nothing but Python 3.11+: it creates `.venv/` beside this repository's
@@ -231,7 +231,17 @@ def main(argv: list[str]) -> int:
         return 0
     if what == "test":
         return run_tests(python, rest)
-    return subprocess.run([str(BIN / "exoctl"), "demo", *rest], cwd=ROOT).returncode
+    return subprocess.run([str(BIN / "exoctl"), "demo", *demo_args(rest)], cwd=ROOT).returncode
+
+
+def demo_args(rest: list[str]) -> list[str]:
+    """The main job walks as a patient walks, a healthy adult's stride at 2 km/h, unless the
+    options name a gait (`--gait paper`: the paper's eq. 31, whose 29 s cycle is longer
+    than the demo)."""
+    if any(a == "--gait" or a.startswith("--gait=") for a in rest):
+        return rest
+    speed = [] if any(a == "--speed" or a.startswith("--speed=") for a in rest) else ["--speed", "2"]
+    return ["--gait", "normal", *speed, *rest]
 
 
 if __name__ == "__main__":

@@ -45,6 +45,9 @@ SINGLE_CPU_TRUTH_HZ = 50.0
 # and ends with one (a SIGTERM while walking took 5 s with 3 s blends); what a test judges of a
 # start or a stop it takes from the rig's config (Rig.config_paths), never the shipped numbers.
 TEST_BLENDS = "[gait]\nstart_s = 1.0\nstop_s = 1.0\n"
+# a shutdown's hold (SIGTERM, --duration) against a patient who still pushes: its bound, not its
+# length, is what the tests judge, and 5 s of it ended most walks
+TEST_STOP = "[stop]\nshutdown_hold_s = 1.0\n"
 # On two CPUs the ground truth at 250 Hz, not 1 kHz: at 1 kHz the rig no longer fits a slowed host.
 HOST_TRUTH_HZ = 250.0
 
@@ -77,7 +80,8 @@ class Rig:
             text += f"[loop]\ncpu_affinity = [{cpu}]\n"
             interface += "share_loop_cpu = true\n"
             sim_text += f"[realtime]\ncpu_affinity = [{(os.cpu_count() or 2) - 2}]\n"
-        self.daemon_overlay.write_text(text + TEST_BLENDS + interface)  # each table whole: [gait] after the rest
+        # each table whole: [gait] and [stop] after the rest
+        self.daemon_overlay.write_text(text + TEST_BLENDS + TEST_STOP + interface)
         self.sim_overlay = tmp / "motorsim-test.toml"
         self.sim_overlay.write_text(sim_text)
         self.truth = tmp / "truth.mcap"
