@@ -295,6 +295,7 @@ def report(
         period_us=cfg.loop.period_us,
         extra={
             "scenario": scenario,
+            "gait": gait_words(cfg),
             "duration_s": duration_s,
             "period_us": float(cfg.loop.period_us),
             "overruns": int(loop.get("overruns", 0)),
@@ -322,13 +323,20 @@ def report(
     return metrics
 
 
+def gait_words(cfg: ExoConfig) -> str:
+    """The walk as the report names it: "the normal gait at 2 km/h", "the paper gait at speed 1"."""
+    g = cfg.gait
+    return f"the normal gait at {g.speed_kmh:g} km/h" if g.kind == "normal" else f"the paper gait at speed {g.speed:g}"
+
+
 def format_report(m: dict[str, Any]) -> str:
     def pair(v: list[float | None], fmt: str = ".4f") -> str:
         return " / ".join("—" if x is None else format(x, fmt) for x in v)
 
     names = " / ".join(m.get("joints") or ["hip", "knee"])
     lines = [
-        f"Demo: {m['scenario']}, {m['duration_s']:g} s, {m['cycles']} cycles at {1e6 / m['period_us']:.0f} Hz",
+        f"Demo: {m.get('gait', 'the paper gait')}, patient {m['scenario']}, {m['duration_s']:g} s, "
+        f"{m['cycles']} cycles at {1e6 / m['period_us']:.0f} Hz",
         f"  tracking RMSE q_r − q ({names}): {pair(m['tracking_rmse_rad'])} rad "
         f"(offline, same scenario over CAN: {pair(m['offline_reference']['tracking_rmse_rad'])})",
         f"    away from host pauses ({m['steady_fraction'] * 100:.0f} % of cycles): "
