@@ -19,7 +19,7 @@ import time
 
 import pytest
 from conftest import CONFIG, ROOT, exe
-from support.rig import wait_mode
+from support.rig import TEST_BLENDS, TEST_STOP, wait_mode
 from support.schemas import check_record
 
 from exoctl.config.settings import load_config
@@ -168,9 +168,11 @@ def test_a_demo_with_a_patient_is_indexed_where_exoctl_sessions_looks(bus, tmp_p
 
     sys.path.pop(0)
     duration_s = 8.0
+    short = tmp_path / "short.toml"  # the rig's blends and shutdown hold: what is judged here is the walk
+    short.write_text(TEST_BLENDS + TEST_STOP)
     r = subprocess.run(
         [exe("exoctl"), "demo", *dev.demo_args(["--patient", "P001", "--duration", f"{duration_s:g}"])]
-        + ["--out", "out/demo1"],
+        + ["--config", str(short), "--out", "out/demo1"],
         capture_output=True,
         text=True,
         timeout=300,
