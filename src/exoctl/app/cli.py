@@ -460,6 +460,14 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
         client.close()
 
 
+# -- export -------------------------------------------------------------------------------
+def cmd_export(args: argparse.Namespace) -> int:
+    from exoctl.app.export import export_rosbag2
+
+    export_rosbag2(Path(args.record), Path(args.rosbag2))
+    return EXIT_OK
+
+
 # -- urdf ---------------------------------------------------------------------------------
 def cmd_urdf(args: argparse.Namespace) -> int:
     from exoctl.record.urdf import legs_of, urdf
@@ -690,6 +698,10 @@ def _offline_commands(sub: Any) -> None:
     p.add_argument("--patient", required=True)
     p.add_argument("--out", required=True, help="folder for progress.html and its figures")
     _index_options(p)
+    p = sub.add_parser("export", help="a session's record for other tools: a rosbag2 for ROS 2 (docs/ros2.md)")
+    p.add_argument("record", help="exoctld's MCAP (the first file of a session; its continuations follow)")
+    p.add_argument("--rosbag2", required=True, metavar="DIR", help="the rosbag2 folder to write (a new one)")
+    p.set_defaults(func=cmd_export)
     p = sub.add_parser("report", help="figures and metrics.json of a session MCAP (also a truncated one)")
     p.add_argument("file", help="exoctld's MCAP, or one from exoctl record")
     p.add_argument(

@@ -35,6 +35,15 @@ class Vouch(Enum):
 
 
 @dataclass(frozen=True)
+class Ros2Topic:
+    """What a feed is on a ROS 2 graph and in a rosbag2 (`record/ros2.py` builds its messages)."""
+
+    topic: str  # absolute, before any namespace
+    msgtype: str  # the ROS 2 type, e.g. sensor_msgs/msg/JointState
+    latched: bool = False  # transient-local: a late subscriber still gets the last one
+
+
+@dataclass(frozen=True)
 class Feed:
     name: str
     key: str | None  # under exo/<robot>/ (None: only in the daemon's record)
@@ -44,6 +53,7 @@ class Feed:
     rate: str
     vouch: Vouch
     remote: bool = False  # a remote certificate (and the clinic's router) may subscribe to it
+    ros2: Ros2Topic | None = None  # its ROS 2 topic (`exoctl export --rosbag2`)
 
 
 FEEDS: tuple[Feed, ...] = (
@@ -66,6 +76,7 @@ FEEDS: tuple[Feed, ...] = (
         "about 100 Hz on Zenoh, every cycle in the record",
         Vouch.TAGGED,
         remote=True,
+        ros2=Ros2Topic("/joint_states", "sensor_msgs/msg/JointState"),
     ),
     Feed(
         "status",
@@ -76,6 +87,7 @@ FEEDS: tuple[Feed, ...] = (
         "[telemetry] status_hz and on every change; also a query",
         Vouch.SEALED,
         remote=True,
+        ros2=Ros2Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
     ),
     Feed("events", "events", "/exo/events", "foxglove.Log", "exoctld", "each event", Vouch.SEALED, remote=True),
     Feed(
@@ -100,6 +112,7 @@ FEEDS: tuple[Feed, ...] = (
         "exoctld",
         "100 Hz, from the joint states (exoctl record and the Foxglove bridge derive their own)",
         Vouch.NOT,
+        ros2=Ros2Topic("/tf", "tf2_msgs/msg/TFMessage"),
     ),
     Feed(
         "robot_description",
@@ -109,6 +122,7 @@ FEEDS: tuple[Feed, ...] = (
         "exoctld",
         "latched: once a record, a query",
         Vouch.ANSWERED,
+        ros2=Ros2Topic("/robot_description", "std_msgs/msg/String", latched=True),  # as robot_state_publisher
     ),
     Feed("truth", "sim/truth", "/sim/truth", "exoctl.SimTruth", "exo-motorsim", "[truth] rate_hz", Vouch.NOT),
 )
@@ -197,3 +211,8 @@ def topic(name: str) -> str:
     if t is None:
         raise KeyError(f"feed {name!r} is in no record of its publisher's")
     return t
+
+
+def ros2_topics() -> dict[str, Ros2Topic]:
+    """Each feed that has a ROS 2 topic, by the feed's name."""
+    return {f.name: f.ros2 for f in FEEDS if f.ros2 is not None}

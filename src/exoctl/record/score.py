@@ -88,7 +88,7 @@ def load_session(paths: Iterable[str | Path]) -> Session:
             feed = feed_of_topic(topic)
             name = feed.name if feed is not None else None
             if name == "telemetry":
-                n_joints = _cycle_width(msg)
+                n_joints = cycle_width(msg)
                 if n_joints is None or (width is not None and n_joints != width):
                     rejected += 1
                 elif msg["seq"] in seen:
@@ -143,7 +143,7 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _cycle_width(msg: Any) -> int | None:
+def cycle_width(msg: Any) -> int | None:
     """The joint count of a well-formed cycle record, else None."""
     if not isinstance(msg, dict):
         return None
