@@ -222,3 +222,114 @@ def test_a_walk_of_the_real_processes_exports_as_its_record_holds_it(rig, tmp_pa
     assert "<robot" in got["/robot_description"][0][1].data
     modes = {m.status[0].values[0].value for _, m in got["/diagnostics"]}
     assert "active" in modes and not any(m.status[0].level == ros2.ERROR for _, m in got["/diagnostics"])
+
+
+# -- the live graph: as rmw_zenoh lays one out, spelled here from its design and source --------
+# ros2/rmw_zenoh liveliness_utils.cpp (TopicInfo, Entity, qos_to_keyexpr) and attachment_helpers.cpp
+DOMAIN, NAMESPACE, NODE_NAME = 7, "/exo", "leg1_exo"
+TYPES = {
+    "/exo/joint_states": "sensor_msgs/msg/JointState",
+    "/tf": "tf2_msgs/msg/TFMessage",
+    "/exo/robot_description": "std_msgs/msg/String",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+
+def rmw_key(topic: str, msgtype: str) -> str:
+    package, kind, name = msgtype.split("/")
+    return f"{DOMAIN}/{topic.strip('/')}/{package}::{kind}::dds_::{name}_/{INDEPENDENT.hash_rihs01(msgtype)}"
+
+
+def test_a_ros2_graph_lists_the_node_and_gets_every_joint_state_as_the_daemon_publishes_it(rig) -> None:
+    import struct
+    import time
+
+    import zenoh
+    from support.rig import wait_mode
+
+    from exoctl.remote.zenoh_link import make_config, open_session
+
+    on = rig.overlay(
+        "ros2.toml",
+        f'[ros2]\nenabled = true\ndomain_id = {DOMAIN}\nnamespace = "{NAMESPACE}"\nnode_name = "{NODE_NAME}"\n',
+    )
+    rig.start_motorsim("patient.scenario=step", 'patient.options={"torque_nm": [2.0, 1.0], "start_s": 1.0}')
+    d = rig.start_daemon("--autostart", overlays=(on,))
+    peer = open_session(make_config(listen=["tcp/127.0.0.1:0"], connect=[rig.endpoint]))
+    samples: dict[str, list[tuple[bytes, bytes | None]]] = {t: [] for t in TYPES}
+    telemetry: list[dict[str, Any]] = []
+
+    def keep(topic: str):
+        def on(s: zenoh.Sample) -> None:
+            samples[topic].append((s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes()))
+
+        return on
+
+    subs = [peer.declare_subscriber(rmw_key(t, m), keep(t)) for t, m in TYPES.items()]
+    subs.append(
+        peer.declare_subscriber("exo/leg1/telemetry", lambda s: telemetry.append(json.loads(s.payload.to_bytes())))
+    )
+    with rig.client() as c:
+        st = wait_mode(c, "active")
+        time.sleep(3.0)
+        tokens = [str(r.ok.key_expr) for r in peer.liveliness().get(f"@ros2_lv/{DOMAIN}/**") if r.ok is not None]
+        for s in subs:  # what the graph got; the test's own puts below would reach them too
+            s.undeclare()
+        # hostile samples on every key of the node's, and a forged token beside its own: it reads none
+        for t, m in TYPES.items():
+            for body in (b"", b"\x00\x01\x00\x00garbage", b'{"cmd": "estop"}'):
+                peer.put(rmw_key(t, m), body)
+        forged = peer.liveliness().declare_token(f"@ros2_lv/{DOMAIN}/{st['source']}/0/0/NN/%/%exo/{NODE_NAME}_x")
+        time.sleep(0.5)
+        after = c.status()
+        forged.undeclare()
+    peer.close()
+    d.signal(__import__("signal").SIGTERM)
+    assert d.wait_exit(30) == 0, d.stderr
+    assert after["mode"] == "active" and after["fault"] is None  # nothing heard moved or stopped it
+
+    zid = st["source"]  # the daemon's Zenoh session id, as its signed status names it
+    node = [t.split("/") for t in tokens if "/NN/" in t]
+    assert [p[:3] + p[5:] for p in node] == [["@ros2_lv", str(DOMAIN), zid, "NN", "%", "%exo", NODE_NAME]], tokens
+    pubs = {p[9].replace("%", "/"): p for p in (t.split("/") for t in tokens if "/MP/" in t)}
+    assert set(pubs) == set(TYPES), tokens
+    for topic, p in pubs.items():
+        msgtype = TYPES[topic]
+        package, kind, name = msgtype.split("/")
+        assert len(p) == 13 and p[2] == zid and p[6:9] == ["%", "%exo", NODE_NAME], p
+        assert p[10] == f"{package}::{kind}::dds_::{name}_" and p[11] == INDEPENDENT.hash_rihs01(msgtype), p
+        assert p[12] == ("::,1:,:,:,," if topic.endswith("robot_description") else "::,10:,:,:,,"), p
+
+    by_stamp = {m["stamp_ns"]: m for m in telemetry}
+    states = samples["/exo/joint_states"]
+    assert len(states) > 250, len(states)  # 100 Hz for over 3 s
+    matched = 0
+    seqs, gids = [], set()
+    for payload, att in states:
+        assert payload[:4] == b"\x00\x01\x00\x00" and att is not None and len(att) == 33
+        seq, stamp_ns, gid_len = struct.unpack_from("<qqB", att)
+        msg = INDEPENDENT.deserialize_cdr(payload, "sensor_msgs/msg/JointState")
+        assert gid_len == 16 and stamp_ns == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        seqs.append(seq)
+        gids.add(att[17:])
+        row = by_stamp.get(stamp_ns)
+        if row is not None:
+            matched += 1
+            assert msg.name == row["joints"] and list(msg.position) == row["q_rad"], (msg, row)
+            assert list(msg.effort) == row["tau_acted_nm"] and list(msg.velocity) == row["dq_radps"]
+    assert matched > 0.9 * len(states), (matched, len(states))
+    assert np.all(np.diff(seqs) == 1) and len(gids) == 1, (seqs[:5], gids)
+    assert (
+        max(abs(e) for p, _ in states for e in INDEPENDENT.deserialize_cdr(p, "sensor_msgs/msg/JointState").effort)
+        > 0.5
+    )
+    for topic in ("/tf", "/exo/robot_description", "/diagnostics"):
+        assert samples[topic], topic
+    tf = INDEPENDENT.deserialize_cdr(samples["/tf"][0][0], "tf2_msgs/msg/TFMessage")
+    assert [t.child_frame_id for t in tf.transforms] == ["thigh", "shank", "ankle"]
+    desc = INDEPENDENT.deserialize_cdr(samples["/exo/robot_description"][0][0], "std_msgs/msg/String")
+    assert desc.data.startswith("<?xml") and 'name="hip"' in desc.data
+    diag = INDEPENDENT.deserialize_cdr(samples["/diagnostics"][-1][0], "diagnostic_msgs/msg/DiagnosticArray")
+    assert (
+        diag.status[0].name == "exoctld: leg1" and {v.key: v.value for v in diag.status[0].values}["mode"] == "active"
+    )

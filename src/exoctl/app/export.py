@@ -60,7 +60,7 @@ def export_rosbag2(record: Path, out: Path, say: Callable[[str], None] = print) 
     with Writer(out, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP) as writer:
         conn = {
             name: writer.add_connection(
-                t.topic, t.msgtype, typestore=ros2.STORE, offered_qos_profiles=[_qos(t.latched)]
+                t.resolved(), t.msgtype, typestore=ros2.STORE, offered_qos_profiles=[_qos(t.latched)]
             )
             for name, t in topics.items()
             if name != "tf" or legs
@@ -68,7 +68,7 @@ def export_rosbag2(record: Path, out: Path, say: Callable[[str], None] = print) 
 
         def put(name: str, stamp_ns: int, msg: Any) -> None:
             writer.write(conn[name], stamp_ns, ros2.serialize(msg))
-            counts[topics[name].topic] += 1
+            counts[topics[name].resolved()] += 1
 
         first_ns = int(rows[0]["stamp_ns"])
         if urdf:

@@ -8,6 +8,7 @@ Relative file names inside a config resolve against the config file's folder.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -293,6 +294,28 @@ class FleetConfig:
 
 
 @dataclass(frozen=True)
+class Ros2Config:
+    """The robot on a ROS 2 graph, laid out as ROS 2's Zenoh middleware (rmw_zenoh) lays one
+    out: its interface process publishes; nothing from ROS 2 is read (docs/ros2.md)."""
+
+    enabled: bool = spec(False, doc="publish joint states, /tf, the URDF and diagnostics for ROS 2 (rmw_zenoh)")
+    domain_id: int = spec(0, lo=0, hi=232, doc="the ROS domain (ROS_DOMAIN_ID)")
+    namespace: str = spec("", doc="the node's namespace, e.g. /exo (empty: none)")
+    node_name: str = spec("exoctld", doc="the node's name on the graph")
+    joint_states_hz: float = spec(100.0, gt=0.0, hi=1000.0, doc="/joint_states (one per N cycles, N whole)")
+    tf_hz: float = spec(50.0, gt=0.0, hi=1000.0, doc="/tf from the same joint angles")
+    description_every_s: float = spec(1.0, gt=0.0, hi=60.0, doc="/robot_description again this often")
+
+    def __post_init__(self) -> None:
+        name = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # a ROS 2 name's part: it lands in Zenoh keys as it is
+        if not name.fullmatch(self.node_name):
+            raise ConfigError(f"ros2.node_name: {self.node_name!r} is no ROS 2 node name (letters, digits, _)")
+        ns = self.namespace
+        if ns and not (ns.startswith("/") and all(name.fullmatch(p) for p in ns[1:].split("/"))):
+            raise ConfigError(f"ros2.namespace: {ns!r} is no ROS 2 namespace (empty, or /a/b)")
+
+
+@dataclass(frozen=True)
 class TorqueCalibration:
     """One joint's reported torque against the torque its motor applied (joint side):
     reported = report_factor · applied + report_offset_nm; the host takes it off."""
@@ -333,6 +356,7 @@ class ExoConfig:
     telemetry: TelemetryConfig = spec(factory=TelemetryConfig)
     remote: RemoteConfig = spec(factory=RemoteConfig)
     fleet: FleetConfig = spec(factory=FleetConfig)
+    ros2: Ros2Config = spec(factory=Ros2Config)
     friction: Friction = spec(factory=Friction)
     calibration: CalibrationConfig = spec(factory=CalibrationConfig)
     # Filled by load_config, not read from the file:

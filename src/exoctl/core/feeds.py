@@ -38,9 +38,13 @@ class Vouch(Enum):
 class Ros2Topic:
     """What a feed is on a ROS 2 graph and in a rosbag2 (`record/ros2.py` builds its messages)."""
 
-    topic: str  # absolute, before any namespace
+    topic: str  # relative (joint_states: under the node's namespace) or absolute (/tf), as ROS 2 names resolve
     msgtype: str  # the ROS 2 type, e.g. sensor_msgs/msg/JointState
     latched: bool = False  # transient-local: a late subscriber still gets the last one
+
+    def resolved(self, namespace: str = "") -> str:
+        """The topic's full name for a node in `namespace` ("" or /a/b)."""
+        return self.topic if self.topic.startswith("/") else f"{namespace.rstrip('/')}/{self.topic}"
 
 
 @dataclass(frozen=True)
@@ -76,7 +80,7 @@ FEEDS: tuple[Feed, ...] = (
         "about 100 Hz on Zenoh, every cycle in the record",
         Vouch.TAGGED,
         remote=True,
-        ros2=Ros2Topic("/joint_states", "sensor_msgs/msg/JointState"),
+        ros2=Ros2Topic("joint_states", "sensor_msgs/msg/JointState"),
     ),
     Feed(
         "status",
@@ -122,7 +126,7 @@ FEEDS: tuple[Feed, ...] = (
         "exoctld",
         "latched: once a record, a query",
         Vouch.ANSWERED,
-        ros2=Ros2Topic("/robot_description", "std_msgs/msg/String", latched=True),  # as robot_state_publisher
+        ros2=Ros2Topic("robot_description", "std_msgs/msg/String", latched=True),  # as robot_state_publisher
     ),
     Feed("truth", "sim/truth", "/sim/truth", "exoctl.SimTruth", "exo-motorsim", "[truth] rate_hz", Vouch.NOT),
 )

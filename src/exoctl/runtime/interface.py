@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from exoctl import __version__
 from exoctl.config.params import LiveParams
@@ -56,6 +56,9 @@ from exoctl.runtime.rowpump import RowPump
 from exoctl.runtime.sessions import SessionKeeper
 from exoctl.runtime.setter import ParamSetter
 from exoctl.runtime.shared import COUNTERS, HISTOGRAMS, loop_summary
+
+if TYPE_CHECKING:
+    from exoctl.runtime.ros2_front import Ros2Front
 
 log = logging.getLogger("exoctld")
 # The pump's sleep when the rings are empty: rows wait in shared memory, so it only delays answers.
@@ -126,6 +129,13 @@ class Interface:
             except Exception as exc:
                 raise CommandChannelError(f"zenoh: {exc}") from None
             self._closing.callback(self.zenoh.close)
+        self.ros2: Ros2Front | None = None
+        if self.zenoh is not None and cfg.ros2.enabled:
+            from exoctl.runtime.ros2_front import Ros2Front  # rosbags' types: loaded only for a node
+
+            self.ros2 = Ros2Front(self.zenoh.session, cfg, cfg.joint_names, self.layout.index, self._legs, self.urdf)
+            self._closing.callback(self.ros2.close)  # its tokens gone before the session closes
+            log.info("ros2: node %s%s in domain %d", cfg.ros2.namespace or "/", cfg.ros2.node_name, cfg.ros2.domain_id)
         if not args.no_mcap:
             self.mcap = self._closing.enter_context(self._open_mcap())
         phase_hists = [self.hist[f"{p}_us"] for p in PHASES]
@@ -157,9 +167,14 @@ class Interface:
             self.layout,
             transforms=lambda q, stamp: frame_transforms(legs, q, stamp),
             tf_every=max(1, round(1e6 / (cfg.loop.period_us * TF_HZ))),
-            on_row=self.sessions.add_row,
+            on_row=self._on_row if self.ros2 is not None else self.sessions.add_row,
         )
         self.setter = ParamSetter(cfg, self)
+
+    def _on_row(self, v: tuple[Any, ...]) -> None:
+        self.sessions.add_row(v)
+        assert self.ros2 is not None
+        self.ros2.on_row(v)
 
     def _open_mcap(self) -> McapLogger:
         t = self.cfg.telemetry
@@ -295,6 +310,8 @@ class Interface:
             self.mcap.log(topic("status"), payload, st["stamp_ns"])
         if self.zenoh is not None:
             self.zenoh.publish("status", payload)
+        if self.ros2 is not None:
+            self.ros2.on_status(st, now)
 
     @property
     def status_json(self) -> bytes:
