@@ -21,7 +21,7 @@ from exoctl.core.errors import UsageError
 from exoctl.core.feeds import feed_of_topic, ros2_topics
 from exoctl.record import ros2
 from exoctl.record.mcaplog import read_messages, record_files
-from exoctl.record.score import cycle_width
+from exoctl.record.score import CycleRows
 from exoctl.record.urdf import legs_from_urdf
 
 TF_HZ = 100.0  # the record's own /tf rate: a 3D view needs no more
@@ -95,28 +95,22 @@ def export_rosbag2(record: Path, out: Path, say: Callable[[str], None] = print) 
 def _read(files: list[Path]) -> tuple[list[dict[str, Any]], list[tuple[int, dict[str, Any]]], str]:
     """The record's well-formed cycle rows (each seq once, in order), its statuses (log time,
     status) and its URDF ("" if it holds none)."""
-    rows: list[dict[str, Any]] = []
+    cycles = CycleRows()
     statuses: list[tuple[int, dict[str, Any]]] = []
-    seen: set[int] = set()
     urdf = ""
-    width: int | None = None
     for path in files:
         for topic, log_ns, msg in read_messages(path):
             feed = feed_of_topic(topic)
             name = feed.name if feed is not None else None
             if name == "telemetry":
-                n = cycle_width(msg)
-                if n is None or (width is not None and n != width) or msg["seq"] in seen:
-                    continue
-                if not isinstance(msg.get("tau_acted_nm"), list) or len(msg["tau_acted_nm"]) != n:
-                    continue
-                width = n
-                seen.add(msg["seq"])
-                rows.append(msg)
+                acted = msg.get("tau_acted_nm") if isinstance(msg, dict) else None
+                if isinstance(acted, list) and all(isinstance(x, (int, float)) for x in acted):
+                    cycles.offer(msg)
             elif name == "status" and isinstance(msg, dict):
                 statuses.append((int(log_ns), msg))
             elif name == "robot_description" and isinstance(msg, dict) and isinstance(msg.get("data"), str):
                 urdf = urdf or msg["data"]
+    rows = [r for r in cycles.rows if len(r["tau_acted_nm"]) == cycles.width]
     rows.sort(key=lambda r: r["stamp_ns"])
     statuses.sort(key=lambda s: s[0])
     return rows, statuses, urdf

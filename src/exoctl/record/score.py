@@ -69,6 +69,32 @@ class Session:
         return out
 
 
+@dataclass
+class CycleRows:
+    """A record's cycle rows as a reader keeps them: each well-formed row of one joint count,
+    each cycle (seq) once, the first kept; what is refused, counted."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    width: int | None = None
+    duplicates: int = 0
+    rejected: int = 0
+    _seen: set[int] = field(default_factory=set)
+
+    def offer(self, msg: Any) -> bool:
+        """Keep msg if it is a new cycle of this record's shape; True if kept."""
+        n_joints = cycle_width(msg)
+        if n_joints is None or (self.width is not None and n_joints != self.width):
+            self.rejected += 1
+            return False
+        if msg["seq"] in self._seen:
+            self.duplicates += 1
+            return False
+        self.width = n_joints
+        self._seen.add(msg["seq"])
+        self.rows.append(msg)
+        return True
+
+
 def load_session(paths: Iterable[str | Path]) -> Session:
     """The cycles (and events) of one or more consecutive MCAP files (rotation).
 
@@ -76,32 +102,22 @@ def load_session(paths: Iterable[str | Path]) -> Session:
     daemon: a row whose seq was already taken is dropped (the first stays), a row that is
     not a cycle record (fields missing, wrong types, another joint count) is refused;
     both are counted, never a traceback."""
-    rows: list[dict[str, Any]] = []
+    cycles = CycleRows()
     events: list[dict[str, Any]] = []
     sessions: list[dict[str, Any]] = []
-    seen: set[int] = set()
-    duplicates = rejected = 0
-    width: int | None = None
     for path in paths:
         for topic, log_ns, msg in read_messages(path):
             # the daemon's own file (/exo/cycle) or `exoctl record` of Zenoh (exo/<robot>/telemetry)
             feed = feed_of_topic(topic)
             name = feed.name if feed is not None else None
             if name == "telemetry":
-                n_joints = cycle_width(msg)
-                if n_joints is None or (width is not None and n_joints != width):
-                    rejected += 1
-                elif msg["seq"] in seen:
-                    duplicates += 1
-                else:
-                    width = n_joints
-                    seen.add(msg["seq"])
-                    rows.append(msg)
+                cycles.offer(msg)
             elif name == "events":
                 if isinstance(msg, dict) and isinstance(msg.get("message", ""), str):
                     events.append({"stamp_ns": log_ns, "level": msg.get("level"), "message": msg.get("message", "")})
             elif name == "session" and isinstance(msg, dict):
                 sessions.append(msg)
+    rows, width, duplicates, rejected = cycles.rows, cycles.width, cycles.duplicates, cycles.rejected
     if not rows:
         refused = f" ({rejected} messages were not cycle records)" if rejected else ""
         raise ValueError("no cycle records in " + ", ".join(map(str, paths)) + refused)
