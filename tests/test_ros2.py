@@ -140,6 +140,10 @@ def test_a_record_exports_as_a_rosbag2_its_own_reader_reads(tmp_path: Path) -> N
         ("/exo/cycle", T0_NS + 6, cycle_row(2001, ("hip", "knee", "ankle"))),  # another joint count
         ("/exo/cycle", T0_NS + 7, [1, 2, 3]),  # not a row
         ("/exo/cycle", T0_NS + 8, dict(cycle_row(2002), tau_acted_nm="lots")),
+        ("/exo/cycle", T0_NS + 9, dict(cycle_row(2003), stamp_ns=-5)),  # no time a bag can hold
+        ("/exo/cycle", T0_NS + 10, dict(cycle_row(2004), joints=[1, 2])),
+        # a status of no shape: its diagnostics say what they can, stamped at 0
+        ("/exo/status", T0_NS + 11, {"stamp_ns": "soon", "motors": {"hip": "hot"}, "loop": None}),
     ]
     record = write_record(tmp_path / "rec.mcap", msgs)
     r = subprocess.run(
@@ -151,7 +155,7 @@ def test_a_record_exports_as_a_rosbag2_its_own_reader_reads(tmp_path: Path) -> N
     assert meta["storage_identifier"] == "mcap" and meta["version"] == 9
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert counts == {t: len(v) for t, v in got.items()}
-    assert counts["/joint_states"] == 2000 and counts["/robot_description"] == 1 and counts["/diagnostics"] == 4
+    assert counts["/joint_states"] == 2000 and counts["/robot_description"] == 1 and counts["/diagnostics"] == 5
     assert counts["/tf"] == 200  # 2 s at 100 Hz
     for (ns, msg), row in zip(got["/joint_states"], rows):
         assert ns == row["stamp_ns"] and list(msg.position) == row["q_rad"] and list(msg.effort) == row["tau_acted_nm"]

@@ -9,6 +9,7 @@ joint angles, /robot_description once (transient-local, as robot_state_publisher
 from __future__ import annotations
 
 import os
+import shutil
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -55,8 +56,26 @@ def export_rosbag2(record: Path, out: Path, say: Callable[[str], None] = print) 
     if not rows:
         raise UsageError(f"{record}: no cycle records (is it exoctld's MCAP?)")
     legs = legs_from_urdf(urdf) if urdf else []
-    topics = ros2_topics()
     counts: Counter[str] = Counter()
+    try:
+        _write(out, rows, statuses, urdf, legs, counts)
+    except (ValueError, TypeError, OverflowError, KeyError) as exc:  # a message no rosbag2 can hold
+        shutil.rmtree(out, ignore_errors=True)  # ours: it did not exist before
+        why = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
+        raise UsageError(f"{record}: a message the rosbag2 cannot hold ({why}); nothing written") from None
+    say(f"wrote {out}: " + ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items())))
+    return dict(counts)
+
+
+def _write(
+    out: Path,
+    rows: list[dict[str, Any]],
+    statuses: list[tuple[int, dict[str, Any]]],
+    urdf: str,
+    legs: list[Any],
+    counts: Counter[str],
+) -> None:
+    topics = ros2_topics()
     with Writer(out, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP) as writer:
         conn = {
             name: writer.add_connection(
@@ -88,8 +107,6 @@ def export_rosbag2(record: Path, out: Path, say: Callable[[str], None] = print) 
         while status is not None:
             put("status", status[0], ros2.diagnostics(status[1]))
             status = next(pending, None)
-    say(f"wrote {out}: " + ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items())))
-    return dict(counts)
 
 
 def _read(files: list[Path]) -> tuple[list[dict[str, Any]], list[tuple[int, dict[str, Any]]], str]:
@@ -104,7 +121,16 @@ def _read(files: list[Path]) -> tuple[list[dict[str, Any]], list[tuple[int, dict
             name = feed.name if feed is not None else None
             if name == "telemetry":
                 acted = msg.get("tau_acted_nm") if isinstance(msg, dict) else None
-                if isinstance(acted, list) and all(isinstance(x, (int, float)) for x in acted):
+                stamp_ns = msg.get("stamp_ns") if isinstance(msg, dict) else None
+                names = msg.get("joints") if isinstance(msg, dict) else None
+                if (
+                    isinstance(acted, list)
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in acted)
+                    and isinstance(stamp_ns, int)
+                    and 0 < stamp_ns < 2**63  # a bag's time is unsigned
+                    and isinstance(names, list)
+                    and all(isinstance(n, str) for n in names)
+                ):
                     cycles.offer(msg)
             elif name == "status" and isinstance(msg, dict):
                 statuses.append((int(log_ns), msg))

@@ -141,4 +141,6 @@ def diagnostics(status: dict[str, Any]) -> Any:
                 ],
             )
         )
-    return T[DIAGNOSTIC_ARRAY](header=header(int(status.get("stamp_ns", 0))), status=entries)
+    stamp_ns = status.get("stamp_ns")
+    stamp_ns = stamp_ns if isinstance(stamp_ns, int) and 0 <= stamp_ns < 2**63 else 0
+    return T[DIAGNOSTIC_ARRAY](header=header(stamp_ns), status=entries)
