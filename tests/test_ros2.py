@@ -337,3 +337,23 @@ def test_a_ros2_graph_lists_the_node_and_gets_every_joint_state_as_the_daemon_pu
     assert (
         diag.status[0].name == "exoctld: leg1" and {v.key: v.value for v in diag.status[0].values}["mode"] == "active"
     )
+
+
+@pytest.mark.parametrize(
+    ("line", "says"),
+    [
+        ('node_name = "a/b"', "ros2.node_name: 'a/b' is no ROS 2 node name"),
+        ('node_name = "9lives"', "ros2.node_name: '9lives' is no ROS 2 node name"),
+        ('namespace = "exo"', "ros2.namespace: 'exo' is no ROS 2 namespace"),
+        ('namespace = "/exo/**"', "ros2.namespace: '/exo/**' is no ROS 2 namespace"),  # a Zenoh wildcard
+        ("domain_id = 300", "ros2.domain_id: must be <= 232"),
+    ],
+)
+def test_the_config_refuses_a_name_or_domain_a_ros2_graph_cannot_carry(tmp_path: Path, line: str, says: str) -> None:
+    from exoctl.core.spec import ConfigError
+
+    overlay = tmp_path / "ros2.toml"
+    overlay.write_text(f"[ros2]\nenabled = true\n{line}\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([CONFIG, overlay])
+    assert says in str(err.value) and "\n" not in str(err.value)
