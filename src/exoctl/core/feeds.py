@@ -40,7 +40,7 @@ class Ros2Topic:
 
     topic: str  # relative (joint_states: under the node's namespace) or absolute (/tf), as ROS 2 names resolve
     msgtype: str  # the ROS 2 type, e.g. sensor_msgs/msg/JointState
-    latched: bool = False  # transient-local: a late subscriber still gets the last one
+    latched: bool = False  # a late subscriber still gets the last one (a bag: transient-local; live: sent again)
 
     def resolved(self, namespace: str = "") -> str:
         """The topic's full name for a node in `namespace` ("" or /a/b)."""
@@ -57,7 +57,7 @@ class Feed:
     rate: str
     vouch: Vouch
     remote: bool = False  # a remote certificate (and the clinic's router) may subscribe to it
-    ros2: Ros2Topic | None = None  # its ROS 2 topic (`exoctl export --rosbag2`)
+    ros2: Ros2Topic | None = None  # its ROS 2 topic: live with [ros2] enabled, and in `exoctl export --rosbag2`
 
 
 FEEDS: tuple[Feed, ...] = (
