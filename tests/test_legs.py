@@ -321,7 +321,11 @@ def test_two_legs_on_two_buses_walk_and_track_within_twice_the_offline_simulator
     ref = reference_run(cfg, "paper-eq33", 14.0, 0)
     # away from the host's pauses (demo.steady_mask), as one leg's walk is judged (test_daemon.py)
     steady = steady_mask(session.t_s, session.lateness_us, settle_s=0.5, stale=session.stale) & session.walking
-    assert steady.sum() > 0.5 * session.walking.sum(), (steady.sum(), session.walking.sum())
+    late = int((session.lateness_us > 3000).sum())  # what put the rest aside: the host's figures
+    assert steady.sum() > 0.5 * session.walking.sum(), (
+        f"steady {steady.sum()} of {session.walking.sum()} walking cycles; stale {int(session.stale.sum())}, "
+        f"woke over 3 ms late {late}, median work {np.median(session.work_us):.0f} µs"
+    )
     rms_steady = np.sqrt(np.mean((session.q_r - session.q)[steady] ** 2, axis=0))
     for j, name in enumerate(m["joints"]):
         assert rms_steady[j] < 2 * ref["tracking_rmse_rad"][j], (name, rms_steady, m["tracking_rmse_rad"], ref)
