@@ -103,7 +103,9 @@ def test_two_sessions_of_one_patient_are_two_rows_a_trend_and_live_strides(rig, 
     for r in rows:
         assert r["steps"] >= 2 and r["cadence_per_min"] == pytest.approx(60.0 / STRIDE_S, rel=0.05)
         assert len(r["rom_rad"]) == 2 and all(x > 0.1 for x in r["rom_rad"])
-        assert len(r["participation_j"]) == 2 and max(abs(w) for w in r["participation_j"]) > 0.5
+        # the spring patient's work over a walk is where its own gait happens to lie against the
+        # robot's (0.37 J to over 0.5 J seen); with nobody pushing it is 0.00-0.01 J
+        assert len(r["participation_j"]) == 2 and max(abs(w) for w in r["participation_j"]) > 0.1
         assert r["operator"].startswith("[local]") and not r["recovered"]
         assert WALK_S - 1.0 < r["walk_time_s"] < WALK_S + 4.0
     with lock:
