@@ -23,9 +23,8 @@ from exoctl.core.feeds import feed_of_topic, ros2_topics
 from exoctl.record import ros2
 from exoctl.record.mcaplog import read_messages, record_files
 from exoctl.record.score import CycleRows
-from exoctl.record.urdf import legs_from_urdf
+from exoctl.record.urdf import TF_HZ, legs_from_urdf
 
-TF_HZ = 100.0  # the record's own /tf rate: a 3D view needs no more
 ROSBAG2_VERSION: Literal[9] = 9  # metadata as Jazzy's and Kilted's rosbag2 write it (with each type's RIHS01 hash)
 _NEVER = QosTime(sec=2147483647, nsec=4294967295)  # rmw's "infinite" duration, as rosbag2 records it
 

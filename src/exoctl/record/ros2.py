@@ -53,16 +53,23 @@ def header(stamp_ns: int, frame_id: str = "") -> Any:
     return T["std_msgs/msg/Header"](stamp=ros_time(stamp_ns), frame_id=frame_id)
 
 
-def joint_state(row: dict[str, Any]) -> Any:
-    """A cycle row's joints: position and velocity measured, effort the torque the drivers
-    report they applied (after any calibration: `tau_acted_nm`)."""
+def joint_state_of(
+    names: Sequence[str], stamp_ns: int, q_rad: Sequence[float], dq_radps: Sequence[float], tau_nm: Sequence[float]
+) -> Any:
+    """The joints: position and velocity measured, effort the torque the drivers report they
+    applied (after any calibration: `tau_acted_nm`)."""
     return T[JOINT_STATE](
-        header=header(row["stamp_ns"]),
-        name=list(row_joints(row)),
-        position=np.asarray(row["q_rad"], dtype=np.float64),
-        velocity=np.asarray(row["dq_radps"], dtype=np.float64),
-        effort=np.asarray(row["tau_acted_nm"], dtype=np.float64),
+        header=header(stamp_ns),
+        name=list(names),
+        position=np.asarray(q_rad, dtype=np.float64),
+        velocity=np.asarray(dq_radps, dtype=np.float64),
+        effort=np.asarray(tau_nm, dtype=np.float64),
     )
+
+
+def joint_state(row: dict[str, Any]) -> Any:
+    """A cycle row (its dict) as a JointState."""
+    return joint_state_of(row_joints(row), row["stamp_ns"], row["q_rad"], row["dq_radps"], row["tau_acted_nm"])
 
 
 def tf_message(legs: Sequence[LegDescription], q_rad: Sequence[float], stamp_ns: int) -> Any:

@@ -20,6 +20,7 @@ from exoctl.core.model import LinkParams
 from exoctl.record.records import foxglove_time
 
 ROOT_FRAME = "pelvis"
+TF_HZ = 100.0  # the links' frames in a record (the daemon's, a rosbag2 of it): a 3D view needs no more
 HIP_OFFSET_Y_M = 0.09  # display only: half the distance between the hip joints (not in the model)
 LINK_RADIUS_M = 0.035  # display only: the links drawn as cylinders this thick
 HIP_AXIS = (0.0, -1.0, 0.0)

@@ -47,7 +47,7 @@ from exoctl.record.records import (
 )
 from exoctl.record.schemas import schema_named
 from exoctl.record.strict_json import dumps
-from exoctl.record.urdf import frame_transforms, legs_of, urdf
+from exoctl.record.urdf import TF_HZ, frame_transforms, legs_of, urdf
 from exoctl.remote.identity import DaemonKey, IdentityError, writable_dir
 from exoctl.runtime.gate import Pending, RequestGate
 from exoctl.runtime.ipc import Answer, Bye, Event, H, Hello, Region, Reload, State, unpack
@@ -73,9 +73,6 @@ def channels(layout: RowLayout, legs: tuple[str, ...] = ()) -> dict[str, Channel
         for f in FEEDS
         if f.topic is not None and f.publisher == "exoctld"
     }
-
-
-TF_HZ = 100.0  # the links' frames in the record: Foxglove's 3D view needs no more
 
 
 def robot_legs_named(cfg: ExoConfig) -> tuple[str, ...]:

@@ -16,8 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from exoctl.config.settings import ExoConfig
 from exoctl.core.feeds import Ros2Topic, ros2_topics
 from exoctl.record import ros2
@@ -101,13 +99,7 @@ class Ros2Front:
             return  # history an interface catches up on: recorded, not shown as now
         q = v[self._q]
         if js:
-            msg = ros2.T[ros2.JOINT_STATE](
-                header=ros2.header(stamp_ns),
-                name=self.joints,
-                position=np.asarray(q, dtype=np.float64),
-                velocity=np.asarray(v[self._dq], dtype=np.float64),
-                effort=np.asarray(v[self._tau], dtype=np.float64),
-            )
+            msg = ros2.joint_state_of(self.joints, stamp_ns, q, v[self._dq], v[self._tau])
             self._put("joint_states", msg, stamp_ns)
         if tf and self.legs:
             self._put("tf", ros2.tf_message(self.legs, [float(x) for x in q], stamp_ns), stamp_ns)
