@@ -269,25 +269,27 @@ def test_a_ros2_graph_lists_the_node_and_gets_every_joint_state_as_the_daemon_pu
 
         return on
 
-    subs = [peer.declare_subscriber(rmw_key(t, m), keep(t)) for t, m in TYPES.items()]
-    subs.append(
-        peer.declare_subscriber("exo/leg1/telemetry", lambda s: telemetry.append(json.loads(s.payload.to_bytes())))
-    )
-    with rig.client() as c:
-        st = wait_mode(c, "active")
-        time.sleep(3.0)
-        tokens = [str(r.ok.key_expr) for r in peer.liveliness().get(f"@ros2_lv/{DOMAIN}/**") if r.ok is not None]
-        for s in subs:  # what the graph got; the test's own puts below would reach them too
-            s.undeclare()
-        # hostile samples on every key of the node's, and a forged token beside its own: it reads none
-        for t, m in TYPES.items():
-            for body in (b"", b"\x00\x01\x00\x00garbage", b'{"cmd": "estop"}'):
-                peer.put(rmw_key(t, m), body)
-        forged = peer.liveliness().declare_token(f"@ros2_lv/{DOMAIN}/{st['source']}/0/0/NN/%/%exo/{NODE_NAME}_x")
-        time.sleep(0.5)
-        after = c.status()
-        forged.undeclare()
-    peer.close()
+    try:
+        subs = [peer.declare_subscriber(rmw_key(t, m), keep(t)) for t, m in TYPES.items()]
+        subs.append(
+            peer.declare_subscriber("exo/leg1/telemetry", lambda s: telemetry.append(json.loads(s.payload.to_bytes())))
+        )
+        with rig.client() as c:
+            st = wait_mode(c, "active")
+            time.sleep(3.0)
+            tokens = [str(r.ok.key_expr) for r in peer.liveliness().get(f"@ros2_lv/{DOMAIN}/**") if r.ok is not None]
+            for s in subs:  # what the graph got; the test's own puts below would reach them too
+                s.undeclare()
+            # hostile samples on every key of the node's, and a forged token beside its own: it reads none
+            for t, m in TYPES.items():
+                for body in (b"", b"\x00\x01\x00\x00garbage", b'{"cmd": "estop"}'):
+                    peer.put(rmw_key(t, m), body)
+            forged = peer.liveliness().declare_token(f"@ros2_lv/{DOMAIN}/{st['source']}/0/0/NN/%/%exo/{NODE_NAME}_x")
+            time.sleep(0.5)
+            after = c.status()
+            forged.undeclare()
+    finally:  # closed also when a check above fails: its thread would outlive the test
+        peer.close()
     d.signal(__import__("signal").SIGTERM)
     assert d.wait_exit(30) == 0, d.stderr
     assert after["mode"] == "active" and after["fault"] is None  # nothing heard moved or stopped it
